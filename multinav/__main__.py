@@ -1,0 +1,136 @@
+"""Command line: ``python -m multinav {train,test,bench} ...`` (``--help`` on each).
+
+Bad input (config, map, path, flag) prints one line ``error: <where>: <what>`` and exits with 2, writing nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # the nets and tables here are tiny: threads only add overhead
+
+from multinav.config import ConfigError  # noqa: E402
+
+EXIT_BAD_INPUT = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the project's one-line error format."""
+
+    def error(self, message: str):
+        raise ConfigError(self.prog, message)
+
+
+def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--params", metavar="FILE", help="experiment YAML or a run's run.yaml (default: the "
+                        "bundled 8-rooms hierarchy, one seed)")
+    parser.add_argument("--runs", type=int, metavar="N", help="number of runs (seeds seed..seed+N-1)")
+    parser.add_argument("--seed", type=int, metavar="S", help="seed of the first run")
+    parser.add_argument("--out", metavar="DIR", help="output root (default: the config's out, 'outputs')")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config value, e.g. levels.grid.algorithm.total_steps=20000 (repeatable)")
+    parser.add_argument("--address", metavar="ADDR", help="run the trials on an existing Ray cluster "
+                        "(e.g. auto or 10.0.0.1:6379) instead of a local one")
+
+
+def _experiment_from_args(args):
+    from multinav.hierarchy import load_experiment
+
+    overrides = list(args.overrides)
+    if args.runs is not None:
+        if args.runs <= 0:
+            raise ConfigError("--runs", f"must be > 0, got {args.runs}")
+        overrides += [f"runs={args.runs}", "seeds=null"]
+    if args.seed is not None:
+        overrides += [f"seed={args.seed}", "seeds=null"]
+    if args.out is not None:
+        overrides.append(f"out={args.out}")
+    exp = load_experiment(args.params, [])
+    if overrides:
+        exp = load_experiment(args.params, _resolve_seed_overrides(exp, overrides))
+    return exp
+
+
+def _resolve_seed_overrides(exp, overrides: list[str]) -> list[str]:
+    """--seed/--runs on a config with explicit seeds: keep its number of runs unless --runs says otherwise."""
+    if exp.seeds is not None and not any(o.startswith("runs=") for o in overrides):
+        overrides = [f"runs={len(exp.seeds)}", *overrides]
+    return overrides
+
+
+def cmd_train(args) -> int:
+    from multinav.hierarchy import check_levels
+    from multinav.runs import run_experiment, summary_table
+
+    exp = _experiment_from_args(args)
+    check_levels(exp)
+    results = run_experiment(exp, address=args.address)
+    print(summary_table(exp))
+    failed = len(exp.run_seeds) - len(results)
+    if failed:
+        print(f"{failed} run(s) failed; re-run the same command to retry them", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_test(args) -> int:
+    from multinav.testing import test_level
+
+    if args.episodes <= 0:
+        raise ConfigError("--episodes", f"must be > 0, got {args.episodes}")
+    return test_level(args.params, args.load, args.episodes, args.render, args.level)
+
+
+def cmd_bench(args) -> int:
+    if args.what == "tabular":
+        from multinav.tabular.bench import bench_tabular
+
+        bench_tabular(steps=args.steps)
+    else:
+        from multinav.rllib.bench import bench_dqn
+
+        bench_dqn(env_steps=args.steps) if args.steps else bench_dqn()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="multinav", description="Reward shaping from a hierarchy of abstractions "
+                     "(Cipollone et al., AAAI 2023).")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    train = sub.add_parser("train", help="train every run of an experiment, level by level, top down")
+    _add_experiment_arguments(train)
+    train.set_defaults(func=cmd_train)
+
+    test = sub.add_parser("test", help="greedy episodes of a saved level (table or checkpoint)")
+    test.add_argument("--params", required=True, metavar="RUN_YAML", help="the run.yaml of the run")
+    test.add_argument("--load", required=True, metavar="MODEL", help="a saved table (models/<level>/passive.npy), "
+                      "a level's models directory, or a deep level's checkpoint directory")
+    test.add_argument("--level", help="level name (default: inferred from the --load path)")
+    test.add_argument("--episodes", type=int, default=10, metavar="N", help="greedy episodes (default 10)")
+    test.add_argument("--render", action="store_true", help="print the map with the agent at every step")
+    test.set_defaults(func=cmd_test)
+
+    bench = sub.add_parser("bench", help="throughput against a baseline measured in the same run")
+    bench.add_argument("what", choices=["tabular", "dqn"], help="which learner")
+    bench.add_argument("--steps", type=int, default=None, help="env steps to measure")
+    bench.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from multinav.envs.maps import MapError
+
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except (ConfigError, MapError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,88 @@
+"""Evaluation logs and crash-safe file writing.
+
+Every file a run writes goes through :func:`atomic_write_bytes`: a temporary file in the same directory, fsync, then
+``os.replace``. A run killed at any instant leaves either the old file or the new one, never half of one.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+#: Columns every level logs; tabular levels add the exact ones (see TABULAR_COLUMNS).
+COLUMNS = ["step", "total_step", "length_mean", "length_std", "success_rate", "return_mean"]
+#: exact_length / exact_value: of the current greedy policy on the level's known model; optimal_*: of the optimum.
+TABULAR_COLUMNS = COLUMNS + ["exact_length", "optimal_length", "exact_value", "optimal_value"]
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def save_arrays(folder: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Each array to ``<folder>/<name>.npy``, atomically."""
+    for name, array in arrays.items():
+        buf = io.BytesIO()
+        np.save(buf, array)
+        atomic_write_bytes(Path(folder) / f"{name}.npy", buf.getvalue())
+
+
+class EvaluationLog:
+    """evaluation.csv of one level: one row per evaluation; :meth:`write` persists all rows atomically.
+
+    Tabular levels write once at the end (a level takes seconds and restarts as a whole); deep levels write after
+    every evaluation, next to their checkpoints.
+    """
+
+    def __init__(self, path: Path, columns: list[str], resume: bool = False):
+        self.path, self.columns = Path(path), list(columns)
+        self.rows: list[dict] = read_csv(self.path) if resume and self.path.exists() else []
+
+    def append(self, row: dict) -> None:
+        missing = [c for c in self.columns if c not in row]
+        if missing:
+            raise KeyError(f"evaluation row lacks {missing}")
+        self.rows.append({c: row[c] for c in self.columns})
+
+    def write(self) -> None:
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=self.columns, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(self.rows)
+        atomic_write_text(self.path, buf.getvalue())
+
+
+def read_csv(path: Path) -> list[dict]:
+    """Rows of a CSV written by :class:`EvaluationLog`, numbers parsed."""
+    with open(path, newline="") as f:
+        return [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def _number(text: str) -> float | int | str:
+    try:
+        return int(text)
+    except ValueError:
+        try:
+            return float(text)
+        except ValueError:
+            return text

@@ -1,0 +1,233 @@
+"""Algorithm 1's outer loop: the levels of one run, trained top down, each shaped by the value of the one above.
+
+An experiment YAML lists its levels most abstract first. Within a run, a level whose ``shaping.from`` names an upper
+level gets Φ = V̂*_{upper} ∘ φ in memory; ``shaping.from`` may also be the directory of a finished run, whose bottom
+level is then loaded from disk (after checking it finished). A level that finished in an earlier, interrupted
+attempt of the same run is loaded instead of retrained.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import yaml
+
+from multinav.config import ConfigError, check, from_dict, to_dict
+from multinav.evaluation import atomic_write_text, save_arrays
+from multinav.levels import LevelConfig, LevelContext, algorithm_runner
+
+
+@dataclass
+class ExperimentConfig:
+    """An experiment: a hierarchy of levels, run once per seed."""
+
+    name: str  # outputs go to <out>/<name>/seed<S>/
+    levels: list[LevelConfig]  # the hierarchy, most abstract level first
+    runs: int = 1  # number of runs; run i uses seed + i
+    seed: int = 0  # seed of the first run
+    seeds: list[int] | None = None  # explicit seeds (overrides runs and seed)
+    out: str = "outputs"  # output root directory
+    max_concurrent: int = 2  # runs (Tune trials) at once
+    provenance: dict | None = None  # written into run.yaml (commit, diff, versions); informative only
+
+    def validate(self, where: str) -> None:
+        check(bool(self.name) and "/" not in self.name, f"{where}name", f"must be a plain name, got {self.name!r}")
+        check(bool(self.levels), f"{where}levels", "must list at least one level")
+        check(self.runs > 0, f"{where}runs", f"must be > 0, got {self.runs}")
+        check(self.max_concurrent > 0, f"{where}max_concurrent", f"must be > 0, got {self.max_concurrent}")
+        names = [level.name for level in self.levels]
+        for i, level in enumerate(self.levels):
+            check(names.count(level.name) == 1, f"{where}levels.{level.name}", "duplicate level name")
+            if level.shaping is not None and level.shaping.source not in names[:i]:
+                check(level.shaping.source not in names, f"levels.{level.name}.shaping.from",
+                      f"level {level.shaping.source!r} is not above this level")
+                check(Path(level.shaping.source).is_dir(), f"levels.{level.name}.shaping.from",
+                      f"{level.shaping.source!r} is neither an upper level nor a run directory")
+
+    @property
+    def run_seeds(self) -> list[int]:
+        return list(self.seeds) if self.seeds is not None else [self.seed + i for i in range(self.runs)]
+
+    def run_dir(self, seed: int) -> Path:
+        return Path(self.out) / self.name / f"seed{seed}"
+
+    def for_seed(self, seed: int) -> "ExperimentConfig":
+        return from_dict(ExperimentConfig, {**to_dict(self), "seeds": [seed], "runs": 1, "provenance": None}, "")
+
+
+# ====================================================================================================== loading
+def _parse_levels(raw: dict) -> dict:
+    """Levels are a list in YAML; they are addressed by name in errors and ``--set``."""
+    levels = raw.get("levels")
+    check(isinstance(levels, list), "levels", "must be a list of levels")
+    for i, level in enumerate(levels):
+        check(isinstance(level, dict) and isinstance(level.get("name"), str), f"levels[{i}].name",
+              "every level needs a name")
+    return raw
+
+
+def apply_override(raw: dict, assignment: str) -> None:
+    """``dotted.key=value`` into the raw config; ``levels.<name>.`` addresses a level by name."""
+    key, sep, text = assignment.partition("=")
+    check(bool(sep) and bool(key), f"--set {assignment}", "expected dotted.key=value")
+    try:
+        value = yaml.safe_load(text) if text else ""
+    except yaml.YAMLError as err:
+        raise ConfigError(f"--set {key}", f"value is not valid YAML: {err.problem}") from None
+    parts, node = key.split("."), raw
+    for depth, part in enumerate(parts[:-1]):
+        where = f"--set {'.'.join(parts[:depth + 1])}"
+        if depth == 1 and parts[0] == "levels":
+            matches = [level for level in node if level.get("name") == part]
+            check(bool(matches), where, f"no level named {part!r}")
+            node = matches[0]
+            continue
+        check(isinstance(node, dict), where, "is not a section")
+        child = node.get(part)
+        if child is None:
+            child = node[part] = {}
+        check(isinstance(child, (dict, list)), where, "is not a section")
+        node = child
+    check(isinstance(node, dict), f"--set {key}", "is not a section")
+    node[parts[-1]] = value
+
+
+def load_experiment(path: str | None, overrides: list[str] = ()) -> ExperimentConfig:
+    """Read, override and validate an experiment (the bundled default when ``path`` is None)."""
+    if path is None:
+        from importlib import resources
+
+        text, where = (resources.files("multinav") / "default.yaml").read_text(), "default.yaml"
+    else:
+        file = Path(path)
+        check(file.is_file(), str(path), "no such file")
+        text, where = file.read_text(), str(path)
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(where, f"not valid YAML: {err}".splitlines()[0]) from None
+    check(isinstance(raw, dict), where, "must be a mapping")
+    _parse_levels(raw)
+    for assignment in overrides:
+        apply_override(raw, assignment)
+    levels = [_named_level(level, i) for i, level in enumerate(raw["levels"])]
+    return from_dict(ExperimentConfig, {**raw, "levels": levels}, "")
+
+
+def _named_level(raw: dict, index: int) -> LevelConfig:
+    return from_dict(LevelConfig, raw, f"levels.{raw['name']}")
+
+
+# ====================================================================================================== one run
+@dataclass
+class TrainedLevel:
+    """A finished level, as the level below needs it: its product env (for state ids) and V̂* by state id."""
+
+    kind: str
+    env: Any
+    value: np.ndarray
+    steps: int
+
+
+def level_dirs(run_dir: Path, name: str) -> tuple[Path, Path]:
+    return run_dir / "logs" / name, run_dir / "models" / name
+
+
+def load_finished_level(run_dir: Path, level: LevelConfig) -> TrainedLevel | None:
+    """A level that finished in an earlier attempt: ``models/<level>/level.json`` is written last."""
+    from multinav.envs.registration import make_env
+
+    _, models = level_dirs(run_dir, level.name)
+    marker = models / "level.json"
+    if not marker.exists():
+        return None
+    info = json.loads(marker.read_text())
+    value = np.load(models / "value.npy") if info.get("value") else None
+    return TrainedLevel(level.env.kind, make_env(level.env, level.task, f"levels.{level.name}"), value, info["steps"])
+
+
+def load_run_level(path: str, where: str) -> TrainedLevel:
+    """The bottom level of a finished run directory, for ``shaping.from: <run dir>``."""
+    run_dir = Path(path)
+    check((run_dir / "run.yaml").is_file(), where, f"{path} has no run.yaml: not a run directory")
+    exp = load_experiment(str(run_dir / "run.yaml"))
+    level = exp.levels[-1]
+    trained = load_finished_level(run_dir, level)
+    check(trained is not None and trained.value is not None, where,
+          f"level {level.name!r} of {path} has not finished")
+    return trained
+
+
+def check_levels(exp: ExperimentConfig) -> None:
+    """Build every level's env and mapping once, so a bad map, start, goal or mapping fails before any output."""
+    from multinav.envs.registration import make_env
+    from multinav.mappings import make_mapping
+
+    envs = {}
+    for level in exp.levels:
+        where = f"levels.{level.name}"
+        envs[level.name] = env = make_env(level.env, level.task, where)
+        if level.shaping is not None:
+            src = level.shaping.source
+            upper = (level_kind(exp, src), envs[src]) if src in envs else None
+            if upper is None:
+                trained = load_run_level(src, f"{where}.shaping.from")
+                upper = (trained.kind, trained.env)
+            make_mapping(level.env.kind, env, upper[0], upper[1], f"{where}.shaping")
+
+
+def level_kind(exp: ExperimentConfig, name: str) -> str:
+    return next(level.env.kind for level in exp.levels if level.name == name)
+
+
+def run_hierarchy(exp: ExperimentConfig, seed: int, report: Callable[[dict], None] = lambda row: None) -> dict:
+    """Train every level of one run top down; returns a summary per level."""
+    from multinav.envs.registration import make_env
+    from multinav.mappings import make_mapping, make_potential
+
+    run_dir = exp.run_dir(seed)
+    level_seeds = np.random.SeedSequence(seed).spawn(len(exp.levels))
+    trained: dict[str, TrainedLevel] = {}
+    summary, offset = {}, 0
+    for level, level_seed in zip(exp.levels, level_seeds):
+        where = f"levels.{level.name}"
+        start = time.time()
+        done = load_finished_level(run_dir, level)
+        if done is None:
+            env_factory = lambda level=level, where=where: make_env(level.env, level.task, where)
+            potential = None
+            if level.shaping is not None:
+                src = level.shaping.source
+                upper = trained[src] if src in trained else load_run_level(src, f"{where}.shaping.from")
+                if level.shaping.value == "exact":
+                    upper = _exact_upper(upper, exp, src)
+                mapping = make_mapping(level.env.kind, env_factory(), upper.kind, upper.env, f"{where}.shaping")
+                potential = make_potential(mapping, upper.env, upper.value)
+            logs, models = level_dirs(run_dir, level.name)
+            ctx = LevelContext(level, level_seed, logs, models, env_factory, potential, offset, report)
+            result = algorithm_runner(level.algorithm.kind)(ctx)
+            if result.value_table is not None:
+                save_arrays(models, {"value": result.value_table})
+            atomic_write_text(models / "level.json", json.dumps(
+                {"steps": result.steps, "value": result.value_table is not None, "seconds": time.time() - start}))
+            done = load_finished_level(run_dir, level)
+        trained[level.name] = done
+        summary[level.name] = {"steps": done.steps, "step_offset": offset}
+        offset += done.steps
+    return summary
+
+
+def _exact_upper(upper: TrainedLevel, exp: ExperimentConfig, source: str) -> TrainedLevel:
+    """Replace an upper level's learned V̂* by the exact V* of its known model (for analysis)."""
+    from multinav.tabular.value_iteration import value_iteration
+
+    levels = {level.name: level for level in exp.levels}
+    gamma = levels[source].algorithm.gamma if source in levels else None
+    check(gamma is not None, "shaping.value", "exact needs an upper level of this experiment")
+    v_star, _ = value_iteration(upper.env.model, gamma)
+    return TrainedLevel(upper.kind, upper.env, v_star, upper.steps)

@@ -1,0 +1,87 @@
+"""One level of the hierarchy: its config, what its learner receives, and what it hands to the level below.
+
+A learner family (tabular Q-learning, Delayed Q-learning, active/passive DQN) plugs in by registering an algorithm
+config class and a runner ``run(ctx: LevelContext) -> LevelResult`` in :data:`ALGORITHMS`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from multinav.config import ConfigError, EnvConfig, EvaluationConfig, ShapingConfig, TaskConfig, check, from_dict
+
+#: algorithm kind -> (module, config class name, runner function name). Modules are imported only when used, so
+#: loading a tabular config never imports Ray.
+ALGORITHMS: dict[str, tuple[str, str, str]] = {
+    "q_learning": ("multinav.tabular.q_learning", "QLearningConfig", "run_level"),
+    "delayed_q": ("multinav.tabular.delayed_q", "DelayedQConfig", "run_level"),
+    "value_iteration": ("multinav.tabular.value_iteration", "ValueIterationConfig", "run_level"),
+    "dqn": ("multinav.rllib.config", "DQNConfig", "run_level"),
+}
+
+
+def algorithm_class(kind: str) -> type:
+    module, cls, _ = ALGORITHMS[kind]
+    return getattr(importlib.import_module(module), cls)
+
+
+def algorithm_runner(kind: str) -> Callable[["LevelContext"], "LevelResult"]:
+    module, cls, runner = ALGORITHMS[kind]
+    if kind == "dqn":
+        module = "multinav.rllib.level"
+    return getattr(importlib.import_module(module), runner)
+
+
+@dataclass
+class LevelConfig:
+    """A level of the hierarchy: dynamics, task, learner, and where its shaping potential comes from."""
+
+    name: str  # the level's name (the bundled experiments use abstract, grid, continuous)
+    env: EnvConfig  # dynamics
+    task: TaskConfig  # task automaton composed with the dynamics
+    algorithm: Any  # learner config; its ``kind`` selects the family (see multinav.levels.ALGORITHMS)
+    shaping: ShapingConfig | None = None  # null: no shaping (the top level, or a baseline)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)  # greedy evaluation of the output
+
+    def validate(self, where: str) -> None:
+        check(isinstance(self.algorithm, dict) or hasattr(self.algorithm, "kind"), f"{where}.algorithm",
+              "must be a mapping with a kind")
+        if isinstance(self.algorithm, dict):
+            kind = self.algorithm.get("kind")
+            check(kind in ALGORITHMS, f"{where}.algorithm.kind", f"must be one of {sorted(ALGORITHMS)}, got {kind!r}")
+            body = {k: v for k, v in self.algorithm.items() if k != "kind"}
+            self.algorithm = from_dict(algorithm_class(kind), body, f"{where}.algorithm")
+        tabular = self.env.kind != "continuous_rooms"
+        deep = self.algorithm.kind == "dqn"
+        if tabular and deep:
+            raise ConfigError(f"{where}.algorithm.kind", "dqn needs a continuous_rooms level")
+        if not tabular and not deep:
+            raise ConfigError(f"{where}.algorithm.kind", f"{self.algorithm.kind} needs a tabular level")
+
+
+@dataclass
+class LevelContext:
+    """Everything a level's learner receives from the hierarchy."""
+
+    level: LevelConfig
+    seed: np.random.SeedSequence  # the level's own; spawn one child per random stream
+    logs_dir: Path  # <run>/logs/<level>/ : evaluation.csv and training logs
+    models_dir: Path  # <run>/models/<level>/ : the learners' tables or checkpoints
+    make_env: Callable[[], Any]  # builds this level's unshaped product env (dynamics × task)
+    potential: Callable[[Any], float] | None  # Φ on this level's observations; None = no shaping
+    step_offset: int  # training steps of the levels above: total_step = step + step_offset
+    report: Callable[[dict], None]  # called after every evaluation with its row (progress, Tune)
+
+
+@dataclass
+class LevelResult:
+    """What a trained level hands down: its step count and V̂* (max-Q of the output learner) on its observations."""
+
+    steps: int
+    value: Callable[[Any], float] | None
+    value_table: np.ndarray | None = None  # tabular levels: V̂* by state id of the level's product model

@@ -1,0 +1,174 @@
+"""Runs of an experiment: one per seed, each a Ray Tune trial (at most ``max_concurrent`` at once, 1 CPU each).
+
+Layout of a run: ``<out>/<experiment>/seed<S>/`` with ``run.yaml`` (the resolved config for that seed plus
+provenance: git commit, diff of uncommitted changes, package versions; ``train --params run.yaml`` re-runs exactly
+that run), ``logs/<level>/evaluation.csv``, ``models/<level>/`` and, once every level is done, ``finished.json``.
+A run with ``finished.json`` is skipped; an unfinished one resumes (finished levels are loaded, the rest retrained).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import time
+from importlib import metadata
+from pathlib import Path
+
+import yaml
+
+from multinav.config import from_dict, to_dict
+from multinav.evaluation import atomic_write_text, read_csv
+from multinav.hierarchy import ExperimentConfig, run_hierarchy
+
+
+def provenance() -> dict:
+    """Commit, uncommitted diff and package versions of the code that runs."""
+    repo = Path(__file__).resolve().parent.parent
+    info: dict = {"python": platform.python_version()}
+
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+        return out.stdout if out.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    info["git_commit"] = commit.strip() if commit else None
+    info["git_diff"] = git("diff", "HEAD") if commit else None
+    info["packages"] = {}
+    for package in ("multinav", "ray", "torch", "gymnasium", "numpy", "numba"):
+        try:
+            info["packages"][package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            info["packages"][package] = None
+    return info
+
+
+def write_run_record(exp: ExperimentConfig, seed: int, origin: dict) -> Path:
+    run_dir = exp.run_dir(seed)
+    record = to_dict(exp.for_seed(seed))
+    record["provenance"] = origin
+    atomic_write_text(run_dir / "run.yaml", yaml.safe_dump(record, sort_keys=False, width=120))
+    return run_dir
+
+
+def run_one(exp: ExperimentConfig, seed: int, report=lambda row: None) -> dict:
+    """One run in this process: every level, then ``finished.json``."""
+    start = time.time()
+    summary = run_hierarchy(exp, seed, report)
+    result = {"seed": seed, "seconds": round(time.time() - start, 3), "levels": summary}
+    atomic_write_text(exp.run_dir(seed) / "finished.json", json.dumps(result, indent=1))
+    return result
+
+
+def is_finished(exp: ExperimentConfig, seed: int) -> bool:
+    return (exp.run_dir(seed) / "finished.json").exists()
+
+
+def _trial(config: dict) -> None:
+    """Tune function trainable: one run of the experiment."""
+    from ray import tune
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.chdir(config["cwd"])  # Tune starts trials in their own directory; config paths are relative to the caller's
+    exp = from_dict(ExperimentConfig, config["experiment"], "")
+    run_one(exp, config["seed"], report=tune.report)
+
+
+def run_experiment(exp: ExperimentConfig, address: str | None = None, log=print) -> list[dict]:
+    """All runs of an experiment through Ray Tune; finished runs are skipped. Returns one summary per run."""
+    seeds = exp.run_seeds
+    pending = [s for s in seeds if not is_finished(exp, s)]
+    for seed in sorted(set(seeds) - set(pending)):
+        log(f"{exp.name}/seed{seed}: finished earlier, skipped")
+    if pending:
+        origin = provenance()
+        for seed in pending:
+            write_run_record(exp, seed, origin)
+        _run_trials(exp, pending, address, log)
+    return [json.loads((exp.run_dir(s) / "finished.json").read_text()) for s in seeds if is_finished(exp, s)]
+
+
+def _run_trials(exp: ExperimentConfig, seeds: list[int], address: str | None, log) -> None:
+    import ray
+    from ray import tune
+
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                 **({} if address else {"num_cpus": 2}))
+    try:
+        storage = (Path(exp.out) / exp.name / ".tune").resolve()
+        tuner = tune.Tuner(
+            tune.with_resources(_trial, {"cpu": 1}),
+            param_space={"experiment": to_dict(exp), "seed": tune.grid_search(seeds), "cwd": os.getcwd()},
+            tune_config=tune.TuneConfig(max_concurrent_trials=exp.max_concurrent, reuse_actors=True),
+            run_config=tune.RunConfig(storage_path=str(storage), name="trials", verbose=0,
+                                      callbacks=[_Progress(exp, seeds, log)],
+                                      failure_config=tune.FailureConfig(max_failures=0)),
+        )
+        results = tuner.fit()
+        for result in results:
+            if result.error is not None:
+                seed = result.config["seed"]
+                log(f"{exp.name}/seed{seed}: FAILED: {str(result.error).strip().splitlines()[-1]}")
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+class _Progress:
+    """Tune callback printing per-trial progress (level, step, length) and the overall count of finished runs."""
+
+    def __new__(cls, exp: ExperimentConfig, seeds: list[int], log):
+        from ray.tune import Callback
+
+        class Progress(Callback):
+            def __init__(self):
+                self.done, self.last = 0, {}
+
+            def on_trial_result(self, iteration, trials, trial, result, **info):
+                now, seed = time.time(), trial.config["seed"]
+                if now - self.last.get(seed, 0.0) < 2.0:
+                    return
+                self.last[seed] = now
+                log(f"{exp.name}/seed{seed} [{self.done}/{len(seeds)} runs done] level {result.get('level')} "
+                    f"step {result.get('step')} length {result.get('length_mean', float('nan')):.1f} "
+                    f"success {result.get('success_rate', float('nan')):.2f}")
+
+            def on_trial_complete(self, iteration, trials, trial, **info):
+                self.done += 1
+                log(f"{exp.name}/seed{trial.config['seed']}: done [{self.done}/{len(seeds)} runs]")
+
+            def on_trial_error(self, iteration, trials, trial, **info):
+                self.done += 1
+
+        return Progress()
+
+
+# ====================================================================================================== summary
+def summary_table(exp: ExperimentConfig, tolerance: float = 0.05) -> str:
+    """Per run and level: final evaluation, exact gap to the optimum and the first total_step within tolerance."""
+    header = f"{'run':<8} {'level':<11} {'steps':>8} {'length':>7} {'success':>7} {'exact':>7} {'optimal':>7} " \
+             f"{'gap':>7} {'within 5% at':>13}"
+    lines = [header, "-" * len(header)]
+    for seed in exp.run_seeds:
+        for level in exp.levels:
+            path = exp.run_dir(seed) / "logs" / level.name / "evaluation.csv"
+            if not path.exists():
+                continue
+            rows = read_csv(path)
+            last = rows[-1]
+            exact, optimal = last.get("exact_length"), last.get("optimal_length")
+            if exact is not None and optimal:
+                gap = f"{100 * (exact - optimal) / optimal:6.1f}%"
+                hit = next((r["total_step"] for r in rows if r["exact_length"] <= (1 + tolerance) * optimal), None)
+                exact_s, optimal_s, hit_s = f"{exact:7.2f}", f"{optimal:7.2f}", "never" if hit is None else str(hit)
+            else:
+                gap = exact_s = optimal_s = hit_s = "-"
+            lines.append(f"seed{seed:<4} {level.name:<11} {last['step']:>8} {last['length_mean']:7.2f} "
+                         f"{last['success_rate']:7.2f} {exact_s:>7} {optimal_s:>7} {gap:>7} {hit_s:>13}")
+    return "\n".join(lines)

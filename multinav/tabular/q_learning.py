@@ -1,0 +1,174 @@
+"""Tabular Q-learning, and Algorithm 1's active/passive pair, as one compiled kernel.
+
+With shaping, two Q-tables see the same transitions (Algorithm 1): the **active** one is trained on the shaped
+reward r + F and chooses the actions (ε-greedy); the **passive** one is trained off-policy on the true reward r and
+is the level's output: its greedy policy is evaluated and its max-Q is the next level's potential. Without shaping
+there is one table, trained on r, which both acts and is the output (plain Q-learning).
+
+Schedules are linear in the training step t (paper appendix): α from ``learning_rate`` at t = 0 to
+``learning_rate_end`` at ``total_steps``; ε from ``epsilon`` to ``epsilon_end`` at ``epsilon_decay_steps``, then
+constant. Goal transitions are terminal (no bootstrap); the time limit is truncation (bootstrap), as the reference's
+tabular learners did implicitly and DESIGN.md makes explicit.
+
+Transitions are sampled from the level's exact model (the same distribution as stepping the gymnasium env, see
+tests/test_envs.py), which lets the whole loop run in numba: tens of millions of steps per second instead of ~10⁵
+through a Python env loop (``python -m multinav bench tabular``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numba
+import numpy as np
+
+from multinav.config import check
+from multinav.envs.model import TabularModel
+
+
+@dataclass
+class QLearningConfig:
+    """Tabular Q-learning; with shaping, the active/passive pair of Algorithm 1."""
+
+    kind: ClassVar[str] = "q_learning"
+    total_steps: int  # training env steps of this level
+    gamma: float  # discount of the level (paper: 0.9 abstract, 0.98 grid)
+    learning_rate: float = 0.1  # α at step 0
+    learning_rate_end: float | None = None  # α at total_steps, linear in between; null = constant α
+    epsilon: float = 1.0  # exploration ε at step 0 (of the acting learner)
+    epsilon_end: float = 0.0  # ε reached at epsilon_decay_steps, constant afterwards
+    epsilon_decay_steps: int | None = None  # null = total_steps
+    passive: bool = True  # with shaping: train a passive learner on the true reward and output it (Algorithm 1)
+
+    def validate(self, where: str) -> None:
+        check(self.total_steps > 0, f"{where}.total_steps", f"must be > 0, got {self.total_steps}")
+        check(0.0 < self.gamma <= 1.0, f"{where}.gamma", f"must be in (0, 1], got {self.gamma}")
+        for name in ("learning_rate", "learning_rate_end"):
+            value = getattr(self, name)
+            check(value is None or 0.0 < value <= 1.0, f"{where}.{name}", f"must be in (0, 1], got {value}")
+        for name in ("epsilon", "epsilon_end"):
+            value = getattr(self, name)
+            check(0.0 <= value <= 1.0, f"{where}.{name}", f"must be in [0, 1], got {value}")
+        check(self.epsilon_decay_steps is None or self.epsilon_decay_steps > 0, f"{where}.epsilon_decay_steps",
+              f"must be > 0, got {self.epsilon_decay_steps}")
+
+
+@numba.njit(cache=True)
+def sample_outcome(cdf_row: np.ndarray, u: float) -> int:
+    k = 0
+    while cdf_row[k] <= u:
+        k += 1
+    return k
+
+
+@numba.njit(cache=True)
+def argmax_random_ties(row: np.ndarray, rng) -> int:
+    best, count, choice = row[0], 1, 0
+    for a in range(1, row.shape[0]):
+        if row[a] > best:
+            best, count, choice = row[a], 1, a
+        elif row[a] == best:
+            count += 1
+            if rng.random() * count < 1.0:  # reservoir sampling: uniform among the maxima
+                choice = a
+    return choice
+
+
+@numba.njit(cache=True)
+def _train(next_state, cdf, reward, terminal, start_cdf, time_limit,
+           potential, shaping_gamma, return_invariant,
+           q_act, q_out, two_learners, gamma,
+           lr0, lr1, eps0, eps1, eps_steps, total_steps,
+           t0, n_steps, episode, returns, log_len, log_ret_act, log_ret_out, n_logged, rng):
+    """Advance training by ``n_steps`` env steps from global step ``t0``; the episode carries over between calls.
+
+    ``episode`` = [state, steps in episode]; ``returns`` = [discounted shaped return, discounted true return,
+    current discount] of the running episode; finished episodes are appended to the ``log_*`` arrays.
+    """
+    n_actions = q_act.shape[1]
+    s, k = episode[0], episode[1]
+    for t in range(t0, t0 + n_steps):
+        frac = t / total_steps
+        lr = lr0 + (lr1 - lr0) * frac
+        eps = eps1 if t >= eps_steps else eps0 + (eps1 - eps0) * (t / eps_steps)
+        if rng.random() < eps:
+            a = int(rng.random() * n_actions)
+        else:
+            a = argmax_random_ties(q_act[s], rng)
+        o = sample_outcome(cdf[s, a], rng.random())
+        s2, r, done = next_state[s, a, o], reward[s, a, o], terminal[s, a, o]
+        k += 1
+        truncated = (not done) and k >= time_limit
+        phi2 = 0.0 if return_invariant and (done or truncated) else potential[s2]
+        r_shaped = r + shaping_gamma * phi2 - potential[s]
+
+        target = r_shaped if done else r_shaped + gamma * np.max(q_act[s2])
+        q_act[s, a] += lr * (target - q_act[s, a])
+        if two_learners:
+            target = r if done else r + gamma * np.max(q_out[s2])
+            q_out[s, a] += lr * (target - q_out[s, a])
+
+        returns[0] += returns[2] * r_shaped
+        returns[1] += returns[2] * r
+        returns[2] *= gamma
+        if done or truncated:
+            i = n_logged[0]
+            log_len[i], log_ret_act[i], log_ret_out[i] = k, returns[0], returns[1]
+            n_logged[0] = i + 1
+            returns[0], returns[1], returns[2] = 0.0, 0.0, 1.0
+            s, k = sample_outcome(start_cdf, rng.random()), 0
+        else:
+            s = s2
+    episode[0], episode[1] = s, k
+
+
+class QLearning:
+    """The learner state of one level: tables, schedules, the running episode and the training-episode log."""
+
+    def __init__(self, cfg: QLearningConfig, model: TabularModel, potential: np.ndarray | None,
+                 shaping_gamma: float, return_invariant: bool, rng: np.random.Generator):
+        self.cfg, self.model, self.rng = cfg, model, rng
+        self.shaped = potential is not None
+        self.potential = potential if self.shaped else np.zeros(model.n_states)
+        self.shaping_gamma, self.return_invariant = shaping_gamma, return_invariant
+        self.two_learners = self.shaped and cfg.passive
+        shape = (model.n_states, model.n_actions)
+        self.q_active = np.zeros(shape)
+        self.q_passive = np.zeros(shape) if self.two_learners else self.q_active
+        self._cdf, self._start_cdf = model.cdf, np.cumsum(model.start)
+        self._start_cdf[-1] = 1.0
+        self.t = 0
+        self.episode = np.array([sample_outcome(self._start_cdf, rng.random()), 0], dtype=np.int64)
+        self.returns = np.array([0.0, 0.0, 1.0])
+        self.log = {name: np.zeros(cfg.total_steps + 1) for name in ("length", "return_active", "return_passive")}
+        self.n_logged = np.zeros(1, dtype=np.int64)
+
+    def train(self, n_steps: int) -> None:
+        cfg, m = self.cfg, self.model
+        lr1 = cfg.learning_rate if cfg.learning_rate_end is None else cfg.learning_rate_end
+        _train(m.next_state, self._cdf, m.reward, m.terminal, self._start_cdf, m.time_limit,
+               self.potential, self.shaping_gamma, self.return_invariant,
+               self.q_active, self.q_passive, self.two_learners, cfg.gamma,
+               cfg.learning_rate, lr1, cfg.epsilon, cfg.epsilon_end, cfg.epsilon_decay_steps or cfg.total_steps,
+               cfg.total_steps, self.t, n_steps, self.episode, self.returns,
+               self.log["length"], self.log["return_active"], self.log["return_passive"], self.n_logged, self.rng)
+        self.t += n_steps
+
+    def output_q(self) -> np.ndarray:
+        """Q of the level's output learner: the passive one when there is one."""
+        return self.q_passive
+
+    def tables(self) -> dict[str, np.ndarray]:
+        return {"active": self.q_active, "passive": self.q_passive} if self.two_learners else {"q": self.q_active}
+
+    def episodes(self) -> dict[str, np.ndarray]:
+        """Per training episode: length, discounted return seen by the acting learner and by the output learner."""
+        n = int(self.n_logged[0])
+        return {name: values[:n] for name, values in self.log.items()}
+
+
+def run_level(ctx):
+    from multinav.tabular.common import run_tabular_level
+
+    return run_tabular_level(ctx, QLearning)

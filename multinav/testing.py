@@ -1,0 +1,80 @@
+"""``multinav test``: greedy episodes of a saved level on its gymnasium env, optionally rendered."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from multinav.config import ConfigError, check
+
+
+def infer_level(load: Path) -> str | None:
+    """The level name in ``.../models/<level>/...``."""
+    parts = load.resolve().parts
+    return parts[parts.index("models") + 1] if "models" in parts[:-1] else None
+
+
+def load_table(load: Path) -> np.ndarray:
+    """A Q-table file, or the output table (passive, else the only one) of a level's models directory."""
+    if load.is_dir():
+        candidates = [load / "passive.npy", load / "q.npy"]
+        load = next((c for c in candidates if c.exists()), None)
+        check(load is not None, "--load", "the directory holds no passive.npy or q.npy table")
+    try:
+        table = np.load(load)
+    except (OSError, ValueError) as err:
+        raise ConfigError("--load", f"cannot read a table from {load}: {err}") from None
+    check(table.ndim == 2, "--load", f"{load} is not a Q-table (shape {table.shape})")
+    return table
+
+
+def test_level(params: str, load: str, episodes: int, render: bool, level_name: str | None) -> int:
+    from multinav.envs.registration import make_env
+    from multinav.hierarchy import load_experiment
+
+    exp = load_experiment(params)
+    path = Path(load)
+    check(path.exists(), "--load", f"no such file or directory: {load}")
+    name = level_name or infer_level(path)
+    levels = {level.name: level for level in exp.levels}
+    check(name is not None, "--level", "cannot infer the level from the --load path: give --level")
+    check(name in levels, "--level", f"no level named {name!r} in {params} (levels: {', '.join(levels)})")
+    level = levels[name]
+    seed = exp.run_seeds[0]
+
+    if level.algorithm.kind == "dqn":
+        from multinav.rllib.level import test_episodes
+
+        outcomes = test_episodes(level, path, episodes, seed, render)
+    else:
+        env = make_env(level.env, level.task, f"levels.{name}")
+        table = load_table(path)
+        check(table.shape == (env.model.n_states, env.model.n_actions), "--load",
+              f"table shape {table.shape} does not match level {name!r} "
+              f"({env.model.n_states} states × {env.model.n_actions} actions)")
+        outcomes = greedy_episodes(env, table.argmax(axis=1), episodes, seed, render, level.algorithm.gamma)
+    lengths = [o[0] for o in outcomes]
+    print(f"{name}: {episodes} greedy episodes: length mean {np.mean(lengths):.2f} ± {np.std(lengths):.2f}, "
+          f"success {np.mean([o[2] for o in outcomes]):.2f}, return mean {np.mean([o[1] for o in outcomes]):.4f}")
+    return 0
+
+
+def greedy_episodes(env, policy: np.ndarray, episodes: int, seed: int, render: bool, gamma: float):
+    """(length, discounted return, success) of each greedy episode on the gymnasium env."""
+    outcomes = []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        ret, discount, length, success = 0.0, 1.0, 0, False
+        while True:
+            obs, reward, terminated, truncated, _ = env.step(int(policy[env.state_id(obs)]))
+            ret += discount * reward
+            discount *= gamma
+            length += 1
+            if render:
+                print(env.render(), end="\n\n")
+            if terminated or truncated:
+                success = terminated
+                break
+        outcomes.append((length, ret, success))
+    return outcomes
