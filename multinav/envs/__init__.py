@@ -1,0 +1,8 @@
+"""The rooms environments of the hierarchy (abstract, grid, continuous) and their tasks.
+
+Importing this package registers the multinav ids with gymnasium (Ray registration: :func:`register_envs`).
+"""
+
+from multinav.envs.registration import register_envs
+
+register_envs(with_ray=False)
