@@ -166,7 +166,7 @@ class ContinuousRoomsEnv(gym.Env):
         self._steps += 1
         truncated = self._steps >= self.time_limit
         if self.render_mode == "human":
-            print(self.render())
+            self.render()
         return self._obs(), 0.0, False, truncated, {"executed_action": action}
 
     def render(self) -> str | None:
@@ -174,7 +174,11 @@ class ContinuousRoomsEnv(gym.Env):
             gym.logger.warn("render() called without render_mode; use render_mode='ansi'")
             return None
         text = self.rooms_map.render(agent=self.cell(self._obs()))
-        return f"{text}\nx={float(self._x):.2f} y={float(self._y):.2f} θ={self._theta:.0f}° v={self._v:.2f}\n"
+        text = f"{text}\nx={float(self._x):.2f} y={float(self._y):.2f} θ={self._theta:.0f}° v={self._v:.2f}\n"
+        if self.render_mode == "human":
+            print(text)
+            return None
+        return text
 
     # ----------------------------------------------------------------------------------------------- helpers
     def _obs(self) -> np.ndarray:
