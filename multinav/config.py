@@ -61,6 +61,9 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
             return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
         item = args[0] if args else Any
         return origin(_coerce(v, item, f"{where}[{i}]") for i, v in enumerate(value))
+    if hint in (dict, list):
+        check(isinstance(value, hint), where, f"must be a {'mapping' if hint is dict else 'list'}, got {value!r}")
+        return hint(value)
     if origin is dict:
         check(isinstance(value, dict), where, f"must be a mapping, got {value!r}")
         return dict(value)
@@ -108,7 +111,9 @@ def from_dict(cls: type, data: Any, where: str) -> Any:
 def to_dict(obj: Any) -> Any:
     """Plain YAML-ready data of a config (tuples become lists)."""
     if dataclasses.is_dataclass(obj):
-        return {f.metadata.get("key", f.name): to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.init}
+        data = {f.metadata.get("key", f.name): to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.init}
+        # Algorithm configs carry their family as a class attribute: it goes back into the YAML as `kind`.
+        return {"kind": obj.kind, **data} if "kind" not in data and hasattr(obj, "kind") else data
     if isinstance(obj, (list, tuple)):
         return [to_dict(v) for v in obj]
     if isinstance(obj, dict):

@@ -16,7 +16,8 @@ import numpy as np
 
 #: Columns every level logs; tabular levels add the exact ones (see TABULAR_COLUMNS).
 COLUMNS = ["step", "total_step", "length_mean", "length_std", "success_rate", "return_mean"]
-#: exact_length / exact_value: of the current greedy policy on the level's known model; optimal_*: of the optimum.
+#: exact_length / exact_value: expected episode length and discounted return (within the time limit) of the current
+#: greedy policy on the level's known model; optimal_*: the same of the optimal policy.
 TABULAR_COLUMNS = COLUMNS + ["exact_length", "optimal_length", "exact_value", "optimal_value"]
 
 
@@ -29,6 +30,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; outputs are ordinary files
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

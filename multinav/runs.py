@@ -18,7 +18,7 @@ from pathlib import Path
 
 import yaml
 
-from multinav.config import from_dict, to_dict
+from multinav.config import ConfigError, from_dict, to_dict
 from multinav.evaluation import atomic_write_text, read_csv
 from multinav.hierarchy import ExperimentConfig, run_hierarchy
 
@@ -64,6 +64,19 @@ def run_one(exp: ExperimentConfig, seed: int, report=lambda row: None) -> dict:
     return result
 
 
+def _check_same_run(exp: ExperimentConfig, seed: int) -> None:
+    """An existing run directory may only be resumed by the config that made it."""
+    record = exp.run_dir(seed) / "run.yaml"
+    if record.exists():
+        old = yaml.safe_load(record.read_text())
+        old.pop("provenance", None)
+        new = to_dict(exp.for_seed(seed))
+        new.pop("provenance", None)
+        if old != new:
+            raise ConfigError(str(record), "this run directory was made by a different config: "
+                              "use another --out or experiment name")
+
+
 def is_finished(exp: ExperimentConfig, seed: int) -> bool:
     return (exp.run_dir(seed) / "finished.json").exists()
 
@@ -81,6 +94,8 @@ def _trial(config: dict) -> None:
 def run_experiment(exp: ExperimentConfig, address: str | None = None, log=print) -> list[dict]:
     """All runs of an experiment through Ray Tune; finished runs are skipped. Returns one summary per run."""
     seeds = exp.run_seeds
+    for seed in seeds:
+        _check_same_run(exp, seed)
     pending = [s for s in seeds if not is_finished(exp, s)]
     for seed in sorted(set(seeds) - set(pending)):
         log(f"{exp.name}/seed{seed}: finished earlier, skipped")
@@ -93,6 +108,7 @@ def run_experiment(exp: ExperimentConfig, address: str | None = None, log=print)
 
 
 def _run_trials(exp: ExperimentConfig, seeds: list[int], address: str | None, log) -> None:
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # our progress lines replace Tune's tables
     import ray
     from ray import tune
 
