@@ -9,8 +9,10 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import multinav.envs  # noqa: F401  (registers the ids)
+from multinav.config import ConfigError
 from multinav.envs.abstract_rooms import AbstractRoomsEnv
 from multinav.envs.grid_rooms import DOWN, INTERACT, LEFT, NOOP, RIGHT, UP, GridRoomsEnv
+from multinav.envs.registration import register_envs
 from multinav.envs.tasks import OfficeTask, ReachTask, TaskProduct
 
 MULTINAV_IDS = sorted(i for i in gym.registry if i.startswith("multinav/"))
@@ -40,6 +42,31 @@ def test_paper_settings_of_composed_ids():
     office = gym.make("multinav/OfficeAbstract-v0")
     assert office.action_space.n == 6 and office.unwrapped.interact_action == 5
     assert gym.make("multinav/Rooms8Abstract-v0").action_space.n == 8
+
+
+def test_ray_registration():
+    from ray.tune.registry import ENV_CREATOR, _global_registry
+
+    ids = register_envs()
+    assert set(ids) == set(MULTINAV_IDS)
+    assert register_envs(with_ray=False) == ids  # idempotent
+    office = _global_registry.get(ENV_CREATOR, "multinav/OfficeGrid-v0")({})
+    assert office.observation_space.nvec.tolist() == [21, 11, 10] and office.unwrapped.start == (9, 1)
+    rooms4 = _global_registry.get(ENV_CREATOR, "multinav/Rooms8Grid-v0")(
+        {"env": {"kind": "grid_rooms", "map": "rooms4", "start": [1, 9]}, "task": {"goal": "y"}})
+    assert rooms4.rooms_map.name == "rooms4" and rooms4.task.goal == "y"
+    bare = _global_registry.get(ENV_CREATOR, "multinav/AbstractRooms-v0")(
+        {"env": {"map": "office", "start": "G"}, "task": {"kind": "office"}})
+    assert bare.action_space.n == 6 and bare.interact_action == 5
+
+
+def test_gymnasium_sections_override():
+    env = gym.make("multinav/Rooms4Abstract-v0", env={"kind": "abstract_rooms", "map": "rooms8", "start": "g"},
+                   task={"goal": "G"})
+    assert env.observation_space.nvec.tolist() == [8, 3]
+    with pytest.raises(ConfigError, match="env.time_limit"):
+        gym.make("multinav/Rooms4Grid-v0", env={"kind": "grid_rooms", "start": [2, 3], "time_limit": 0},
+                 task={"goal": "G"})
 
 
 def test_grid_failure_replaces_action_uniformly():

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import gymnasium as gym
 
@@ -157,7 +157,8 @@ def registered_envs() -> list[RegisteredEnv]:
     return TABULAR_ENVS + CONTINUOUS_ENVS
 
 
-def _ray_creator(entry: RegisteredEnv):
+def ray_env_creator(entry: RegisteredEnv) -> Callable[[dict], TaskProduct]:
+    """The Ray env creator of an id: ``env_config`` sections ``env``/``task`` replace the id's defaults whole."""
     def create(env_config: dict) -> TaskProduct:
         sections = entry.sections
         env = dict(env_config.get("env", sections["env"]))
@@ -180,5 +181,5 @@ def register_envs(with_ray: bool = True) -> list[str]:
         from ray.tune.registry import register_env
 
         for entry in entries:
-            register_env(entry.id, _ray_creator(entry))
+            register_env(entry.id, ray_env_creator(entry))
     return [entry.id for entry in entries]
