@@ -6,7 +6,8 @@ The agent stands on a free cell (x, y) of a rooms map (see :mod:`multinav.envs.m
 downward) and moves one cell at a time; a move into a wall leaves it in place. With probability ``fail_p`` the chosen
 action is replaced by one drawn uniformly over all six actions, which may be the chosen one again (gym-sapientino's
 ``GridCommand`` with the reference's failure wrapper); both draws come from the env's ``np_random``. So the executed
-action is the chosen one with probability ``1 − fail_p + fail_p/6`` and each other one with ``fail_p/6``.
+action is the chosen one with probability ``1 − fail_p + fail_p/6`` and each other one with ``fail_p/6``; ``info``
+reports it as ``executed_action`` (the task reads the chosen one).
 
 ## Action Space
 

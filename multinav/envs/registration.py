@@ -122,7 +122,7 @@ class RegisteredEnv:
         return {"env": {"kind": self.kind, **self.env}, "task": dict(self.task or {})}
 
 
-#: The paper's tabular levels (facts §6.2–6.5).
+#: Tabular ids: the bare dynamics, and the paper's levels with their settings (facts §6.2–6.5).
 TABULAR_ENVS: list[RegisteredEnv] = [
     RegisteredEnv("multinav/AbstractRooms-v0", "abstract_rooms"),
     RegisteredEnv("multinav/GridRooms-v0", "grid_rooms"),
