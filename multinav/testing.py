@@ -48,7 +48,7 @@ def test_level(params: str, load: str, episodes: int, render: bool, level_name: 
 
         outcomes = test_episodes(level, path, episodes, seed, render)
     else:
-        env = make_env(level.env, level.task, f"levels.{name}")
+        env = make_env(level.env, level.task, f"levels.{name}", render_mode="ansi" if render else None)
         table = load_table(path)
         check(table.shape == (env.model.n_states, env.model.n_actions), "--load",
               f"table shape {table.shape} does not match level {name!r} "

@@ -1,0 +1,101 @@
+"""The command line: bad input gives one line `error: <where>: <what>`, exit 2 and writes nothing; train and test
+work end to end through Ray Tune."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from multinav.__main__ import main
+
+ROOM4_TINY = ["--params", "experiments/fig2a/rooms4-shaped.yaml", "--runs", "1",
+              "--set", "levels.grid.algorithm.total_steps=3000", "--set", "levels.abstract.algorithm.total_steps=2000"]
+
+
+def run_cli(capsys, *argv):
+    code = main(list(argv))
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+BAD_INPUT = [
+    (["train", "--params", "nope.yaml"], "error: nope.yaml: no such file"),
+    (["train", "--set", "levels.grid.env.map=nowhere"], "error: levels.grid.env.map: map 'nowhere'"),
+    (["train", "--set", "levels.grid.env.start=[0, 0]"], "error: levels.grid.env.start: start [0, 0] is not a free"),
+    (["train", "--set", "levels.grid.task.goal=Z"], "error: levels.grid.task.goal: room 'Z'"),
+    (["train", "--set", "levels.grid.algorithm.gamma=2"], "error: levels.grid.algorithm.gamma: must be in (0, 1]"),
+    (["train", "--set", "levels.grid.evaluation.episodes=0"], "error: levels.grid.evaluation.episodes"),
+    (["train", "--set", "nokey"], "error: --set nokey: expected dotted.key=value"),
+    (["train", "--runs", "0"], "error: --runs: must be > 0"),
+    (["train", "--runs", "two"], "error: multinav train: argument --runs: invalid int value"),
+    (["train", "--bogus"], "error: multinav: unrecognized arguments: --bogus"),
+    (["frobnicate"], "error: multinav: argument command: invalid choice"),
+    (["test", "--params", "experiments/fig2a/rooms4-q.yaml", "--load", "missing.npy"],
+     "error: --load: no such file or directory"),
+]
+
+
+@pytest.mark.parametrize("argv, message", BAD_INPUT, ids=[" ".join(a) for a, _ in BAD_INPUT])
+def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, argv, message):
+    out = tmp_path / "out"
+    if argv[0] == "train":
+        argv = [*argv, "--out", str(out)]
+    code, stdout, stderr = run_cli(capsys, *argv)
+    assert code == 2
+    assert stderr.startswith(message), stderr
+    assert stderr.count("\n") == 1
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("text, what", [
+    ("#####\n#a.a#\n#####\n", "only '#' and room letters"),
+    ("#####\n#aaa#\n#aa\n#####\n", "not rectangular"),
+    ("#####\n#aaab\n#####\n", "not closed by walls"),
+    ("#######\n#aa#bb#\n#######\n", "not reachable"),
+])
+def test_bad_map_file(tmp_path, capsys, text, what):
+    path = tmp_path / "bad.txt"
+    path.write_text(text)
+    code, _, stderr = run_cli(capsys, "train", "--set", f"levels.grid.env.map={path}", "--out", str(tmp_path / "o"))
+    assert code == 2 and stderr.startswith("error: levels.grid.env.map:") and what in stderr, stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_help_everywhere():
+    for argv in (["--help"], ["train", "--help"], ["test", "--help"], ["bench", "--help"]):
+        result = subprocess.run([sys.executable, "-m", "multinav", *argv], capture_output=True, text=True)
+        assert result.returncode == 0 and "usage: multinav" in result.stdout
+
+
+def test_train_then_test_a_saved_table(tmp_path, capsys, ray_local):
+    code, stdout, _ = run_cli(capsys, "train", *ROOM4_TINY, "--out", str(tmp_path))
+    assert code == 0
+    assert "within 5% at" in stdout  # the result table
+    run = tmp_path / "rooms4-shaped" / "seed0"
+    for part in ("run.yaml", "finished.json", "logs/abstract/evaluation.csv", "logs/grid/evaluation.csv",
+                 "models/grid/active.npy", "models/grid/passive.npy", "models/abstract/q.npy"):
+        assert (run / part).is_file(), part
+
+    code, stdout, _ = run_cli(capsys, "test", "--params", str(run / "run.yaml"),
+                              "--load", str(run / "models/grid/passive.npy"), "--episodes", "2", "--render")
+    assert code == 0
+    assert "@" in stdout and "grid: 2 greedy episodes" in stdout
+
+    wrong = tmp_path / "wrong.npy"
+    np.save(wrong, np.zeros((3, 6)))
+    code, _, stderr = run_cli(capsys, "test", "--params", str(run / "run.yaml"), "--load", str(wrong),
+                              "--level", "grid")
+    assert code == 2 and "does not match level 'grid'" in stderr
+
+    # Same command again: the finished run is skipped, its files untouched.
+    before = (run / "logs/grid/evaluation.csv").stat().st_mtime_ns
+    code, stdout, _ = run_cli(capsys, "train", *ROOM4_TINY, "--out", str(tmp_path))
+    assert code == 0 and "finished earlier, skipped" in stdout
+    assert (run / "logs/grid/evaluation.csv").stat().st_mtime_ns == before
+
+    # A different config into the same run directory is refused.
+    code, _, stderr = run_cli(capsys, "train", *ROOM4_TINY, "--set", "levels.grid.algorithm.gamma=0.9",
+                              "--out", str(tmp_path))
+    assert code == 2 and "made by a different config" in stderr
