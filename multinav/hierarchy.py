@@ -132,6 +132,12 @@ class TrainedLevel:
     env: Any
     value: np.ndarray
     steps: int
+    step_offset: int  # training steps of the levels it depends on (its own total_step shift)
+
+    @property
+    def cumulative_steps(self) -> int:
+        """The shift of a level shaped by this one: every step spent on the levels above it."""
+        return self.step_offset + self.steps
 
 
 def level_dirs(run_dir: Path, name: str) -> tuple[Path, Path]:
@@ -148,7 +154,8 @@ def load_finished_level(run_dir: Path, level: LevelConfig) -> TrainedLevel | Non
         return None
     info = json.loads(marker.read_text())
     value = np.load(models / "value.npy") if info.get("value") else None
-    return TrainedLevel(level.env.kind, make_env(level.env, level.task, f"levels.{level.name}"), value, info["steps"])
+    return TrainedLevel(level.env.kind, make_env(level.env, level.task, f"levels.{level.name}"), value, info["steps"],
+                        info["step_offset"])
 
 
 def load_run_level(path: str, where: str) -> TrainedLevel:
@@ -193,17 +200,18 @@ def run_hierarchy(exp: ExperimentConfig, seed: int, report: Callable[[dict], Non
     run_dir = exp.run_dir(seed)
     level_seeds = np.random.SeedSequence(seed).spawn(len(exp.levels))
     trained: dict[str, TrainedLevel] = {}
-    summary, offset = {}, 0
+    summary = {}
     for level, level_seed in zip(exp.levels, level_seeds):
         where = f"levels.{level.name}"
         start = time.time()
         done = load_finished_level(run_dir, level)
         if done is None:
             env_factory = lambda level=level, where=where: make_env(level.env, level.task, where)
-            potential = None
+            potential, offset = None, 0
             if level.shaping is not None:
                 src = level.shaping.source
                 upper = trained[src] if src in trained else load_run_level(src, f"{where}.shaping.from")
+                offset = upper.cumulative_steps  # the paper's shifted curves: the steps spent above count
                 if level.shaping.value == "exact":
                     upper = _exact_upper(upper, exp, src)
                 mapping = make_mapping(level.env.kind, env_factory(), upper.kind, upper.env, f"{where}.shaping")
@@ -214,11 +222,11 @@ def run_hierarchy(exp: ExperimentConfig, seed: int, report: Callable[[dict], Non
             if result.value_table is not None:
                 save_arrays(models, {"value": result.value_table})
             atomic_write_text(models / "level.json", json.dumps(
-                {"steps": result.steps, "value": result.value_table is not None, "seconds": time.time() - start}))
+                {"steps": result.steps, "step_offset": offset, "value": result.value_table is not None,
+                 "seconds": round(time.time() - start, 3)}))
             done = load_finished_level(run_dir, level)
         trained[level.name] = done
-        summary[level.name] = {"steps": done.steps, "step_offset": offset}
-        offset += done.steps
+        summary[level.name] = {"steps": done.steps, "step_offset": done.step_offset}
     return summary
 
 
@@ -230,4 +238,4 @@ def _exact_upper(upper: TrainedLevel, exp: ExperimentConfig, source: str) -> Tra
     gamma = levels[source].algorithm.gamma if source in levels else None
     check(gamma is not None, "shaping.value", "exact needs an upper level of this experiment")
     v_star, _ = value_iteration(upper.env.model, gamma)
-    return TrainedLevel(upper.kind, upper.env, v_star, upper.steps)
+    return TrainedLevel(upper.kind, upper.env, v_star, upper.steps, upper.step_offset)

@@ -1,0 +1,137 @@
+"""Runs: provenance records, re-running a run.yaml, resume after an interruption (also kill -9), and failures."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from multinav.config import ConfigError
+from multinav.evaluation import read_csv
+from multinav.hierarchy import check_levels, load_experiment
+from multinav.runs import run_experiment, run_one, write_run_record, provenance
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = ["levels.abstract.algorithm.total_steps=2000", "levels.grid.algorithm.total_steps=4000"]
+
+
+def rooms4(out, *overrides):
+    return load_experiment(str(ROOT / "experiments/fig2a/rooms4-shaped.yaml"), [f"out={out}", *TINY, *overrides])
+
+
+def test_run_record_holds_config_seed_and_provenance(tmp_path):
+    exp = rooms4(tmp_path, "runs=2")
+    write_run_record(exp, 1, provenance())
+    record = yaml.safe_load((exp.run_dir(1) / "run.yaml").read_text())
+    assert record["seeds"] == [1] and record["runs"] == 1
+    assert record["levels"][1]["shaping"]["from"] == "abstract"
+    assert record["provenance"]["packages"]["ray"].startswith("2.61")
+    assert len(record["provenance"]["git_commit"]) == 40
+    again = load_experiment(str(exp.run_dir(1) / "run.yaml"))
+    assert again.run_seeds == [1] and again.levels[1].algorithm == exp.levels[1].algorithm
+
+
+def test_run_yaml_reruns_exactly_that_run(tmp_path):
+    exp = rooms4(tmp_path / "a", "seed=5")
+    write_run_record(exp, 5, provenance())
+    run_one(exp, 5)
+    rerun = load_experiment(str(exp.run_dir(5) / "run.yaml"), [f"out={tmp_path / 'b'}"])
+    run_one(rerun, rerun.run_seeds[0])
+    for level in ("abstract", "grid"):
+        a = (exp.run_dir(5) / f"logs/{level}/evaluation.csv").read_text()
+        assert a == (rerun.run_dir(5) / f"logs/{level}/evaluation.csv").read_text()
+
+
+def test_unfinished_run_resumes_from_its_finished_levels(tmp_path):
+    exp = rooms4(tmp_path)
+    run_one(exp, 0)
+    run = exp.run_dir(0)
+    reference = (run / "logs/grid/evaluation.csv").read_text()
+    abstract_marker = (run / "models/abstract/level.json").stat().st_mtime_ns
+    # As if killed during the grid level: its marker and the run's were never written.
+    (run / "finished.json").unlink()
+    (run / "models/grid/level.json").unlink()
+    (run / "logs/grid/evaluation.csv").unlink()
+    run_one(exp, 0)
+    assert (run / "models/abstract/level.json").stat().st_mtime_ns == abstract_marker  # loaded, not retrained
+    assert (run / "logs/grid/evaluation.csv").read_text() == reference
+
+
+def _wait_for(path: Path, timeout: float) -> bool:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if path.exists():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_kill_9_then_rerun_completes_identically(tmp_path):
+    """kill -9 of the whole train command (driver and the Ray processes it started) mid-run; the same command
+    again finishes the run, and nothing half-written is trusted: the results equal an uninterrupted run's."""
+    argv = [sys.executable, "-m", "multinav", "train", "--params", str(ROOT / "experiments/fig2b/rooms8-shaped.yaml"),
+            "--runs", "1", "--out", str(tmp_path / "killed")]
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    run = tmp_path / "killed" / "rooms8-shaped" / "seed0"
+    try:
+        assert _wait_for(run / "models/abstract/level.json", 120)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the session we started: the driver and its Ray processes
+        proc.wait()
+    assert not (run / "finished.json").exists()
+    assert subprocess.run(argv, capture_output=True).returncode == 0
+    clean = tmp_path / "clean"
+    run_one(load_experiment(str(ROOT / "experiments/fig2b/rooms8-shaped.yaml"), [f"out={clean}", "runs=1"]), 0)
+    for level in ("abstract", "grid"):
+        assert (run / f"logs/{level}/evaluation.csv").read_text() == \
+            (clean / f"rooms8-shaped/seed0/logs/{level}/evaluation.csv").read_text()
+
+
+def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, ray_local):
+    exp = rooms4(tmp_path, "runs=2")
+    broken = exp.run_dir(1) / "models/abstract/level.json"
+    broken.parent.mkdir(parents=True)
+    broken.write_text("{not json")  # a corrupted file from outside: loud failure, not silent retraining
+    lines = []
+    results = run_experiment(exp, log=lines.append)
+    assert [r["seed"] for r in results] == [0]
+    assert any(line.startswith("rooms4-shaped/seed1: FAILED:") for line in lines), lines
+    assert (exp.run_dir(0) / "finished.json").exists() and not (exp.run_dir(1) / "finished.json").exists()
+
+
+def test_shaping_from_a_finished_run_directory(tmp_path):
+    """An upper level reused by path: a grid-only experiment shaped by another experiment's finished abstract run
+    learns the optimum, and its curve is shifted by the reused level's steps."""
+    upper = load_experiment(str(ROOT / "experiments/fig2a/rooms4-shaped.yaml"),
+                            [f"out={tmp_path}", "name=rooms4-abstract", TINY[0]])
+    upper.levels = upper.levels[:1]
+    write_run_record(upper, 0, provenance())
+    run_one(upper, 0)
+    raw = yaml.safe_load((ROOT / "experiments/fig2a/rooms4-shaped.yaml").read_text())
+    raw["levels"] = raw["levels"][1:]
+    raw["levels"][0]["shaping"]["from"] = str(upper.run_dir(0))
+    raw["levels"][0]["algorithm"]["total_steps"] = 20000
+    path = tmp_path / "grid-only.yaml"
+    path.write_text(yaml.safe_dump({**raw, "name": "grid-only", "out": str(tmp_path)}))
+    lower = load_experiment(str(path))
+    run_one(lower, 0)
+    rows = read_csv(lower.run_dir(0) / "logs/grid/evaluation.csv")
+    assert rows[0]["total_step"] == 2000
+    assert rows[-1]["exact_length"] <= 1.05 * rows[-1]["optimal_length"]
+
+
+def test_shaping_from_an_unfinished_run_is_an_error(tmp_path):
+    upper = rooms4(tmp_path)
+    write_run_record(upper, 0, provenance())
+    raw = yaml.safe_load((ROOT / "experiments/fig2a/rooms4-shaped.yaml").read_text())
+    raw["levels"] = raw["levels"][1:]
+    raw["levels"][0]["shaping"]["from"] = str(upper.run_dir(0))
+    path = tmp_path / "grid-only.yaml"
+    path.write_text(yaml.safe_dump({**raw, "name": "grid-only", "out": str(tmp_path)}))
+    with pytest.raises(ConfigError, match="has not finished"):
+        check_levels(load_experiment(str(path)))
