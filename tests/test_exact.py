@@ -155,3 +155,20 @@ def test_expected_length_hits_time_limit():
     assert model.start @ value == 0.0
     # Staying on a goal cell still reads the goal once: value 1 there.
     assert value[product.state_id(np.array([6, 2, 0]))] == pytest.approx(1.0)
+
+
+def test_value_iteration_level_passes_the_exact_optimum_down(tmp_path):
+    """An abstract level solved by value iteration: zero steps, V* per room of facts §1.6 on disk, and the shaped
+    grid below it reaches the optimum with its curve unshifted."""
+    from multinav.evaluation import read_csv
+    from multinav.hierarchy import load_experiment
+    from multinav.runs import run_one
+
+    exp = load_experiment("experiments/fig2a/rooms4-shaped.yaml", [
+        f"out={tmp_path}", "levels.abstract.algorithm={kind: value_iteration, gamma: 0.9}"])
+    run_one(exp, 0)
+    value = np.load(exp.run_dir(0) / "models/abstract/value.npy").reshape(4, 3)[:, 0]  # (room, q0)
+    np.testing.assert_allclose(value[[0, 1, 2]], [0.98901, 0.98901, 0.88033], atol=1e-5)  # b, g, r
+    rows = read_csv(exp.run_dir(0) / "logs/grid/evaluation.csv")
+    assert rows[0]["total_step"] == 0
+    assert rows[-1]["exact_length"] <= 1.05 * rows[-1]["optimal_length"]

@@ -16,7 +16,7 @@ from multinav.evaluation import TABULAR_COLUMNS, EvaluationLog, atomic_write_tex
 from multinav.levels import LevelContext, LevelResult
 from multinav.shaping import tabulate_potential
 from multinav.tabular.q_learning import sample_outcome
-from multinav.tabular.value_iteration import greedy_policy, value_iteration
+from multinav.tabular.value_iteration import exact_episode, greedy_policy, value_iteration
 
 
 @numba.njit(cache=True)
@@ -39,40 +39,6 @@ def greedy_rollouts(next_state, cdf, reward, terminal, start_cdf, time_limit, po
                 break
             s = next_state[s, a, o]
     return lengths, returns, successes
-
-
-@numba.njit(cache=True)
-def exact_episode(next_state, prob, reward, terminal, start, time_limit, policy, gamma):
-    """Expected length, discounted return and success probability of a deterministic policy's episodes from the
-    start distribution, under the time limit: the exact counterparts of what greedy rollouts estimate.
-
-    Finite-horizon recursion over the steps left: L_t = 1 + Σ p·(¬term)·L_{t−1}(s'), V_t = Σ p·(r + γ(¬term)·
-    V_{t−1}(s')), P_t = Σ p·(term + (¬term)·P_{t−1}(s')), from L_0 = V_0 = P_0 = 0.
-    """
-    n_states, n_out = next_state.shape[0], next_state.shape[2]
-    length, value, success = np.zeros(n_states), np.zeros(n_states), np.zeros(n_states)
-    new_length, new_value, new_success = np.zeros(n_states), np.zeros(n_states), np.zeros(n_states)
-    for _ in range(time_limit):
-        for s in range(n_states):
-            a = policy[s]
-            l, v, p_succ = 1.0, 0.0, 0.0
-            for k in range(n_out):
-                p = prob[s, a, k]
-                if p == 0.0:
-                    continue
-                v += p * reward[s, a, k]
-                if terminal[s, a, k]:
-                    p_succ += p
-                else:
-                    s2 = next_state[s, a, k]
-                    l += p * length[s2]
-                    v += p * gamma * value[s2]
-                    p_succ += p * success[s2]
-            new_length[s], new_value[s], new_success[s] = l, v, p_succ
-        length, new_length = new_length, length
-        value, new_value = new_value, value
-        success, new_success = new_success, success
-    return start @ length, start @ value, start @ success
 
 
 def start_cdf(model) -> np.ndarray:
@@ -101,9 +67,8 @@ def run_tabular_level(ctx: LevelContext, learner_class) -> LevelResult:
     _, q_star = value_iteration(model, cfg.gamma)
 
     def exact(policy: np.ndarray) -> tuple[float, float]:
-        length, value, _ = exact_episode(model.next_state, model.prob, model.reward, model.terminal, model.start,
-                                         model.time_limit, policy, cfg.gamma)
-        return float(length), float(value)
+        length, value, _ = exact_episode(model, policy, cfg.gamma)
+        return length, value
 
     optimal_length, optimal_value = exact(greedy_policy(q_star))
 

@@ -7,8 +7,13 @@ model's time limit, expected episode length and success probability, the paper's
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numba
 import numpy as np
 
+from multinav.config import check
 from multinav.envs.model import TabularModel
 
 
@@ -41,25 +46,54 @@ def _under_policy(model: TabularModel, policy: np.ndarray) -> tuple[np.ndarray, 
             model.terminal[rows, policy])
 
 
+@numba.njit(cache=True)
+def _episode_recursion(next_state, prob, reward, terminal, start, time_limit, policy, gamma):
+    """Finite-horizon recursion over the steps left: L_t = 1 + Σ p·(¬term)·L_{t−1}(s'), V_t = Σ p·(r + γ(¬term)·
+    V_{t−1}(s')), P_t = Σ p·(term + (¬term)·P_{t−1}(s')), from L_0 = V_0 = P_0 = 0.
+    """
+    n_states, n_out = next_state.shape[0], next_state.shape[2]
+    length, value, success = np.zeros(n_states), np.zeros(n_states), np.zeros(n_states)
+    new_length, new_value, new_success = np.zeros(n_states), np.zeros(n_states), np.zeros(n_states)
+    for _ in range(time_limit):
+        for s in range(n_states):
+            a = policy[s]
+            l, v, p_succ = 1.0, 0.0, 0.0
+            for k in range(n_out):
+                p = prob[s, a, k]
+                if p == 0.0:
+                    continue
+                v += p * reward[s, a, k]
+                if terminal[s, a, k]:
+                    p_succ += p
+                else:
+                    s2 = next_state[s, a, k]
+                    l += p * length[s2]
+                    v += p * gamma * value[s2]
+                    p_succ += p * success[s2]
+            new_length[s], new_value[s], new_success[s] = l, v, p_succ
+        length, new_length = new_length, length
+        value, new_value = new_value, value
+        success, new_success = new_success, success
+    return start @ length, start @ value, start @ success
+
+
+def exact_episode(model: TabularModel, policy: np.ndarray, gamma: float) -> tuple[float, float, float]:
+    """Expected length, discounted return and success probability of a deterministic policy's episodes from the
+    start distribution, under the time limit: the exact counterparts of what greedy rollouts estimate (an episode
+    ends at a terminal transition or after ``time_limit`` steps)."""
+    length, value, success = _episode_recursion(model.next_state, model.prob, model.reward, model.terminal,
+                                                model.start, model.time_limit, np.asarray(policy, np.int64), gamma)
+    return float(length), float(value), float(success)
+
+
 def expected_length(model: TabularModel, policy: np.ndarray) -> float:
-    """Expected episode length from the start distribution: an episode ends at a terminal transition or after
-    ``time_limit`` steps (finite-horizon recursion L_t = 1 + Σ P·(not terminal)·L_{t−1}, L_0 = 0)."""
-    next_state, prob, _, terminal = _under_policy(model, policy)
-    go_on = prob * ~terminal
-    length = np.zeros(model.n_states)
-    for _ in range(model.time_limit):
-        length = 1.0 + (go_on * length[next_state]).sum(axis=1)
-    return float(model.start @ length)
+    """Expected episode length from the start distribution under the time limit."""
+    return exact_episode(model, policy, 1.0)[0]
 
 
 def success_probability(model: TabularModel, policy: np.ndarray) -> float:
     """Probability of a terminal transition within ``time_limit`` steps from the start distribution."""
-    next_state, prob, _, terminal = _under_policy(model, policy)
-    now, go_on = (prob * terminal).sum(axis=1), prob * ~terminal
-    success = np.zeros(model.n_states)
-    for _ in range(model.time_limit):
-        success = now + (go_on * success[next_state]).sum(axis=1)
-    return float(model.start @ success)
+    return exact_episode(model, policy, 1.0)[2]
 
 
 def policy_value(model: TabularModel, policy: np.ndarray, gamma: float, tol: float = 1e-10) -> np.ndarray:
@@ -80,3 +114,45 @@ def policy_value(model: TabularModel, policy: np.ndarray, gamma: float, tol: flo
         if np.abs(v_new - v).max() < threshold:
             return v_new
         v = v_new
+
+
+# ====================================================================================================== as a level
+@dataclass
+class ValueIterationConfig:
+    """A level solved exactly on its known model (zero environment steps): the exact V* is passed down."""
+
+    kind: ClassVar[str] = "value_iteration"
+    total_steps: ClassVar[int] = 0  # it samples no transitions
+    gamma: float  # discount of the level
+
+    def validate(self, where: str) -> None:
+        check(0.0 <= self.gamma < 1.0, f"{where}.gamma", f"must be in [0, 1), got {self.gamma}")
+
+
+class ValueIteration:
+    """The learner interface of :mod:`multinav.tabular.common` around the exact optimum."""
+
+    def __init__(self, cfg: ValueIterationConfig, model: TabularModel, potential, shaping_gamma, return_invariant,
+                 rng):
+        self.t = 0
+        self.q = value_iteration(model, cfg.gamma)[1]
+
+    def train(self, n_steps: int) -> None:
+        raise RuntimeError("value iteration samples no transitions")
+
+    def output_q(self) -> np.ndarray:
+        return self.q
+
+    def tables(self) -> dict[str, np.ndarray]:
+        return {"q": self.q}
+
+    def episodes(self) -> dict[str, np.ndarray]:
+        return {"length": np.zeros(0), "return_active": np.zeros(0), "return_passive": np.zeros(0)}
+
+
+def run_level(ctx):
+    from multinav.tabular.common import run_tabular_level
+
+    # Shaping changes how a learner explores, never the exact optimum of the true model: refuse it, not ignore it.
+    check(ctx.level.shaping is None, f"levels.{ctx.level.name}.shaping", "value_iteration takes no shaping")
+    return run_tabular_level(ctx, ValueIteration)
