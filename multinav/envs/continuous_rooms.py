@@ -194,6 +194,15 @@ class ContinuousRoomsEnv(gym.Env):
         """Room letter of the observation's cell (what the task's fluents read)."""
         return self.rooms_map.letter(self.cell(obs))
 
+    def set_pose(self, x: float, y: float, theta: float, v: float) -> np.ndarray:
+        """Place the robot (tests, debugging); returns the observation. The position must be on a free cell."""
+        x32, y32 = np.float32(x), np.float32(y)
+        if not self.rooms_map.is_free((int(np.rint(x32)), int(np.rint(y32)))):
+            raise ValueError(f"({x}, {y}) is not on a free cell")
+        self._x, self._y, self._theta = x32, y32, float(theta) % 360.0
+        self._v = min(max(float(v), self.min_velocity), self.max_velocity)
+        return self._obs()
+
     @property
     def pose(self) -> tuple[float, float, float, float]:
         """(x, y, θ in degrees, v) of the robot."""
