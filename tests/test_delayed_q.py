@@ -167,7 +167,8 @@ def test_rewards_above_r_max_are_refused(tmp_path):
 def test_learns_the_4rooms_optimum(tmp_path):
     # m = 15 as in the paper. ε1 = 0.001, not the paper's 0.01: with terminal goals the latter stops every
     # zero-reward cycle at Q ≈ 2ε1/(1−γ) = 1 ≥ V* (see the cycle test above), and its greedy policy still timed out
-    # after 30M steps in our trials. The reference reached the paper's curve only because its goal rows kept Q = 1/(1−γ) (facts §3.5).
+    # after 30M steps in our trials. The reference reached the paper's curve only because its goal rows kept
+    # Q = 1/(1−γ) (facts §3.5).
     # From Q = 50 down to V* ≤ 1 takes ≈ 1M steps. Over 10 seeds and 3M steps, evaluations from 1.25M on are mostly
     # within 0.4% of the optimum (never exactly on it: near-ties between actions sit inside the ε1 band of the
     # learned Q), with rare transient detours (one seed 10% at its last evaluation): each success lowers one Q by
