@@ -1,0 +1,301 @@
+"""Deep level: network, active/passive loss, replay, tiny end-to-end learning, checkpoints, restore, resume."""
+
+import copy
+import json
+import os
+import pickle
+import shutil
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from multinav.config import ConfigError, EnvConfig, EvaluationConfig, ShapingConfig, TaskConfig, from_dict
+from multinav.envs.registration import make_env
+from multinav.evaluation import read_csv
+from multinav.levels import LevelConfig, LevelContext
+from multinav.rllib import level as deep
+from multinav.rllib.config import DQNConfig
+from multinav.rllib.module import ActivePassiveQModule, StackedDuelingQNet
+from multinav.rllib.replay import PrioritizedReplay
+
+torch.set_num_threads(1)
+
+# A 3-wide corridor, 3 rows of room a below the goal row b; start (2, 4) facing up (θ = 90°). With v ≤ 0.6 and
+# +0.2 per ACCELERATE the largest displacement after k steps is 0.2, 0.6, 1.2, 1.8, 2.4, 3.0: the goal row needs
+# y < 1.5 (rint(1.5) = 2), a displacement > 2.5, so the optimum is 6 steps (accelerate 3 times, then coast).
+CORRIDOR = "#####\n#bbb#\n#aaa#\n#aaa#\n#aaa#\n#####"
+OPTIMAL_LENGTH = 6
+
+
+@pytest.fixture(autouse=True, scope="module")
+def no_ray_left_running():
+    yield
+    import ray
+
+    if ray.is_initialized():  # run_level never starts Ray; shut down anything a failing test may have left
+        ray.shutdown()
+
+
+def corridor_level(total_steps, shaped, eval_interval=500, **algo):
+    defaults = dict(gamma=0.9, learning_rate=1e-3, learning_starts=200, buffer_size=5000, epsilon=1.0,
+                    epsilon_end=0.1, updates_per_step=4, target_update_interval=200, checkpoint_interval=1000)
+    defaults.update(algo)
+    cfg = DQNConfig(total_steps=total_steps, epsilon_decay_steps=total_steps * 3 // 4, **defaults)
+    return LevelConfig(
+        name="continuous",
+        env=EnvConfig(kind="continuous_rooms", map=CORRIDOR, start=[2, 4], fail_p=0.0, time_limit=30),
+        task=TaskConfig(kind="reach", goal="b"), algorithm=cfg,
+        shaping=ShapingConfig(source="grid") if shaped else None,
+        evaluation=EvaluationConfig(interval=eval_interval, episodes=2))
+
+
+def corridor_potential(obs):
+    """A grid-level-like Φ: γ^(rows to the goal), 0 once the episode is over (automaton left q0)."""
+    if int(obs["automaton"]) != 0:
+        return 0.0
+    return 0.9 ** (int(np.rint(obs["state"][1])) - 1)
+
+
+def context(level, tmp, seed=3, report=lambda row: None):
+    potential = corridor_potential if level.shaping is not None else None
+    return LevelContext(level, np.random.SeedSequence(seed), tmp / "logs", tmp / "models",
+                        lambda: make_env(level.env, level.task, "levels.continuous"), potential, 100, report)
+
+
+# ================================================================================================== config
+def test_config_from_yaml_dict_and_errors():
+    cfg = from_dict(DQNConfig, {"total_steps": 5000, "priority_from": "max"}, "levels.continuous.algorithm")
+    assert cfg.kind == "dqn" and cfg.total_steps == 5000 and cfg.updates_per_step == 4
+    assert cfg.epsilon_at(0) == 0.85 and cfg.epsilon_at(5000) == pytest.approx(0.05)
+    with pytest.raises(ConfigError, match=r"levels\.continuous\.algorithm\.gamma"):
+        from_dict(DQNConfig, {"gamma": 1.5}, "levels.continuous.algorithm")
+    with pytest.raises(ConfigError, match=r"algorithm\.priority_from"):
+        from_dict(DQNConfig, {"priority_from": "both"}, "algorithm")
+    import subprocess
+    import sys
+
+    code = "import sys, multinav.rllib.config; assert 'ray' not in sys.modules and 'torch' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True)  # configs load without Ray or torch
+
+
+# ================================================================================================== network
+def test_block_selection_uses_only_the_automaton_states_block():
+    net = StackedDuelingQNet(members=2, state_dim=6, n_automaton=4, n_actions=6, hiddens=[8, 8], block_units=5,
+                             seed=0)
+    x = torch.randn(7, 6)
+    q = torch.tensor([0, 1, 2, 3, 2, 1, 0])
+    out = net(x, q)
+    assert out.shape == (2, 7, 6)
+    # Reference computation with an explicit per-row block.
+    h = x.unsqueeze(0).expand(2, 7, 6)
+    for w, b in zip(net.weights, net.biases):
+        h = torch.relu(torch.baddbmm(b, h, w))
+    w_blocks = net.block_w.view(2, 8, 4, 5)
+    for m in range(2):
+        for i in range(7):
+            z = torch.relu(h[m, i] @ w_blocks[m, :, q[i]] + net.block_b[m, q[i]])
+            o = z @ net.head_w[m] + net.head_b[m, 0]
+            expected = o[0] + o[1:] - o[1:].mean()
+            torch.testing.assert_close(out[m, i], expected)
+    # Changing block 3 does not change rows in other automaton states.
+    with torch.no_grad():
+        net.block_w.view(2, 8, 4, 5)[:, :, 3] += 1.0
+        net.block_b[:, 3] += 1.0
+    out2 = net(x, q)
+    keep = q != 3
+    torch.testing.assert_close(out2[:, keep], out[:, keep])
+    assert not torch.allclose(out2[:, ~keep], out[:, ~keep])
+    # Members are independent.
+    with torch.no_grad():
+        net.head_w[1] += 1.0
+    torch.testing.assert_close(net(x, q)[0], out2[0])
+
+
+def _learner(members, reward_columns):
+    obs_space = gym.spaces.Dict({"state": gym.spaces.Box(-10, 10, (6,), np.float32),
+                                 "automaton": gym.spaces.Discrete(3)})
+    cfg = DQNConfig(learning_rate=1e-2, target_update_interval=1)
+    return deep.build_learner(cfg, obs_space, gym.spaces.Discrete(6), members, reward_columns, init_seed=0)
+
+
+def _crafted_batch(n=64):
+    rng = np.random.default_rng(0)
+    t = torch.from_numpy
+    state = t(rng.normal(size=(n, 6)).astype(np.float32))
+    automaton = t(rng.integers(0, 3, n))
+    return {"obs": {"state": state, "automaton": automaton},
+            "new_obs": {"state": state.clone(), "automaton": automaton.clone()},
+            "actions": t(rng.integers(0, 6, n)), "rewards": torch.ones(n), "shaped_rewards": -torch.ones(n),
+            "terminateds": torch.ones(n), "weights": torch.ones(n)}
+
+
+def test_passive_learns_true_reward_active_learns_shaped_reward():
+    from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
+    from ray.rllib.utils.metrics import NUM_ENV_STEPS_SAMPLED_LIFETIME
+
+    learner = _learner(2, ["shaped_rewards", "rewards"])
+    module = learner.module["default_policy"].unwrapped()
+    batch = _crafted_batch()
+    # TD errors of the first minibatch: |Q(s,a) − r_member| with terminal rows, for each member.
+    with torch.no_grad():
+        q0 = module.qnet(batch["obs"]["state"], batch["obs"]["automaton"])
+    q_taken = q0.gather(-1, batch["actions"].view(1, -1, 1).expand(2, -1, 1)).squeeze(-1)
+    for i in range(150):
+        learner.update(batch=MultiAgentBatch({"default_policy": SampleBatch(copy.copy(batch))}, env_steps=64),
+                       minibatch_size=64, num_epochs=1, timesteps={NUM_ENV_STEPS_SAMPLED_LIFETIME: i},
+                       _no_metrics_reduce=True)
+        td = learner.pop_td_errors()
+        if i == 0:
+            torch.testing.assert_close(td[0], (q_taken[0] + 1).abs())  # active: shaped reward −1
+            torch.testing.assert_close(td[1], (q_taken[1] - 1).abs())  # passive: true reward +1
+    with torch.no_grad():
+        q = module.qnet(batch["obs"]["state"], batch["obs"]["automaton"])
+    q_taken = q.gather(-1, batch["actions"].view(1, -1, 1).expand(2, -1, 1)).squeeze(-1)
+    assert q_taken[0].mean() == pytest.approx(-1.0, abs=0.1)
+    assert q_taken[1].mean() == pytest.approx(1.0, abs=0.1)
+    assert learner.num_target_updates > 0 and learner.num_sgd_steps == 150
+
+
+def test_gradient_clipping_is_per_member():
+    from multinav.rllib.learner import clip_per_member_
+
+    grads = [torch.stack([torch.full((3, 4), 20.0), torch.full((3, 4), 0.01)]), torch.stack([torch.ones(5),
+                                                                                              torch.zeros(5)])]
+    before = [g.clone() for g in grads]
+    norms = clip_per_member_(grads, 40.0)
+    assert norms[0] == pytest.approx(float(torch.sqrt(torch.tensor(12 * 400.0 + 5))))
+    total0 = torch.sqrt(sum((g[0] ** 2).sum() for g in grads))
+    assert float(total0) == pytest.approx(40.0, rel=1e-4)  # member 0 clipped to 40
+    torch.testing.assert_close(grads[0][1], before[0][1])  # member 1 untouched (norm < 40)
+
+
+# ================================================================================================== replay
+def test_prioritized_replay_sampling_and_weights():
+    buf = PrioritizedReplay(10, 6, alpha=1.0, beta=1.0)
+    for i in range(10):
+        buf.add(np.full(6, i), 0, i % 6, 0.0, 0.0, np.zeros(6), 0, 0.0)
+    buf.update_priorities(np.arange(10), np.r_[np.full(9, 1.0), 9.0] - 1e-6)
+    rng = np.random.default_rng(0)
+    idx, w = buf.sample(2000, 10, rng)
+    freq = np.bincount(idx, minlength=10) / len(idx)
+    np.testing.assert_allclose(freq[:9], 1 / 18, atol=0.01)  # priorities 1 (×9) and 9: P = 1/18 and 1/2
+    assert freq[9] == pytest.approx(0.5, abs=0.02)
+    # w = (N·P)^−β / max w: rows with P = 1/18 get weight 1, the heavy row (1/18)/(1/2) = 1/9.
+    assert w[idx == 9].max() == pytest.approx(1 / 9, rel=1e-5) and w[idx != 9].min() == pytest.approx(1.0)
+    state = buf.get_state()
+    other = PrioritizedReplay(10, 6, alpha=1.0, beta=1.0)
+    other.set_state(state)
+    np.testing.assert_array_equal(other.sample(5, 10, np.random.default_rng(1))[0],
+                                  buf.sample(5, 10, np.random.default_rng(1))[0])
+
+
+# ================================================================================================== end to end
+@pytest.fixture(scope="module")
+def trained_corridor(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("corridor")
+    level = corridor_level(3000, shaped=True)
+    rows = []
+    result = deep.run_level(context(level, tmp, report=rows.append))
+    return level, tmp, rows, result
+
+
+def test_tiny_run_learns_optimal_passive_policy(trained_corridor):
+    import ray
+
+    level, tmp, rows, result = trained_corridor
+    assert not ray.is_initialized()  # a local learner: no Ray cluster of its own
+    assert result.steps == 3000 and [r["step"] for r in rows] == list(range(0, 3001, 500))
+    final = rows[-1]
+    assert final["success_rate"] == 1.0 and final["length_mean"] == OPTIMAL_LENGTH
+    assert final["return_mean"] == pytest.approx(0.9 ** (OPTIMAL_LENGTH - 1))
+    assert final["total_step"] == 3100  # step offset of the levels above
+    logged = read_csv(tmp / "logs" / "evaluation.csv")
+    assert [r["step"] for r in logged] == [r["step"] for r in rows]
+    meta = json.loads((deep.latest_checkpoint(tmp / "models") / "meta.json").read_text())
+    assert meta["members"] == 2 and meta["output_member"] == "passive"
+    v = result.value({"state": np.array([2, 4, 0, 1, 0, 0], np.float32), "automaton": 0})
+    assert 0.3 < v < 1.0
+
+
+def test_restore_reproduces_logged_evaluation(trained_corridor):
+    level, tmp, rows, _ = trained_corridor
+    by_step = {r["step"]: r for r in read_csv(tmp / "logs" / "evaluation.csv")}
+    checkpoints = deep.list_checkpoints(tmp / "models")
+    assert [int(p.name.split("_")[1]) for p in checkpoints] == [2000, 3000]  # keeps the last two
+    for ckpt in checkpoints:
+        step = int(ckpt.name.split("_")[1])
+        episodes = deep.test_episodes(level, ckpt, None, None)
+        lengths = [e[0] for e in episodes]
+        assert np.mean(lengths) == by_step[step]["length_mean"]
+        assert np.mean([e[1] for e in episodes]) == pytest.approx(by_step[step]["return_mean"], abs=1e-12)
+        assert np.mean([e[2] for e in episodes]) == by_step[step]["success_rate"]
+    # The level's SeedSequence (what the hierarchy passes) gives the same episodes as the stored stream.
+    assert deep.test_episodes(level, checkpoints[-1], 2, np.random.SeedSequence(3)) == \
+        deep.test_episodes(level, checkpoints[-1])
+
+
+def test_checkpoint_restore_gives_identical_greedy_actions(tmp_path):
+    level = corridor_level(600, shaped=True, learning_starts=100, updates_per_step=1)
+    trainer = deep.DeepLevelTrainer(context(level, tmp_path))
+    trainer.train_until(400)
+    ckpt = trainer.save_checkpoint()
+    policy = deep.load_policy(ckpt)
+    assert isinstance(policy.module, ActivePassiveQModule) and policy.module.output_member == 1
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        obs = {"state": rng.uniform([1, 1, -1, -1, -0.6, -0.6], [3, 4, 1, 1, 0.6, 0.6]).astype(np.float32),
+               "automaton": int(rng.integers(0, 3))}
+        assert policy(obs) == trainer.greedy_output_action(obs)
+        with torch.no_grad():
+            torch.testing.assert_close(policy.module.q_values(deep.obs_batch(obs)["obs"]),
+                                       trainer.module.q_values(deep.obs_batch(obs)["obs"]), rtol=0, atol=0)
+
+
+def test_unloadable_module_class_is_an_error(tmp_path):
+    level = corridor_level(200, shaped=False, learning_starts=100, updates_per_step=1)
+    trainer = deep.DeepLevelTrainer(context(level, tmp_path))
+    trainer.train_until(120)
+    ckpt = trainer.save_checkpoint()
+    ctor = ckpt / deep.MODULE_SUBDIR / "class_and_ctor_args.pkl"
+    # A pickle whose class lives in a module that does not exist.
+    ctor.write_bytes(b"\x80\x04}\x94\x8c\x05class\x94\x8c\x0fno_such_module_\x94\x8c\x03Cls\x94\x93\x94s.")
+    with pytest.raises(RuntimeError, match="cannot load the module class"):
+        deep.load_policy(ckpt)
+
+
+class Interrupt(Exception):
+    pass
+
+
+def test_resume_after_interruption_continues_exactly(tmp_path):
+    level = corridor_level(800, shaped=False, learning_starts=100, updates_per_step=1, checkpoint_interval=200,
+                           eval_interval=100)
+    whole = tmp_path / "whole"
+    deep.run_level(context(level, whole))
+
+    killed = tmp_path / "killed"
+
+    def die_at_500(row):
+        if row["step"] == 500:  # after the checkpoint at 400, before the one at 600
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        deep.run_level(context(level, killed, report=die_at_500))
+    assert [p.name for p in deep.list_checkpoints(killed / "models")][-1] == "checkpoint_000000400"
+    (killed / "models" / ".tmp_checkpoint_000000600_999").mkdir()  # a half-written checkpoint is ignored
+    resumed_rows = []
+    result = deep.run_level(context(level, killed, report=resumed_rows.append))
+    assert result.steps == 800 and resumed_rows[0]["step"] == 500  # continued after the checkpoint at 400
+    for name in ("evaluation.csv", "episodes.csv"):
+        assert read_csv(killed / "logs" / name) == read_csv(whole / "logs" / name)
+    a = deep.load_module(whole / "models").state_dict()
+    b = deep.load_module(killed / "models").state_dict()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+    # A finished level called again does not train further.
+    again = deep.run_level(context(level, killed))
+    assert again.steps == 800
