@@ -82,32 +82,78 @@ def is_finished(exp: ExperimentConfig, seed: int) -> bool:
 
 
 def _trial(config: dict) -> None:
-    """Tune function trainable: one run of the experiment."""
+    """Tune function trainable: a group of runs, one after the other (a trial costs ~1.5 s to start here, a tabular
+    run ~0.5 s, so tabular runs share trials). A run that fails is reported and the group goes on."""
     from ray import tune
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.chdir(config["cwd"])  # Tune starts trials in their own directory; config paths are relative to the caller's
-    exp = from_dict(ExperimentConfig, config["experiment"], "")
-    run_one(exp, config["seed"], report=tune.report)
+    failures = []
+    for item in config["trial"]["runs"]:
+        exp, seed = from_dict(ExperimentConfig, item["experiment"], ""), item["seed"]
+        run = f"{exp.name}/seed{seed}"
+        last = [0.0]
+
+        def report(row: dict, run=run, last=last) -> None:
+            # A Tune report costs ~10 ms and a tabular level evaluates hundreds of times a second: ≤ 1 per second.
+            now = time.monotonic()
+            if now - last[0] >= 1.0:
+                last[0] = now
+                tune.report({"event": "evaluation", "run": run, **row})
+
+        try:
+            run_one(exp, seed, report=report)
+        except Exception as err:  # noqa: BLE001 - reported to the driver, and the trial fails at its end
+            failures.append(f"{run}: {type(err).__name__}: {err}")
+            tune.report({"event": "failed", "run": run, "error": f"{type(err).__name__}: {err}"})
+        else:
+            tune.report({"event": "finished", "run": run})
+    if failures:
+        raise RuntimeError("; ".join(failures))
 
 
 def run_experiment(exp: ExperimentConfig, address: str | None = None, log=print) -> list[dict]:
-    """All runs of an experiment through Ray Tune; finished runs are skipped. Returns one summary per run."""
-    seeds = exp.run_seeds
-    for seed in seeds:
-        _check_same_run(exp, seed)
-    pending = [s for s in seeds if not is_finished(exp, s)]
-    for seed in sorted(set(seeds) - set(pending)):
-        log(f"{exp.name}/seed{seed}: finished earlier, skipped")
+    """All runs of one experiment; see :func:`run_experiments`."""
+    return run_experiments([exp], address, log)[exp.name]
+
+
+def run_experiments(exps: list[ExperimentConfig], address: str | None = None, log=print) -> dict[str, list[dict]]:
+    """Every run of every experiment through one Ray Tune session; finished runs are skipped.
+
+    Returns, per experiment name, the summaries of its finished runs (a failed run has none)."""
+    for exp in exps:
+        for seed in exp.run_seeds:
+            _check_same_run(exp, seed)
+    pending = []
+    for exp in exps:
+        for seed in exp.run_seeds:
+            if is_finished(exp, seed):
+                log(f"{exp.name}/seed{seed}: finished earlier, skipped")
+            else:
+                pending.append((exp, seed))
     if pending:
         origin = provenance()
-        for seed in pending:
+        for exp, seed in pending:
             write_run_record(exp, seed, origin)
-        _run_trials(exp, pending, address, log)
-    return [json.loads((exp.run_dir(s) / "finished.json").read_text()) for s in seeds if is_finished(exp, s)]
+        _run_trials(pending, min(exp.max_concurrent for exp in exps), address, log)
+    return {exp.name: [json.loads((exp.run_dir(s) / "finished.json").read_text())
+                       for s in exp.run_seeds if is_finished(exp, s)] for exp in exps}
 
 
-def _run_trials(exp: ExperimentConfig, seeds: list[int], address: str | None, log) -> None:
+def _is_deep(exp: ExperimentConfig) -> bool:
+    return any(level.algorithm.kind == "dqn" for level in exp.levels)
+
+
+def group_runs(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int) -> list[list[tuple]]:
+    """Trials: a deep run alone (hours, own checkpoints); tabular runs in groups of at least 3, at most 4 groups per
+    concurrent slot, which keeps the slots busy to the end while paying the trial start-up a handful of times."""
+    deep = [[item] for item in pending if _is_deep(item[0])]
+    tabular = [item for item in pending if not _is_deep(item[0])]
+    n_groups = min(4 * max_concurrent, -(-len(tabular) // 3))
+    return deep + [tabular[g::n_groups] for g in range(n_groups)]
+
+
+def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int, address: str | None, log) -> None:
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # our progress lines replace Tune's tables
     import ray
     from ray import tune
@@ -116,53 +162,49 @@ def _run_trials(exp: ExperimentConfig, seeds: list[int], address: str | None, lo
     if started_here:
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
                  **({} if address else {"num_cpus": 2}))
+    groups = group_runs(pending, max_concurrent)
+    trials = [{"runs": [{"experiment": to_dict(exp), "seed": seed} for exp, seed in group]} for group in groups]
+    first = pending[0][0]
     try:
-        storage = (Path(exp.out) / exp.name / ".tune").resolve()
         tuner = tune.Tuner(
             tune.with_resources(_trial, {"cpu": 1}),
-            param_space={"experiment": to_dict(exp), "seed": tune.grid_search(seeds), "cwd": os.getcwd()},
-            tune_config=tune.TuneConfig(max_concurrent_trials=exp.max_concurrent, reuse_actors=True),
-            run_config=tune.RunConfig(storage_path=str(storage), name="trials", verbose=0,
-                                      callbacks=[_Progress(exp, seeds, log)],
+            param_space={"trial": tune.grid_search(trials), "cwd": os.getcwd()},
+            tune_config=tune.TuneConfig(max_concurrent_trials=max_concurrent),
+            run_config=tune.RunConfig(storage_path=str((Path(first.out) / ".tune").resolve()),
+                                      name=first.name if len({e.name for e, _ in pending}) == 1 else "multi",
+                                      verbose=0, callbacks=[_progress_callback(len(pending), log)],
                                       failure_config=tune.FailureConfig(max_failures=0)),
         )
-        results = tuner.fit()
-        for result in results:
-            if result.error is not None:
-                seed = result.config["seed"]
-                log(f"{exp.name}/seed{seed}: FAILED: {str(result.error).strip().splitlines()[-1]}")
+        tuner.fit()
     finally:
         if started_here:
             ray.shutdown()
 
 
-class _Progress:
-    """Tune callback printing per-trial progress (level, step, length) and the overall count of finished runs."""
+def _progress_callback(total: int, log):
+    """A Tune callback printing each run's progress (≤ one line per 2 s per run), its end, and the overall count."""
+    from ray.tune import Callback
 
-    def __new__(cls, exp: ExperimentConfig, seeds: list[int], log):
-        from ray.tune import Callback
+    class Progress(Callback):
+        def __init__(self):
+            self.done, self.last = 0, {}
 
-        class Progress(Callback):
-            def __init__(self):
-                self.done, self.last = 0, {}
-
-            def on_trial_result(self, iteration, trials, trial, result, **info):
-                now, seed = time.time(), trial.config["seed"]
-                if now - self.last.get(seed, 0.0) < 2.0:
-                    return
-                self.last[seed] = now
-                log(f"{exp.name}/seed{seed} [{self.done}/{len(seeds)} runs done] level {result.get('level')} "
-                    f"step {result.get('step')} length {result.get('length_mean', float('nan')):.1f} "
-                    f"success {result.get('success_rate', float('nan')):.2f}")
-
-            def on_trial_complete(self, iteration, trials, trial, **info):
+        def on_trial_result(self, iteration, trials, trial, result, **info):
+            run, event = result.get("run"), result.get("event")
+            if event in ("finished", "failed"):
                 self.done += 1
-                log(f"{exp.name}/seed{trial.config['seed']}: done [{self.done}/{len(seeds)} runs]")
+                tail = "done" if event == "finished" else f"FAILED: {result['error']}"
+                log(f"{run}: {tail} [{self.done}/{total} runs]")
+                return
+            now = time.time()
+            if event != "evaluation" or now - self.last.get(run, 0.0) < 2.0:
+                return
+            self.last[run] = now
+            log(f"{run} [{self.done}/{total} runs done] level {result.get('level')} step {result.get('step')} "
+                f"length {result.get('length_mean', float('nan')):.1f} "
+                f"success {result.get('success_rate', float('nan')):.2f}")
 
-            def on_trial_error(self, iteration, trials, trial, **info):
-                self.done += 1
-
-        return Progress()
+    return Progress()
 
 
 # ====================================================================================================== summary

@@ -100,7 +100,7 @@ def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, ray_local):
     lines = []
     results = run_experiment(exp, log=lines.append)
     assert [r["seed"] for r in results] == [0]
-    assert any(line.startswith("rooms4-shaped/seed1: FAILED:") for line in lines), lines
+    assert any(line.startswith("rooms4-shaped/seed1: FAILED: JSONDecodeError") for line in lines), lines
     assert (exp.run_dir(0) / "finished.json").exists() and not (exp.run_dir(1) / "finished.json").exists()
 
 
