@@ -1,0 +1,70 @@
+# Paper Fig. 6, "DQN + our RS": the office task (Fig. 5 automaton, 10 states) on three levels; the continuous level
+# is shaped by the grid level's passive value through φ0 (rounded cell, automaton state kept), and trains Algorithm
+# 1's pair: an active Dueling DQN on the shaped reward that acts, and a passive one on the true reward that is
+# evaluated (and is the level's output).
+# Source: appendix "Figure 6" (M2,d, M1,d, M0,d, DQN parameters) and the reference (facts §3.3, §3.6, §6.5).
+#   Upper levels: exactly office-grid-shaped.yaml (abstract 10000 steps, grid 130000 steps with shaping).
+#   M0,d and DQN: as office-dqn.yaml ("the same parameters were used with and without shaping"), 700000 steps.
+#   Shaping: Φ0 = max_a Q̂_grid,passive(φ0(s)), γ_s = 0.99 (the continuous γ), not return-invariant.
+# Deviations (each also in multinav/rllib/*.py):
+#   * a passive learner at level 0: the reference's DQN had none ("TODO: active passive?") and the paper plots the
+#     shaped DQN's own greedy policy; here the passive (unbiased) policy is evaluated, as Algorithm 1 prescribes.
+#     Priorities come from the passive learner's TD errors (priority_from: passive; also active or max).
+#   * shaping from the grid level (main's office2-0sh) with 700000 steps and ε over 700000 and buffer 80000 (branch
+#     a042c8f): the combination the paper's 840000 = 700000 + 130000 + 10000 implies (facts §6.5).
+#   * network, truncation, priorities refresh and evaluation schedule: as office-dqn.yaml.
+#
+# Full run: python -m multinav train --params experiments/fig6/office-dqn-shaped.yaml
+#   (the upper levels take seconds; 700k DQN steps at ≈60–100 env steps/s: ≈2.5 h per run, 2 runs at once).
+# Short profile for this machine (≈20 min per run at level 0):
+#   python -m multinav train --params experiments/fig6/office-dqn-shaped.yaml \
+#     --set levels.continuous.algorithm.total_steps=100000
+#   (epsilon_decay_steps is null: ε decays over total_steps, as the paper's 700000 over 700000.)
+name: office-dqn-shaped
+runs: 5
+seed: 0
+out: outputs
+levels:
+  - name: abstract
+    env: {kind: abstract_rooms, map: office, start: G, fail_p: 0.1, time_limit: 30}
+    task: {kind: office}
+    algorithm: {kind: q_learning, total_steps: 10000, gamma: 0.9, learning_rate: 0.1, learning_rate_end: 0.02,
+                epsilon: 1.0, epsilon_end: 0.0}
+    shaping: null
+    evaluation: {interval: 1000, episodes: 10}
+  - name: grid
+    env: {kind: grid_rooms, map: office, start: [9, 1], fail_p: 0.04, time_limit: 70}
+    task: {kind: office}
+    algorithm: {kind: q_learning, total_steps: 130000, gamma: 0.98, learning_rate: 0.1, learning_rate_end: 0.05,
+                epsilon: 1.0, epsilon_end: 0.1, epsilon_decay_steps: 100000}
+    shaping: {from: abstract, return_invariant: false}
+    evaluation: {interval: 1000, episodes: 10}
+  - name: continuous
+    env: {kind: continuous_rooms, map: office, start: [16, 6], fail_p: 0.03, time_limit: 200,
+          params: {angular_speed: 40.0, acceleration: 0.2, max_velocity: 0.6, min_velocity: 0.0}}
+    task: {kind: office}
+    algorithm:
+      kind: dqn
+      total_steps: 700000         # paper: 700000 (curve shifted by the 140000 steps of the upper levels)
+      epsilon_decay_steps: null   # = total_steps (branch a042c8f: epsilon_timesteps 700000)
+      gamma: 0.99
+      learning_rate: 0.0005
+      batch_size: 64
+      updates_per_step: 4         # paper: 4 optimisations per env step (each step trains both learners)
+      rollout_fragment_length: 4  # RLlib 1.13 default: 16 minibatches every 4 env steps
+      buffer_size: 80000
+      learning_starts: 1000
+      target_update_interval: 1000
+      epsilon: 0.85
+      epsilon_end: 0.05
+      prioritized_replay: true
+      priority_alpha: 0.6
+      priority_beta: 0.4
+      priority_from: passive
+      grad_clip: 40.0
+      hiddens: [64, 64]
+      block_units: 64
+      passive: true
+      checkpoint_interval: 20000
+    shaping: {from: grid, return_invariant: false}  # γ_s: null = the level's γ (0.99)
+    evaluation: {interval: 5000, episodes: 2}  # paper: mean length of 2 greedy episodes
