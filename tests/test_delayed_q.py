@@ -164,21 +164,30 @@ def test_rewards_above_r_max_are_refused(tmp_path):
     assert err.value.where == "levels.grid.algorithm.r_max"
 
 
-def test_learns_the_4rooms_optimum(tmp_path):
-    # m = 15 as in the paper. ε1 = 0.001, not the paper's 0.01: with terminal goals the latter stops every
-    # zero-reward cycle at Q ≈ 2ε1/(1−γ) = 1 ≥ V* (see the cycle test above), and its greedy policy still timed out
-    # after 30M steps in our trials. The reference reached the paper's curve only because its goal rows kept
-    # Q = 1/(1−γ) (facts §3.5).
-    # From Q = 50 down to V* ≤ 1 takes ≈ 1M steps. Over 10 seeds and 3M steps, evaluations from 1.25M on are mostly
-    # within 0.4% of the optimum (never exactly on it: near-ties between actions sit inside the ε1 band of the
-    # learned Q), with rare transient detours (one seed 10% at its last evaluation): each success lowers one Q by
-    # ≥ 2ε1, which can reorder a near-tie until the neighbours' updates catch up. Seed 0 is pinned.
-    exp = delayed_q_experiment(tmp_path, overrides=["levels.grid.evaluation.interval=500000"], total_steps=3_000_000,
-                               epsilon1=0.001)
+def test_paper_epsilon1_in_reference_units_learns_the_4rooms_optimum(tmp_path):
+    """experiments/fig2a/rooms4-delayedq.yaml: the paper's ε1 = 0.01 in the reference's units (its values were 50×
+    ours), i.e. ε1 = 0.0002 with Q starting at r_max = 1, and m = 15: optimal within the paper's 60000 steps."""
+    exp = load_experiment("experiments/fig2a/rooms4-delayedq.yaml", [f"out={tmp_path}"])
     run_one(exp, 0)
-    rows = read_csv(tmp_path / "dq" / "seed0" / "logs" / "grid" / "evaluation.csv")
+    rows = read_csv(exp.run_dir(0) / "logs/grid/evaluation.csv")
     assert rows[0]["exact_length"] > 49  # the optimistic table starts by timing out (limit 50)
     last = rows[-1]
-    assert last["total_step"] == 3_000_000
-    assert last["exact_length"] <= 1.005 * last["optimal_length"]
-    assert last["optimal_length"] == pytest.approx(11.4805, abs=1e-4)
+    assert last["total_step"] == 60000
+    assert last["exact_length"] <= 1.01 * last["optimal_length"]
+
+
+def test_paper_epsilon1_unscaled_never_learns(tmp_path):
+    """Why the experiment rescales ε1: with terminal goals, values in [0, 1] and Q from r_max/(1−γ) = 50, an update
+    must lower Q by 2ε1 = 0.02, so zero-reward cycles stop at Q ≈ 2ε1/(1−γ) = 1 ≥ V*: greedy never reaches the goal."""
+    exp = delayed_q_experiment(tmp_path, total_steps=60000)
+    run_one(exp, 0)
+    assert read_csv(exp.run_dir(0) / "logs/grid/evaluation.csv")[-1]["exact_length"] > 49
+
+
+def test_q_init_sets_the_optimistic_table_and_must_be_optimistic(tmp_path):
+    model = TabularModel.from_outcomes([[{(0, 1.0, True): 1.0}] * 2], np.array([1.0]), 10)
+    cfg = DelayedQConfig(total_steps=10, gamma=0.9, epsilon1=0.1, m=1, q_init=1.0)
+    assert np.all(DelayedQ(cfg, model, None, 0.9, False, np.random.default_rng(0)).q == 1.0)
+    with pytest.raises(ConfigError) as err:
+        delayed_q_experiment(tmp_path, q_init=0.5)
+    assert err.value.where == "levels.grid.algorithm.q_init"

@@ -50,8 +50,10 @@ class DelayedQConfig:
     gamma: float  # discount of the level (paper: 0.98 grid)
     epsilon1: float  # ε1: an attempted update succeeds if it lowers Q by at least 2ε1; Q ← U/m + ε1
     delta: float = 0.1  # δ: failure probability of the PAC bound; only used to compute m when m is null
-    r_max: float = 1.0  # largest reward; Q starts at r_max/(1−γ)
+    r_max: float = 1.0  # largest reward; Q starts at r_max/(1−γ) unless q_init says otherwise
     m: int | None = None  # samples per attempted update; null = the PAC formula (paper: 15)
+    q_init: float | None = None  # optimistic initial Q; null = r_max/(1−γ) as the original; r_max is the tight
+    # bound for a goal MDP, whose only reward (≤ r_max) comes once, at the goal
 
     def validate(self, where: str) -> None:
         check(self.total_steps > 0, f"{where}.total_steps", f"must be > 0, got {self.total_steps}")
@@ -61,6 +63,8 @@ class DelayedQConfig:
         check(0.0 < self.delta < 1.0, f"{where}.delta", f"must be in (0, 1), got {self.delta}")
         check(self.r_max > 0.0, f"{where}.r_max", f"must be > 0, got {self.r_max}")
         check(self.m is None or self.m > 0, f"{where}.m", f"must be > 0, got {self.m}")
+        check(self.q_init is None or self.q_init >= self.r_max, f"{where}.q_init",
+              f"must be ≥ r_max to be optimistic, got {self.q_init}")
 
 
 def pac_m(n_states: int, n_actions: int, gamma: float, epsilon1: float, delta: float) -> int:
@@ -131,7 +135,7 @@ class DelayedQ:
         self.m = cfg.m if cfg.m is not None else pac_m(model.n_states, model.n_actions, cfg.gamma, cfg.epsilon1,
                                                        cfg.delta)
         shape = (model.n_states, model.n_actions)
-        self.q = np.full(shape, cfg.r_max / (1.0 - cfg.gamma))
+        self.q = np.full(shape, cfg.r_max / (1.0 - cfg.gamma) if cfg.q_init is None else cfg.q_init)
         self.u = np.zeros(shape)
         self.l = np.zeros(shape, dtype=np.int64)
         self.attempt_time = np.zeros(shape, dtype=np.int64)  # t(s,a): time of the pair's last attempted update

@@ -1,0 +1,16 @@
+# Paper Fig. 2b, curve "Delayed Q-learning" (Strehl et al. 2006) on the 8-rooms grid: the unshaped PAC baseline.
+# Source: appendix "Figure 2b" (Algorithms, first item): ε1 = 0.005, δ = 0.1, MaxR = 1.0, m = 15, 300000 steps;
+# facts §3.5 and §6.3. Environment as rooms8-q.yaml.
+# Deviation, and why (see fig2a/rooms4-delayedq.yaml): the reference's goal rows kept Q = 1/(1 − γ) = 50, so its
+# values were 50× ours; the same run in our units (goal terminal, values in [0, 1]) is ε1 × (1 − γ) = 0.0001 with
+# Q starting at 1 (= r_max). With the paper's ε1 = 0.005 unscaled, the original algorithm cannot separate values
+# below 2ε1/(1 − γ) = 0.5 and never reaches the goal.
+name: rooms8-delayedq
+runs: 10
+levels:
+  - name: grid
+    env: {kind: grid_rooms, map: rooms8, start: [2, 3], fail_p: 0.04, time_limit: 70}
+    task: {kind: reach, goal: G}
+    algorithm: {kind: delayed_q, total_steps: 300000, gamma: 0.98, epsilon1: 0.0001, delta: 0.1, r_max: 1.0, m: 15,
+                q_init: 1.0}
+    evaluation: {interval: 1000, episodes: 10}
