@@ -233,9 +233,15 @@ def test_restore_reproduces_logged_evaluation(trained_corridor):
         assert np.mean(lengths) == by_step[step]["length_mean"]
         assert np.mean([e[1] for e in episodes]) == pytest.approx(by_step[step]["return_mean"], abs=1e-12)
         assert np.mean([e[2] for e in episodes]) == by_step[step]["success_rate"]
-    # The level's SeedSequence (what the hierarchy passes) gives the same episodes as the stored stream.
-    assert deep.test_episodes(level, checkpoints[-1], 2, np.random.SeedSequence(3)) == \
-        deep.test_episodes(level, checkpoints[-1])
+    # The run seed (what `multinav test` passes) and the level's SeedSequence give the stored stream's episodes;
+    # asking for more episodes keeps the logged ones first; another run seed gives other episodes' seeds.
+    logged = deep.test_episodes(level, checkpoints[-1])
+    assert deep.test_episodes(level, checkpoints[-1], 2, 3) == logged
+    assert deep.test_episodes(level, checkpoints[-1], 2, np.random.SeedSequence(3)) == logged
+    assert deep.test_episodes(level, checkpoints[-1], 5, 3)[:2] == logged
+    ckpt_seed = json.loads((checkpoints[-1] / "meta.json").read_text())["eval_seed"]
+    assert deep.evaluation_seeds(np.random.SeedSequence(4, spawn_key=tuple(ckpt_seed["spawn_key"])), 3000, 2) != \
+        deep.evaluation_seeds(np.random.SeedSequence(3, spawn_key=tuple(ckpt_seed["spawn_key"])), 3000, 2)
 
 
 def test_checkpoint_restore_gives_identical_greedy_actions(tmp_path):

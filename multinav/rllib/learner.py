@@ -166,6 +166,13 @@ class ActivePassiveDQNLearner(TorchLearner):
             training_data=training_data, num_total_minibatches=num_total_minibatches, num_epochs=num_epochs,
             minibatch_size=minibatch_size, shuffle_batch_per_epoch=shuffle_batch_per_epoch, **kwargs)
 
+    def _compute_off_policyness(self, batch) -> None:
+        """RLlib logs (learner weights version − sampler weights version) per minibatch, only for batches carrying
+        a ``weights_seq_no`` column; ours never do (the sampler acts with the learner's own module), so skip the
+        per-minibatch empty ``log_dict``."""
+        if any("weights_seq_no" in module_batch for module_batch in batch.values()):
+            super()._compute_off_policyness(batch)
+
     def _log_steps_trained_metrics(self, batch) -> None:
         """Count trained rows per minibatch; logged once per update call (see after_gradient_based_update)."""
         for module_id, module_batch in batch.policy_batches.items():

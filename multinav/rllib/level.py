@@ -453,10 +453,13 @@ def test_episodes(run_level_cfg: LevelConfig, checkpoint: str | Path, episodes: 
                   render: bool = False) -> list[tuple[int, float, bool]]:
     """Greedy episodes of a checkpoint's output policy on the level's unshaped env: (length, return, success).
 
-    ``seed=None`` uses the checkpoint's own evaluation stream at its step, so with ``episodes`` =
-    ``evaluation.episodes`` (the default) the result is exactly the evaluation logged at that step. An ``int`` seed
-    starts a fresh evaluation stream ``SeedSequence(seed)``; a ``SeedSequence`` is taken as the level's seed (as
-    the hierarchy passes it in ``LevelContext.seed``) and reproduces the logged evaluations too.
+    The episodes are those of the evaluation stream at the checkpoint's step (see the module docstring), so they
+    reproduce the evaluation logged at that step: ``seed=None`` takes the stream stored in the checkpoint; an
+    ``int`` is a *run seed*, placed at the same position of the run's seed tree as the stored stream (the
+    hierarchy's ``SeedSequence(run_seed).spawn(levels)[i]`` then child 4), so the run's own seed reproduces the log
+    and another seed gives that run's episodes; a ``SeedSequence`` is taken as the level's seed
+    (``LevelContext.seed``). With more episodes than ``evaluation.episodes`` the logged ones come first (a
+    SeedSequence's state words are a stream); ``episodes=None`` means ``evaluation.episodes``.
     """
     from multinav.envs.registration import make_env
 
@@ -465,12 +468,13 @@ def test_episodes(run_level_cfg: LevelConfig, checkpoint: str | Path, episodes: 
     step = int(meta["step"])
     if episodes is None:
         episodes = int(meta["evaluation"]["episodes"])
+    stored_key = tuple(meta["eval_seed"]["spawn_key"])
     if seed is None:
-        eval_seed = np.random.SeedSequence(meta["eval_seed"]["entropy"], spawn_key=tuple(meta["eval_seed"]["spawn_key"]))
+        eval_seed = np.random.SeedSequence(meta["eval_seed"]["entropy"], spawn_key=stored_key)
     elif isinstance(seed, np.random.SeedSequence):
         eval_seed = child_seed(seed, SEED_EVAL)
     else:
-        eval_seed = np.random.SeedSequence(int(seed))
+        eval_seed = np.random.SeedSequence(int(seed), spawn_key=stored_key)
     env = make_env(run_level_cfg.env, run_level_cfg.task, f"levels.{run_level_cfg.name}",
                    render_mode="ansi" if render else None)
     policy = load_policy(ckpt)
