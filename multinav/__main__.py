@@ -1,4 +1,4 @@
-"""Command line: ``python -m multinav {train,test,bench} ...`` (``--help`` on each).
+"""Command line: ``python -m multinav {train,test,plot,reproduce,tune,bench} ...`` (``--help`` on each).
 
 Bad input (config, map, path, flag) prints one line ``error: <where>: <what>`` and exits with 2, writing nothing.
 """
@@ -84,6 +84,24 @@ def cmd_test(args) -> int:
     return test_level(args.params, args.load, args.episodes, args.render, args.level)
 
 
+def cmd_plot(args) -> int:
+    from multinav.plots import plot_command
+
+    return plot_command(args.targets, args.out, args.ci, args.tolerance, args.outputs)
+
+
+def cmd_tune(args) -> int:
+    from multinav.tuning import tune_command
+
+    return tune_command(args.params, args.address)
+
+
+def cmd_reproduce(args) -> int:
+    from multinav.reproduce import reproduce
+
+    return reproduce(args.figure, args.out, args.figures, args.address)
+
+
 def cmd_bench(args) -> int:
     if args.what == "tabular":
         from multinav.tabular.bench import bench_tabular
@@ -113,6 +131,26 @@ def build_parser() -> argparse.ArgumentParser:
     test.add_argument("--episodes", type=int, default=10, metavar="N", help="greedy episodes (default 10)")
     test.add_argument("--render", action="store_true", help="print the map with the agent at every step")
     test.set_defaults(func=cmd_test)
+
+    plot = sub.add_parser("plot", help="figures (PNG, PDF) and convergence tables from run outputs")
+    from multinav.plots import add_plot_arguments
+
+    add_plot_arguments(plot)
+    plot.set_defaults(func=cmd_plot)
+
+    tune = sub.add_parser("tune", help="grid search over config keys × seeds through Ray Tune, ranked")
+    tune.add_argument("--params", required=True, metavar="FILE", help="a tune config (see tune_configs/)")
+    tune.add_argument("--address", metavar="ADDR", help="an existing Ray cluster to run on")
+    tune.set_defaults(func=cmd_tune)
+
+    reproduce = sub.add_parser("reproduce", help="train what is missing for a paper figure, then plot it")
+    reproduce.add_argument("figure", choices=["fig2a", "fig2b", "fig3", "fig4", "tabular"],
+                           help="a figure, or tabular for all four")
+    reproduce.add_argument("--out", default="outputs", metavar="DIR", help="run outputs root (default outputs)")
+    reproduce.add_argument("--figures", default=None, metavar="DIR",
+                           help="where figures and tables go (default: experiments/results, shown by REPRODUCTION.md)")
+    reproduce.add_argument("--address", metavar="ADDR", help="an existing Ray cluster to run on")
+    reproduce.set_defaults(func=cmd_reproduce)
 
     bench = sub.add_parser("bench", help="throughput against a baseline measured in the same run")
     bench.add_argument("what", choices=["tabular", "dqn"], help="which learner")

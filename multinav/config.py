@@ -93,7 +93,8 @@ def from_dict(cls: type, data: Any, where: str) -> Any:
     # A field's YAML key is its name unless metadata says otherwise (``from`` is a Python keyword).
     fields = {f.metadata.get("key", f.name): f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - set(fields))
-    check(not unknown, f"{where}.{unknown[0]}" if unknown else where, f"unknown key (known: {', '.join(fields)})")
+    check(not unknown, (f"{where}.{unknown[0]}" if where else unknown[0]) if unknown else where,
+          f"unknown key (known: {', '.join(fields)})")
     kwargs = {}
     for name, f in fields.items():
         sub = f"{where}.{name}" if where else name

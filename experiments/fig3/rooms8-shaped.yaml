@@ -1,0 +1,1 @@
+../fig2b/rooms8-shaped.yaml

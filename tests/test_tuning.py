@@ -1,0 +1,95 @@
+"""Grid search: tune configs, ranking of grid points on their exact evaluations, bad input."""
+
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+
+from multinav.__main__ import main
+from multinav.config import ConfigError
+from multinav.evaluation import EvaluationLog, TABULAR_COLUMNS
+from multinav.tuning import TuneConfig, load_tune, rank
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def write_tune(tmp_path, **fields) -> str:
+    body = {"experiment": str(ROOT / "experiments/fig2a/rooms4-q.yaml"), "out": str(tmp_path / "out"),
+            "grid": {"levels.grid.algorithm.learning_rate": [0.1, 0.5]}, "seeds": [0, 1], **fields}
+    path = tmp_path / "grid.yaml"
+    path.write_text(yaml.safe_dump(body, sort_keys=False))
+    return str(path)
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "tune_configs").glob("*.yaml")), ids=lambda p: p.name)
+def test_shipped_tune_configs_load(path):
+    name, cfg, points = load_tune(str(path))
+    assert len(points) == math.prod(len(v) for v in cfg.grid.values())
+    assert len({exp.name for _, exp in points}) == len(points)
+
+
+def test_grid_points_carry_their_values(tmp_path):
+    _, _, points = load_tune(write_tune(tmp_path, grid={"levels.grid.algorithm.learning_rate": [0.1, 0.5],
+                                                        "levels.grid.algorithm.epsilon_end": [0.0, 0.2]}))
+    values = [(exp.levels[0].algorithm.learning_rate, exp.levels[0].algorithm.epsilon_end) for _, exp in points]
+    assert values == [(0.1, 0.0), (0.1, 0.2), (0.5, 0.0), (0.5, 0.2)]
+    assert all(exp.run_seeds == [0, 1] for _, exp in points)
+
+
+def _fake_runs(exp, hits: list[int | None], steps=(0, 1000, 2000, 3000)):
+    """evaluation.csv per seed, within 5% of the optimum 10 from the given step on (None: never)."""
+    for seed, hit in zip(exp.run_seeds, hits):
+        log = EvaluationLog(exp.run_dir(seed) / "logs/grid/evaluation.csv", TABULAR_COLUMNS)
+        for step in steps:
+            exact = 10.0 if hit is not None and step >= hit else 20.0
+            log.append({"step": step, "total_step": step, "length_mean": exact, "length_std": 0.0,
+                        "success_rate": 1.0, "return_mean": 0.0, "exact_length": exact, "optimal_length": 10.0,
+                        "exact_value": 0.0, "optimal_value": 0.0})
+        log.write()
+
+
+def test_ranking_by_steps_to_optimum(tmp_path):
+    _, cfg, points = load_tune(write_tune(tmp_path, grid={"levels.grid.algorithm.learning_rate": [0.1, 0.2, 0.5]}))
+    for (_, exp), hits in zip(points, ([3000, None], [1000, 2000], [None, None])):
+        _fake_runs(exp, hits)
+    rows = rank(points, cfg)
+    assert [r["levels.grid.algorithm.learning_rate"] for r in rows] == [0.2, 0.1, 0.5]
+    assert rows[0]["steps_to_optimum"] == 1500 and rows[0]["seeds_within"] == 2
+    assert rows[1]["steps_to_optimum"] == math.inf and rows[1]["seeds_within"] == 1  # median of 3000 and never
+    assert rows[2]["final_gap"] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("fields, where", [
+    ({"metric": "speed"}, "metric"),
+    ({"grid": {"levels.grid.algorithm.learning_rate": 0.1}}, "grid.levels.grid.algorithm.learning_rate"),
+    ({"grid": {}}, "grid"),
+    ({"grid": {"levels.grid.algorithm.learning_rate": [-1.0]}}, "levels.grid.algorithm.learning_rate"),
+    ({"grid": {"levels.nope.algorithm.learning_rate": [0.1]}}, "--set levels.nope"),
+    ({"bogus": 1}, "bogus"),
+])
+def test_bad_tune_configs_name_the_field(tmp_path, fields, where):
+    with pytest.raises(ConfigError) as err:
+        load_tune(write_tune(tmp_path, **fields))
+    assert err.value.where == where
+
+
+def test_bad_tune_and_plot_input_on_the_command_line(tmp_path, capsys):
+    for argv, message in ((["tune", "--params", str(tmp_path / "none.yaml")], "none.yaml: no such file"),
+                          (["tune", "--params", write_tune(tmp_path, metric="speed")], "error: metric:"),
+                          (["plot", "fig9"], "error: fig9: neither a figure"),
+                          (["plot", str(tmp_path)], f"error: {tmp_path}:"),
+                          (["plot", "fig2a", "--ci", "wide"], "error: multinav plot: argument --ci")):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error:") and message in err and err.count("\n") == 1, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_tune_runs_the_grid_through_ray_and_ranks_it(tmp_path, capsys, ray_local):
+    path = write_tune(tmp_path, grid={"levels.grid.algorithm.total_steps": [300, 20000]}, metric="final_gap")
+    assert main(["tune", "--params", path]) == 0
+    ranking = (tmp_path / "out" / "grid-ranking.csv").read_text().splitlines()
+    assert len(ranking) == 3
+    # 20000 steps converge on 4-rooms, 300 cannot: the longer budget ranks first.
+    assert ranking[1].split(",")[1] == "20000" and "grid-p1" in ranking[1]
