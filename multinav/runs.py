@@ -159,9 +159,10 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
     from ray import tune
 
     started_here = not ray.is_initialized()
-    if started_here:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                 **({} if address else {"num_cpus": 2}))
+    if started_here and address:
+        ray.init(address=address, log_to_driver=False)  # the cluster's own resources and dashboard settings
+    elif started_here:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     groups = group_runs(pending, max_concurrent)
     trials = [{"runs": [{"experiment": to_dict(exp), "seed": seed} for exp, seed in group]} for group in groups]
     first = pending[0][0]
