@@ -3,7 +3,8 @@
 # 1's pair: an active Dueling DQN on the shaped reward that acts, and a passive one on the true reward that is
 # evaluated (and is the level's output).
 # Source: appendix "Figure 6" (M2,d, M1,d, M0,d, DQN parameters) and the reference (facts §3.3, §3.6, §6.5).
-#   Upper levels: exactly office-grid-shaped.yaml (abstract 10000 steps, grid 130000 steps with shaping).
+#   Upper levels: exactly office-grid-shaped.yaml (abstract 10000 steps, grid 130000 steps with shaping), whose
+#   grid starts at the continuous start (16, 6) so that Φ0 is informative where level 0 starts (see that file).
 #   M0,d and DQN: as office-dqn.yaml ("the same parameters were used with and without shaping"), 700000 steps.
 #   Shaping: Φ0 = max_a Q̂_grid,passive(φ0(s)), γ_s = 0.99 (the continuous γ), not return-invariant.
 # Deviations (each also in multinav/rllib/*.py):
@@ -33,7 +34,7 @@ levels:
     shaping: null
     evaluation: {interval: 1000, episodes: 10}
   - name: grid
-    env: {kind: grid_rooms, map: office, start: [9, 1], fail_p: 0.04, time_limit: 70}
+    env: {kind: grid_rooms, map: office, start: [16, 6], fail_p: 0.04, time_limit: 70}
     task: {kind: office}
     algorithm: {kind: q_learning, total_steps: 130000, gamma: 0.98, learning_rate: 0.1, learning_rate_end: 0.05,
                 epsilon: 1.0, epsilon_end: 0.1, epsilon_decay_steps: 100000}

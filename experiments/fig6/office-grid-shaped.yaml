@@ -6,8 +6,11 @@
 #   M1,d (grid): the cells of the same map, fail 4%, γ1 = 0.98, limit 70; Q-learning with our shaping 130000 steps,
 #   lr 0.1 → 0.05, ε 1.0 → 0.1 reached at step 100000 (the paper gives no grid hyper-parameters; these are the
 #   reference's saved run, branch abst2const-shaping 770edfe, whose table the paper's continuous run loaded).
-# Deviation: the 21-wide office map on both levels and grid start (9, 1), as that saved run (facts §1.4: main's
-# 19-wide grid config would misalign φ0's cells).
+# Deviations: the 21-wide office map on both levels, as that saved run (facts §1.4: main's 19-wide grid config
+# would misalign φ0's cells); but the grid starts at the continuous level's start (16, 6), not the saved run's
+# (9, 1): the grid's passive V̂* is the potential of level 0, and a grid trained from (9, 1) never visits the
+# continuous start in q0, so Φ0 was exactly 0 there (measured: V̂* > 0 in 178 of 1520 product states, 0 at
+# (16, 6, q0); from (16, 6): V̂*(16, 6, q0) = 0.061, final exact gap 0.1%).
 name: office-grid-shaped
 runs: 5
 levels:
@@ -18,7 +21,7 @@ levels:
                 epsilon: 1.0, epsilon_end: 0.0}
     evaluation: {interval: 1000, episodes: 10}
   - name: grid
-    env: {kind: grid_rooms, map: office, start: [9, 1], fail_p: 0.04, time_limit: 70}
+    env: {kind: grid_rooms, map: office, start: [16, 6], fail_p: 0.04, time_limit: 70}
     task: {kind: office}
     algorithm: {kind: q_learning, total_steps: 130000, gamma: 0.98, learning_rate: 0.1, learning_rate_end: 0.05,
                 epsilon: 1.0, epsilon_end: 0.1, epsilon_decay_steps: 100000}
