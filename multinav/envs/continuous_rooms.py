@@ -60,6 +60,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from multinav.envs.common import check_env_arguments, load_map
 from multinav.envs.maps import RoomsMap
 
 LEFT, ACCELERATE, RIGHT, DECELERATE, INTERACT, NOOP = range(6)
@@ -90,20 +91,15 @@ class ContinuousRoomsEnv(gym.Env):
         min_velocity: float = 0.0,
         render_mode: str | None = None,
     ):
-        self.rooms_map = map if isinstance(map, RoomsMap) else RoomsMap.load(map)
+        self.rooms_map = load_map(map)
         if start is None:
             start = self.rooms_map.free_cells[0]
         self.start = (int(start[0]), int(start[1]))
         self.rooms_map.validate_start(self.start)
-        if not 0.0 <= fail_p < 1.0:
-            raise ValueError(f"fail_p must be in [0, 1), got {fail_p}")
-        if time_limit <= 0:
-            raise ValueError(f"time_limit must be > 0, got {time_limit}")
+        check_env_arguments(fail_p, time_limit, render_mode, self.metadata["render_modes"])
         if not 0.0 <= min_velocity <= max_velocity < 1.0:
             raise ValueError(f"need 0 <= min_velocity <= max_velocity < 1 (no tunnelling), got "
                              f"{min_velocity}, {max_velocity}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.fail_p, self.time_limit = float(fail_p), int(time_limit)
         self.angular_speed, self.acceleration = float(angular_speed), float(acceleration)
         self.max_velocity, self.min_velocity = float(max_velocity), float(min_velocity)

@@ -49,6 +49,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from multinav.envs.common import check_env_arguments, load_map
 from multinav.envs.maps import RoomsMap
 from multinav.envs.model import TabularModel
 
@@ -72,15 +73,10 @@ class GridRoomsEnv(gym.Env):
         time_limit: int = 70,
         render_mode: str | None = None,
     ):
-        self.rooms_map = map if isinstance(map, RoomsMap) else RoomsMap.load(map)
+        self.rooms_map = load_map(map)
         self.start = (int(start[0]), int(start[1]))
         self.rooms_map.validate_start(self.start)
-        if not 0.0 <= fail_p < 1.0:
-            raise ValueError(f"fail_p must be in [0, 1), got {fail_p}")
-        if time_limit <= 0:
-            raise ValueError(f"time_limit must be > 0, got {time_limit}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        check_env_arguments(fail_p, time_limit, render_mode, self.metadata["render_modes"])
         self.fail_p, self.time_limit, self.render_mode = float(fail_p), int(time_limit), render_mode
         self.action_space = spaces.Discrete(6)
         self.observation_space = spaces.MultiDiscrete([self.rooms_map.width, self.rooms_map.height])

@@ -8,6 +8,7 @@ tabular learners can sample transitions from arrays at compiled speed with the s
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -44,11 +45,18 @@ class TabularModel:
     def n_actions(self) -> int:
         return self.next_state.shape[1]
 
-    @property
+    @cached_property
     def cdf(self) -> np.ndarray:
         """Cumulative outcome probabilities, for sampling by inverse CDF (last entry forced to 1)."""
         cdf = np.cumsum(self.prob, axis=2)
         cdf[..., -1] = 1.0
+        return cdf
+
+    @cached_property
+    def start_cdf(self) -> np.ndarray:
+        """Cumulative start distribution, for sampling the first state by inverse CDF."""
+        cdf = np.cumsum(self.start)
+        cdf[-1] = 1.0
         return cdf
 
     @classmethod

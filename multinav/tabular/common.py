@@ -41,12 +41,6 @@ def greedy_rollouts(next_state, cdf, reward, terminal, start_cdf, time_limit, po
     return lengths, returns, successes
 
 
-def start_cdf(model) -> np.ndarray:
-    cdf = np.cumsum(model.start)
-    cdf[-1] = 1.0
-    return cdf
-
-
 def output_table_name(tables: dict[str, np.ndarray]) -> str:
     return "passive" if "passive" in tables else "q"
 
@@ -73,13 +67,12 @@ def run_tabular_level(ctx: LevelContext, learner_class) -> LevelResult:
     optimal_length, optimal_value = exact(greedy_policy(q_star))
 
     eval_rng = np.random.default_rng(eval_seed)
-    cdf, s_cdf = model.cdf, start_cdf(model)
     log = EvaluationLog(ctx.logs_dir / "evaluation.csv", TABULAR_COLUMNS)
 
     def evaluate(step: int) -> None:
         policy = greedy_policy(learner.output_q())
         lengths, returns, successes = greedy_rollouts(
-            model.next_state, cdf, model.reward, model.terminal, s_cdf, model.time_limit, policy, cfg.gamma,
+            model.next_state, model.cdf, model.reward, model.terminal, model.start_cdf, model.time_limit, policy, cfg.gamma,
             level.evaluation.episodes, eval_rng)
         exact_length, exact_value = exact(policy)
         row = {

@@ -141,17 +141,15 @@ class DelayedQ:
         self.attempt_time = np.zeros(shape, dtype=np.int64)  # t(s,a): time of the pair's last attempted update
         self.learn = np.ones(shape, dtype=np.bool_)
         self.t_star = np.zeros(1, dtype=np.int64)  # t*: time of the last successful update
-        self._cdf, self._start_cdf = model.cdf, np.cumsum(model.start)
-        self._start_cdf[-1] = 1.0
         self.t = 0
-        self.episode = np.array([sample_outcome(self._start_cdf, rng.random()), 0], dtype=np.int64)
+        self.episode = np.array([sample_outcome(model.start_cdf, rng.random()), 0], dtype=np.int64)
         self.returns = np.array([0.0, 1.0])
         self.log = {name: np.zeros(cfg.total_steps + 1) for name in ("length", "return")}
         self.n_logged = np.zeros(1, dtype=np.int64)
 
     def train(self, n_steps: int) -> None:
         cfg, model = self.cfg, self.model
-        _train(model.next_state, self._cdf, model.reward, model.terminal, self._start_cdf, model.time_limit,
+        _train(model.next_state, model.cdf, model.reward, model.terminal, model.start_cdf, model.time_limit,
                self.q, self.u, self.l, self.attempt_time, self.learn, self.t_star, cfg.gamma, self.m, cfg.epsilon1,
                self.t, n_steps, self.episode, self.returns, self.log["length"], self.log["return"], self.n_logged,
                self.rng)

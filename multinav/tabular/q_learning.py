@@ -136,10 +136,8 @@ class QLearning:
         shape = (model.n_states, model.n_actions)
         self.q_active = np.zeros(shape)
         self.q_passive = np.zeros(shape) if self.two_learners else self.q_active
-        self._cdf, self._start_cdf = model.cdf, np.cumsum(model.start)
-        self._start_cdf[-1] = 1.0
         self.t = 0
-        self.episode = np.array([sample_outcome(self._start_cdf, rng.random()), 0], dtype=np.int64)
+        self.episode = np.array([sample_outcome(model.start_cdf, rng.random()), 0], dtype=np.int64)
         self.returns = np.array([0.0, 0.0, 1.0])
         self.log = {name: np.zeros(cfg.total_steps + 1) for name in ("length", "return_active", "return_passive")}
         self.n_logged = np.zeros(1, dtype=np.int64)
@@ -147,7 +145,7 @@ class QLearning:
     def train(self, n_steps: int) -> None:
         cfg, m = self.cfg, self.model
         lr1 = cfg.learning_rate if cfg.learning_rate_end is None else cfg.learning_rate_end
-        _train(m.next_state, self._cdf, m.reward, m.terminal, self._start_cdf, m.time_limit,
+        _train(m.next_state, m.cdf, m.reward, m.terminal, m.start_cdf, m.time_limit,
                self.potential, self.shaping_gamma, self.return_invariant,
                self.q_active, self.q_passive, self.two_learners, cfg.gamma,
                cfg.learning_rate, lr1, cfg.epsilon, cfg.epsilon_end, cfg.epsilon_decay_steps or cfg.total_steps,

@@ -1,0 +1,20 @@
+"""What the rooms envs share: how they take their map and check their common arguments."""
+
+from __future__ import annotations
+
+from multinav.envs.maps import RoomsMap
+
+
+def load_map(map: str | RoomsMap) -> RoomsMap:
+    """A RoomsMap as given, or loaded by bundled name, path or inline text."""
+    return map if isinstance(map, RoomsMap) else RoomsMap.load(map)
+
+
+def check_env_arguments(fail_p: float, time_limit: int, render_mode: str | None, render_modes: list[str]) -> None:
+    """The arguments every rooms env takes: failure probability, time limit, render mode."""
+    if not 0.0 <= fail_p < 1.0:
+        raise ValueError(f"fail_p must be in [0, 1), got {fail_p}")
+    if time_limit <= 0:
+        raise ValueError(f"time_limit must be > 0, got {time_limit}")
+    if render_mode is not None and render_mode not in render_modes:
+        raise ValueError(f"render_mode must be one of {render_modes}, got {render_mode!r}")
