@@ -18,3 +18,13 @@ def check_env_arguments(fail_p: float, time_limit: int, render_mode: str | None,
         raise ValueError(f"time_limit must be > 0, got {time_limit}")
     if render_mode is not None and render_mode not in render_modes:
         raise ValueError(f"render_mode must be one of {render_modes}, got {render_mode!r}")
+
+
+def executed_action(rng, action: int, fail_p: float, n_actions: int) -> int:
+    """Failure semantics of the grid and continuous levels (facts §1.2): with probability ``fail_p`` the chosen
+    action is replaced by a uniform draw over all ``n_actions``, which may be the chosen one again."""
+    if not 0 <= action < n_actions:
+        raise ValueError(f"action must be in 0..{n_actions - 1}, got {action}")
+    if fail_p > 0 and rng.random() < fail_p:
+        return int(rng.integers(n_actions))
+    return action

@@ -60,7 +60,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from multinav.envs.common import check_env_arguments, load_map
+from multinav.envs.common import check_env_arguments, executed_action, load_map
 from multinav.envs.maps import RoomsMap
 
 LEFT, ACCELERATE, RIGHT, DECELERATE, INTERACT, NOOP = range(6)
@@ -127,11 +127,7 @@ class ContinuousRoomsEnv(gym.Env):
         return self._obs(), {}
 
     def step(self, action):
-        action = int(action)
-        if not 0 <= action < 6:
-            raise ValueError(f"action must be in 0..5, got {action}")
-        if self.fail_p > 0 and self.np_random.random() < self.fail_p:
-            action = int(self.np_random.integers(6))
+        action = executed_action(self.np_random, int(action), self.fail_p, 6)
         self._last_action = action
         theta, v = self._theta, self._v
         if action == LEFT:

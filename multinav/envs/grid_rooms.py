@@ -49,7 +49,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from multinav.envs.common import check_env_arguments, load_map
+from multinav.envs.common import check_env_arguments, executed_action, load_map
 from multinav.envs.maps import RoomsMap
 from multinav.envs.model import TabularModel
 
@@ -90,11 +90,7 @@ class GridRoomsEnv(gym.Env):
         return self._cell.copy(), {}
 
     def step(self, action):
-        action = int(action)
-        if not 0 <= action < 6:
-            raise ValueError(f"action must be in 0..5, got {action}")
-        if self.fail_p > 0 and self.np_random.random() < self.fail_p:
-            action = int(self.np_random.integers(6))
+        action = executed_action(self.np_random, int(action), self.fail_p, 6)
         target = self._cell + MOVES[action]
         if self.rooms_map.is_free((int(target[0]), int(target[1]))):
             self._cell = target
