@@ -170,7 +170,8 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
         tuner = tune.Tuner(
             tune.with_resources(_trial, {"cpu": 1}),
             param_space={"trial": tune.grid_search(trials), "cwd": os.getcwd()},
-            tune_config=tune.TuneConfig(max_concurrent_trials=max_concurrent),
+            tune_config=tune.TuneConfig(max_concurrent_trials=max_concurrent, trial_name_creator=_trial_name,
+                                        trial_dirname_creator=_trial_name),
             run_config=tune.RunConfig(storage_path=str((Path(first.out) / ".tune").resolve()),
                                       name=first.name if len({e.name for e, _ in pending}) == 1 else "multi",
                                       verbose=0, callbacks=[_progress_callback(len(pending), log)],
@@ -180,6 +181,13 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
     finally:
         if started_here:
             ray.shutdown()
+
+
+def _trial_name(trial) -> str:
+    """Short trial names: Tune's default spells out the whole nested config (past the file-name limit)."""
+    runs = trial.config["trial"]["runs"]
+    first = f"{runs[0]['experiment']['name']}-seed{runs[0]['seed']}"
+    return f"{first}+{len(runs) - 1}-{trial.trial_id}" if len(runs) > 1 else f"{first}-{trial.trial_id}"
 
 
 def _progress_callback(total: int, log):
