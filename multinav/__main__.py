@@ -43,22 +43,17 @@ def _experiment_from_args(args):
     if args.runs is not None:
         if args.runs <= 0:
             raise ConfigError("--runs", f"must be > 0, got {args.runs}")
-        overrides += [f"runs={args.runs}", "seeds=null"]
+        overrides.append(f"runs={args.runs}")
     if args.seed is not None:
-        overrides += [f"seed={args.seed}", "seeds=null"]
+        overrides.append(f"seed={args.seed}")
+    if args.runs is not None or args.seed is not None:
+        # --runs/--seed replace explicit seeds; --seed alone keeps their number (a run.yaml holds one seed).
+        if args.runs is None:
+            overrides.append(f"runs={len(load_experiment(args.params).run_seeds)}")
+        overrides.append("seeds=null")
     if args.out is not None:
         overrides.append(f"out={args.out}")
-    exp = load_experiment(args.params, [])
-    if overrides:
-        exp = load_experiment(args.params, _resolve_seed_overrides(exp, overrides))
-    return exp
-
-
-def _resolve_seed_overrides(exp, overrides: list[str]) -> list[str]:
-    """--seed/--runs on a config with explicit seeds: keep its number of runs unless --runs says otherwise."""
-    if exp.seeds is not None and not any(o.startswith("runs=") for o in overrides):
-        overrides = [f"runs={len(exp.seeds)}", *overrides]
-    return overrides
+    return load_experiment(args.params, overrides)
 
 
 def cmd_train(args) -> int:

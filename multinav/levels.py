@@ -15,26 +15,28 @@ import numpy as np
 
 from multinav.config import ConfigError, EnvConfig, EvaluationConfig, ShapingConfig, TaskConfig, check, from_dict
 
-#: algorithm kind -> (module, config class name, runner function name). Modules are imported only when used, so
-#: loading a tabular config never imports Ray.
-ALGORITHMS: dict[str, tuple[str, str, str]] = {
-    "q_learning": ("multinav.tabular.q_learning", "QLearningConfig", "run_level"),
-    "delayed_q": ("multinav.tabular.delayed_q", "DelayedQConfig", "run_level"),
-    "value_iteration": ("multinav.tabular.value_iteration", "ValueIterationConfig", "run_level"),
-    "dqn": ("multinav.rllib.config", "DQNConfig", "run_level"),
+#: algorithm kind -> (its config class, its runner ``run(ctx) -> LevelResult``) as "module:name". Modules are
+#: imported only when used, so loading a tabular config never imports Ray or torch.
+ALGORITHMS: dict[str, tuple[str, str]] = {
+    "q_learning": ("multinav.tabular.q_learning:QLearningConfig", "multinav.tabular.q_learning:run_level"),
+    "delayed_q": ("multinav.tabular.delayed_q:DelayedQConfig", "multinav.tabular.delayed_q:run_level"),
+    "value_iteration": ("multinav.tabular.value_iteration:ValueIterationConfig",
+                        "multinav.tabular.value_iteration:run_level"),
+    "dqn": ("multinav.rllib.config:DQNConfig", "multinav.rllib.level:run_level"),
 }
 
 
+def _load(target: str) -> Any:
+    module, name = target.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
 def algorithm_class(kind: str) -> type:
-    module, cls, _ = ALGORITHMS[kind]
-    return getattr(importlib.import_module(module), cls)
+    return _load(ALGORITHMS[kind][0])
 
 
 def algorithm_runner(kind: str) -> Callable[["LevelContext"], "LevelResult"]:
-    module, cls, runner = ALGORITHMS[kind]
-    if kind == "dqn":
-        module = "multinav.rllib.level"
-    return getattr(importlib.import_module(module), runner)
+    return _load(ALGORITHMS[kind][1])
 
 
 @dataclass
