@@ -57,7 +57,8 @@ class ExperimentConfig:
         return Path(self.out) / self.name / f"seed{seed}"
 
     def for_seed(self, seed: int) -> "ExperimentConfig":
-        return from_dict(ExperimentConfig, {**to_dict(self), "seeds": [seed], "runs": 1, "provenance": None}, "")
+        return from_dict(ExperimentConfig, {**to_dict(self), "seed": seed, "seeds": [seed], "runs": 1,
+                                            "provenance": None}, "")
 
 
 # ====================================================================================================== loading
