@@ -6,6 +6,7 @@ import pytest
 from multinav.envs.abstract_rooms import AbstractRoomsEnv
 from multinav.envs.grid_rooms import GridRoomsEnv
 from multinav.envs.tasks import OfficeHidden, OfficeTask, ReachTask, TaskProduct
+from multinav.testing import greedy_episodes
 from multinav.tabular.value_iteration import (expected_length, greedy_policy, policy_value, success_probability,
                                               value_iteration)
 
@@ -96,6 +97,12 @@ def test_office_deterministic_optimum():
     assert (min(lengths), max(lengths), np.mean(lengths)) == (21, 29, 24.75)
 
 
+def monte_carlo(product, policy, episodes, seed):
+    """Episode lengths and successes of a policy on the real env (hidden variables drawn at every reset)."""
+    outcomes = greedy_episodes(product, policy, episodes, seed, render=False, gamma=1.0)
+    return np.array([o[0] for o in outcomes]), [o[2] for o in outcomes]
+
+
 def test_office_hidden_marginalisation_matches_episodes():
     """The exact model marginalises the hidden variables step by step; the real env draws them once per episode.
     Both give the same episode distribution because each hidden variable is read at most once (OfficeTask)."""
@@ -104,17 +111,7 @@ def test_office_hidden_marginalisation_matches_episodes():
     exact_length, exact_success = expected_length(model, policy), success_probability(model, policy)
     assert exact_length == pytest.approx(25.9410, abs=5e-5)
 
-    lengths, successes = [], []
-    product.reset(seed=123)
-    for _ in range(3000):
-        obs, _ = product.reset()
-        for t in range(1, 71):
-            obs, reward, terminated, truncated, _ = product.step(policy[product.state_id(obs)])
-            if terminated or truncated:
-                break
-        lengths.append(t)
-        successes.append(terminated)
-    lengths = np.array(lengths)
+    lengths, successes = monte_carlo(product, policy, 3000, seed=123)
     assert abs(lengths.mean() - exact_length) < 4 * lengths.std() / np.sqrt(len(lengths))
     assert abs(np.mean(successes) - exact_success) < 0.01
 
@@ -130,17 +127,7 @@ def test_office_abstract_model_against_episodes():
     policy = np.array([(to_room1 if q < 4 else to_room2)[room] for room in range(5) for q in range(10)])
     exact_length, exact_success = expected_length(model, policy), success_probability(model, policy)
     assert exact_success == pytest.approx((0.3 + 0.7 * 0.4) ** 2, abs=0.02)  # minus the timeouts
-    lengths, successes = [], []
-    product.reset(seed=7)
-    for _ in range(4000):
-        obs, _ = product.reset()
-        for t in range(1, 31):
-            obs, reward, terminated, truncated, _ = product.step(policy[product.state_id(obs)])
-            if terminated or truncated:
-                break
-        lengths.append(t)
-        successes.append(terminated)
-    lengths = np.array(lengths)
+    lengths, successes = monte_carlo(product, policy, 4000, seed=7)
     assert abs(lengths.mean() - exact_length) < 4 * lengths.std() / np.sqrt(len(lengths))
     assert abs(np.mean(successes) - exact_success) < 4 * np.sqrt(0.25 / len(successes))
 
