@@ -43,6 +43,10 @@ class ExperimentConfig:
         names = [level.name for level in self.levels]
         for i, level in enumerate(self.levels):
             check(names.count(level.name) == 1, f"{where}levels.{level.name}", "duplicate level name")
+            if level.shaping is not None and level.shaping.value == "exact":
+                check(level.shaping.source in names[:i] and hasattr(self.levels[names.index(
+                    level.shaping.source)].algorithm, "gamma"), f"levels.{level.name}.shaping.value",
+                      "exact needs a tabular upper level of this experiment (its model and γ)")
             if level.shaping is not None and level.shaping.source not in names[:i]:
                 check(level.shaping.source not in names, f"levels.{level.name}.shaping.from",
                       f"level {level.shaping.source!r} is not above this level")
@@ -235,8 +239,6 @@ def _exact_upper(upper: TrainedLevel, exp: ExperimentConfig, source: str) -> Tra
     """Replace an upper level's learned V̂* by the exact V* of its known model (for analysis)."""
     from multinav.tabular.value_iteration import value_iteration
 
-    levels = {level.name: level for level in exp.levels}
-    gamma = levels[source].algorithm.gamma if source in levels else None
-    check(gamma is not None, "shaping.value", "exact needs an upper level of this experiment")
+    gamma = next(level.algorithm.gamma for level in exp.levels if level.name == source)
     v_star, _ = value_iteration(upper.env.model, gamma)
     return TrainedLevel(upper.kind, upper.env, v_star, upper.steps, upper.step_offset)

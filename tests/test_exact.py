@@ -159,3 +159,22 @@ def test_value_iteration_level_passes_the_exact_optimum_down(tmp_path):
     rows = read_csv(exp.run_dir(0) / "logs/grid/evaluation.csv")
     assert rows[0]["total_step"] == 0
     assert rows[-1]["exact_length"] <= 1.05 * rows[-1]["optimal_length"]
+
+
+def test_shaping_from_the_exact_upper_value(tmp_path):
+    """shaping.value: exact replaces the abstract V̂* by its exact V* (analysis); the grid still reaches the optimum,
+    and asking for it from a run directory is refused before anything runs."""
+    from multinav.config import ConfigError
+    from multinav.evaluation import read_csv
+    from multinav.hierarchy import load_experiment
+    from multinav.runs import run_one
+
+    exp = load_experiment("experiments/fig2a/rooms4-shaped.yaml", [f"out={tmp_path}", "levels.grid.shaping.value=exact",
+                                                                    "levels.grid.algorithm.total_steps=20000"])
+    run_one(exp, 0)
+    rows = read_csv(exp.run_dir(0) / "logs/grid/evaluation.csv")
+    assert rows[-1]["exact_length"] <= 1.05 * rows[-1]["optimal_length"]
+    with pytest.raises(ConfigError) as err:
+        load_experiment("experiments/fig2a/rooms4-shaped.yaml", ["levels.grid.shaping.value=exact",
+                                                                 f"levels.grid.shaping.from={tmp_path}"])
+    assert err.value.where == "levels.grid.shaping.value"
