@@ -1,4 +1,5 @@
-"""Runs of an experiment: one per seed, each a Ray Tune trial (at most ``max_concurrent`` at once, 1 CPU each).
+"""Runs of an experiment, one per seed, through Ray Tune (at most ``max_concurrent`` trials at once, 1 CPU each): a
+deep run is a trial of its own, tabular runs (about a second each) share a few trials (see :func:`group_runs`).
 
 Layout of a run: ``<out>/<experiment>/seed<S>/`` with ``run.yaml`` (the resolved config for that seed plus
 provenance: git commit, diff of uncommitted changes, package versions; ``train --params run.yaml`` re-runs exactly
@@ -134,7 +135,8 @@ def run_experiments(exps: list[ExperimentConfig], address: str | None = None, lo
     if pending:
         origin = provenance()
         for exp, seed in pending:
-            write_run_record(exp, seed, origin)
+            if not (exp.run_dir(seed) / "run.yaml").exists():  # a resumed run keeps the record it started with
+                write_run_record(exp, seed, origin)
         _run_trials(pending, min(exp.max_concurrent for exp in exps), address, log)
     return {exp.name: [json.loads((exp.run_dir(s) / "finished.json").read_text())
                        for s in exp.run_seeds if is_finished(exp, s)] for exp in exps}
