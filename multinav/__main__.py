@@ -82,7 +82,7 @@ def cmd_test(args) -> int:
 def cmd_plot(args) -> int:
     from multinav.plots import plot_command
 
-    return plot_command(args.targets, args.out, args.ci, args.tolerance, args.outputs)
+    return plot_command(args.targets, args.out, args.ci, args.tolerance, args.outputs, args.together)
 
 
 def cmd_tune(args) -> int:

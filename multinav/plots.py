@@ -32,7 +32,11 @@ from multinav.evaluation import atomic_write_text
 FIGURES = ("fig2a", "fig2b", "fig3", "fig4")
 #: Figures with the bottom panel of training returns (paper Fig. 3).
 RETURN_PANEL = ("fig3",)
-EVALUATION_COLUMNS = ("total_step", "length_mean", "exact_length", "optimal_length")
+EVALUATION_COLUMNS = ("total_step", "length_mean", "success_rate")
+#: Logged by levels with a known model (tabular): the exact evaluation the convergence table is based on.
+EXACT_COLUMNS = ("exact_length", "optimal_length")
+#: Without a known model (the deep level), a seed has converged once its greedy episodes succeed this often.
+SUCCESS_CRITERION = 0.95
 BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED = 1000, 0
 X_LABEL = "environment steps (shifted by the abstraction's)"
 Y_LABEL = "episode length (greedy, 10 episodes)"
@@ -45,8 +49,9 @@ class Curve:
     name: str  # experiment name (legend, table row)
     steps: np.ndarray  # [T] total_step of every evaluation, identical across seeds
     length: np.ndarray  # [seeds, T] greedy length_mean
-    exact: np.ndarray  # [seeds, T] exact expected length of the greedy policy
-    optimal: np.ndarray  # [seeds] exact optimal length
+    success: np.ndarray  # [seeds, T] greedy success_rate
+    exact: np.ndarray | None  # [seeds, T] exact expected length of the greedy policy; None without a known model
+    optimal: np.ndarray | None  # [seeds] exact optimal length; None without a known model
     returns: np.ndarray | None = None  # [seeds, N] training return_active of the first N episodes common to all seeds
 
 
@@ -77,10 +82,13 @@ def resolve_target(target: str, outputs_root: str) -> tuple[str, list[tuple[str,
     return name, [(name, path)]
 
 
-def read_columns(path: Path, columns: tuple[str, ...], target: str) -> dict[str, np.ndarray]:
+def read_columns(path: Path, columns: tuple[str, ...], target: str, exact: bool = False) -> dict[str, np.ndarray]:
+    """The columns of a CSV; with ``exact``, also the exact-evaluation ones when the file has an optimum."""
     check(path.is_file(), target, f"{path}: no such file")
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
+        if exact and "optimal_length" in (reader.fieldnames or []):
+            columns = columns + EXACT_COLUMNS
         missing = [c for c in columns if c not in (reader.fieldnames or [])]
         check(not missing, target, f"{path} lacks the column(s) {', '.join(missing)}")
         rows = list(reader)
@@ -110,7 +118,7 @@ def load_curve(name: str, directory: Path, target: str, with_returns: bool = Fal
     evaluations, returns = [], []
     for run in runs:
         logs = run / "logs" / bottom_level(run, target)
-        evaluations.append(read_columns(logs / "evaluation.csv", EVALUATION_COLUMNS, target))
+        evaluations.append(read_columns(logs / "evaluation.csv", EVALUATION_COLUMNS, target, exact=True))
         if with_returns:
             returns.append(read_columns(logs / "episodes.csv", ("return_active",), target)["return_active"])
     steps = evaluations[0]["total_step"]
@@ -120,9 +128,13 @@ def load_curve(name: str, directory: Path, target: str, with_returns: bool = Fal
         check(np.array_equal(other, steps), target,
               f"{name}: seeds have different total_step grids ({runs[0].name}: {len(steps)} evaluations "
               f"{steps[0]:g}..{steps[-1]:g}; {run.name}: {len(other)} evaluations {other[0]:g}..{other[-1]:g})")
+    known = {"exact_length" in e for e in evaluations}
+    check(len(known) == 1, target, f"{name}: some seeds have an exact evaluation and some do not")
+    exact = known.pop()
     curve = Curve(name, steps, np.stack([e["length_mean"] for e in evaluations]),
-                  np.stack([e["exact_length"] for e in evaluations]),
-                  np.array([e["optimal_length"][-1] for e in evaluations]))
+                  np.stack([e["success_rate"] for e in evaluations]),
+                  np.stack([e["exact_length"] for e in evaluations]) if exact else None,
+                  np.array([e["optimal_length"][-1] for e in evaluations]) if exact else None)
     if with_returns:
         common = min(len(r) for r in returns)
         curve.returns = np.stack([r[:common] for r in returns])
@@ -147,19 +159,23 @@ def band(values: np.ndarray, ci: str) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 
 def summarize(curve: Curve, tolerance: float) -> dict:
-    """One table row: steps until within tolerance, final exact gap (%), area under the gap curve."""
-    optimal = curve.optimal[:, None]
-    within = curve.exact <= (1.0 + tolerance) * optimal
+    """One table row: steps until converged, final exact gap (%), area under the gap curve.
+
+    Converged: within tolerance of the exact optimum; without a known model (deep level), greedy success ≥ 95%
+    (and no gap columns)."""
+    if curve.exact is None:
+        within, criterion = curve.success >= SUCCESS_CRITERION, f"success >= {SUCCESS_CRITERION:g}"
+    else:
+        within, criterion = curve.exact <= (1.0 + tolerance) * curve.optimal[:, None], f"exact <= (1+{tolerance:g})·optimal"
     hits = np.array([curve.steps[row.argmax()] for row in within if row.any()])
-    gap = np.maximum(0.0, curve.exact / optimal - 1.0)
-    n = len(curve.exact)
     q25, median, q75 = (float(q) for q in np.percentile(hits, [25, 50, 75])) if len(hits) else (None, None, None)
-    return {
-        "curve": curve.name, "seeds": n, "reached": len(hits),
-        "steps_median": median, "steps_q25": q25, "steps_q75": q75,
-        "final_gap_percent": float(100.0 * np.mean((curve.exact[:, -1] - curve.optimal) / curve.optimal)),
-        "gap_area": float(np.trapezoid(gap, curve.steps, axis=1).mean()),
-    }
+    row = {"curve": curve.name, "seeds": len(curve.length), "reached": len(hits),
+           "steps_median": median, "steps_q25": q25, "steps_q75": q75, "final_gap_percent": None, "gap_area": None}
+    if curve.exact is not None:
+        gap = np.maximum(0.0, curve.exact / curve.optimal[:, None] - 1.0)
+        row["final_gap_percent"] = float(100.0 * np.mean((curve.exact[:, -1] - curve.optimal) / curve.optimal))
+        row["gap_area"] = float(np.trapezoid(gap, curve.steps, axis=1).mean())
+    return {**row, "criterion": criterion}
 
 
 def table_csv(rows: list[dict]) -> str:
@@ -177,8 +193,11 @@ def table_markdown(rows: list[dict], tolerance: float) -> str:
     for row in rows:
         steps = "never" if row["steps_median"] is None else \
             f"{row['steps_median']:.0f} [{row['steps_q25']:.0f}, {row['steps_q75']:.0f}]"
-        lines.append(f"| {row['curve']} | {steps} | {row['reached']}/{row['seeds']} seeds | "
-                     f"{row['final_gap_percent']:.2f}% | {row['gap_area']:.4g} |")
+        if row["gap_area"] is None:  # no known model: the criterion is the greedy success rate
+            steps, gap, area = f"{steps} (success ≥ {100 * SUCCESS_CRITERION:g}%)", "-", "-"
+        else:
+            gap, area = f"{row['final_gap_percent']:.2f}%", f"{row['gap_area']:.4g}"
+        lines.append(f"| {row['curve']} | {steps} | {row['reached']}/{row['seeds']} seeds | {gap} | {area} |")
     return "\n".join(lines) + "\n"
 
 
@@ -198,7 +217,7 @@ def draw(name: str, curves: list[Curve], ci: str, out: Path) -> None:
         mean, low, high = band(curve.length, ci)
         line, = top.plot(curve.steps, mean, label=curve.name)
         top.fill_between(curve.steps, low, high, color=line.get_color(), alpha=0.25, linewidth=0)
-    for optimum in sorted({round(float(c.optimal.mean()), 6) for c in curves}):
+    for optimum in sorted({round(float(c.optimal.mean()), 6) for c in curves if c.optimal is not None}):
         top.axhline(optimum, linestyle="--", color="black", linewidth=1, label=f"exact optimum {optimum:.2f}")
     top.set(xlabel=X_LABEL, ylabel=Y_LABEL, title=f"{name} (band: {band_label})")
     top.legend()
@@ -218,15 +237,20 @@ def draw(name: str, curves: list[Curve], ci: str, out: Path) -> None:
 
 # ====================================================================================================== command
 def plot_command(targets: list[str], out: str | None, ci: str = "std", tolerance: float = 0.05,
-                 outputs_root: str = "outputs") -> int:
-    """Figure and table of every target; everything is read and checked before the first file is written."""
+                 outputs_root: str = "outputs", together: str | None = None) -> int:
+    """Figure and table of every target (or one figure ``together`` of all); everything is read and checked before
+    the first file is written."""
     check(ci in ("std", "bootstrap"), "--ci", f"must be std or bootstrap, got {ci!r}")
     check(tolerance >= 0.0, "--tolerance", f"must be ≥ 0, got {tolerance}")
+    check(together is None or ("/" not in together and bool(together)), "--together",
+          f"must be a plain figure name, got {together!r}")
     figures = []
     for target in targets:
         name, sources = resolve_target(target, outputs_root)
         with_returns = target in RETURN_PANEL
         figures.append((name, [load_curve(curve, directory, target, with_returns) for curve, directory in sources]))
+    if together is not None:
+        figures = [(together, [curve for _, curves in figures for curve in curves])]
     out_dir = Path(out) if out is not None else Path(outputs_root) / "figures"
     for name, curves in figures:
         rows = [summarize(curve, tolerance) for curve in curves]
@@ -248,5 +272,7 @@ def add_plot_arguments(parser: argparse.ArgumentParser) -> None:
                         f"({BOOTSTRAP_RESAMPLES} resamples, fixed seed) (default std)")
     parser.add_argument("--tolerance", type=float, default=0.05,
                         help="relative gap to the exact optimum counted as converged, for the table (default 0.05)")
+    parser.add_argument("--together", metavar="NAME", help="draw every target's curves in one figure NAME (e.g. "
+                        "fig6 from outputs/office-dqn-shaped outputs/office-dqn)")
     parser.add_argument("--outputs", default="outputs", metavar="DIR",
                         help="root of the run outputs, where a figure's experiments are found (default outputs)")

@@ -82,7 +82,7 @@ def test_experiment_dir_writes_figure_and_tables(three_seeds, tmp_path, capsys):
     assert (out / "exp-a.png").read_bytes()[:4] == b"\x89PNG"
     assert (out / "exp-a.pdf").read_bytes()[:4] == b"%PDF"
     table = (out / "exp-a-table.csv").read_text().splitlines()
-    assert table[0] == "curve,seeds,reached,steps_median,steps_q25,steps_q75,final_gap_percent,gap_area"
+    assert table[0] == "curve,seeds,reached,steps_median,steps_q25,steps_q75,final_gap_percent,gap_area,criterion"
     assert table[1].startswith("exp-a,3,2,4000.0,3500.0,4500.0,6.66")
     markdown = (out / "exp-a-table.md").read_text()
     assert "| exp-a | 4000 [3500, 4500] | 2/3 seeds | 6.67% | 3000 |" in markdown
@@ -174,3 +174,23 @@ def test_parser_arguments():
     args = parser.parse_args(["fig2a", "outputs/x", "--ci", "bootstrap", "--tolerance", "0.1"])
     assert args.targets == ["fig2a", "outputs/x"] and args.ci == "bootstrap" and args.tolerance == 0.1
     assert args.out is None and args.outputs == "outputs"
+
+
+def test_curves_without_a_known_model_use_the_success_criterion(tmp_path, capsys):
+    """Deep-level outputs (no exact columns): converged once greedy success ≥ 95%; no gap columns; and
+    --together draws several experiments in one figure."""
+    deep_columns = [c for c in TABULAR_COLUMNS if c not in ("exact_length", "optimal_length", "exact_value",
+                                                            "optimal_value")]
+    shaped, plain = tmp_path / "outputs" / "dqn-shaped", tmp_path / "outputs" / "dqn"
+    for seed in range(2):
+        write_run(shaped, seed, drop_at(0), np.full(len(STEPS), 50.0), columns=deep_columns)
+        write_run(plain, seed, drop_at(0), np.full(len(STEPS), 200.0), columns=deep_columns)
+    # write_run logs success 1.0 everywhere: the shaped seeds "converge" at the first evaluation.
+    row = summarize(load_curve("dqn-shaped", shaped, "t"), 0.05)
+    assert row["steps_median"] == 0 and row["reached"] == 2 and row["gap_area"] is None
+    assert row["criterion"] == "success >= 0.95"
+    out = tmp_path / "figs"
+    assert plot_command([str(shaped), str(plain)], str(out), together="fig6") == 0
+    markdown = (out / "fig6-table.md").read_text()
+    assert "| dqn-shaped | 0 [0, 0] (success ≥ 95%) | 2/2 seeds | - | - |" in markdown
+    assert (out / "fig6.png").exists() and not (out / "dqn.png").exists()
