@@ -188,8 +188,12 @@ def table_csv(rows: list[dict]) -> str:
 
 def table_markdown(rows: list[dict], tolerance: float) -> str:
     tol = f"{100 * tolerance:g}%"
-    lines = [f"| curve | steps to within {tol} of the optimum: median [IQR] | seeds within {tol} | final exact gap "
-             "| area under the gap curve |", "|---|---|---|---|---|"]
+    if all(row["gap_area"] is not None for row in rows):
+        steps, reached = f"steps to within {tol} of the optimum", f"seeds within {tol}"
+    else:  # some curves have no known model: each row's criterion is spelled out in its cell
+        steps, reached = "steps to convergence", "seeds converged"
+    lines = [f"| curve | {steps}: median [IQR] | {reached} | final exact gap | area under the gap curve |",
+             "|---|---|---|---|---|"]
     for row in rows:
         steps = "never" if row["steps_median"] is None else \
             f"{row['steps_median']:.0f} [{row['steps_q25']:.0f}, {row['steps_q75']:.0f}]"
@@ -232,7 +236,8 @@ def draw(name: str, curves: list[Curve], ci: str, out: Path) -> None:
         bottom.legend()
     out.mkdir(parents=True, exist_ok=True)
     for suffix in ("png", "pdf"):
-        fig.savefig(out / f"{name}.{suffix}", dpi=150)
+        # No creation date: the same outputs give byte-identical files.
+        fig.savefig(out / f"{name}.{suffix}", dpi=150, metadata={"CreationDate": None} if suffix == "pdf" else None)
 
 
 # ====================================================================================================== command
