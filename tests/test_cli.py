@@ -99,3 +99,27 @@ def test_train_then_test_a_saved_table(tmp_path, capsys, ray_local):
     code, _, stderr = run_cli(capsys, "train", *ROOM4_TINY, "--set", "levels.grid.algorithm.gamma=0.9",
                               "--out", str(tmp_path))
     assert code == 2 and "made by a different config" in stderr
+
+
+def test_reproduce_trains_what_is_missing_then_plots(tmp_path, capsys, monkeypatch, ray_local):
+    """`reproduce fig2a` in a working directory whose experiments/fig2a holds two tiny curves: both are trained,
+    then drawn with their table into experiments/results; a second call trains nothing."""
+    import yaml
+
+    folder = tmp_path / "experiments" / "fig2a"
+    folder.mkdir(parents=True)
+    for name in ("rooms4-q", "rooms4-shaped"):
+        raw = yaml.safe_load((Path(__file__).resolve().parent.parent / f"experiments/fig2a/{name}.yaml").read_text())
+        raw["runs"] = 2
+        raw["levels"][-1]["algorithm"]["total_steps"] = 3000
+        (folder / f"{name}.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+    monkeypatch.chdir(tmp_path)
+    code, stdout, _ = run_cli(capsys, "reproduce", "fig2a", "--out", "runs")
+    assert code == 0
+    assert "4 runs" in stdout and "done [4/4 runs]" in stdout
+    results = tmp_path / "experiments" / "results"
+    assert (results / "fig2a.png").is_file() and (results / "fig2a.pdf").is_file()
+    table = (results / "fig2a-table.md").read_text()
+    assert "| rooms4-q |" in table and "| rooms4-shaped |" in table
+    code, stdout, _ = run_cli(capsys, "reproduce", "fig2a", "--out", "runs")
+    assert code == 0 and stdout.count("finished earlier, skipped") == 4
