@@ -74,7 +74,7 @@ def cmd_train(args) -> int:
 def cmd_test(args) -> int:
     from multinav.testing import test_level
 
-    if args.episodes <= 0:
+    if args.episodes is not None and args.episodes <= 0:
         raise ConfigError("--episodes", f"must be > 0, got {args.episodes}")
     return test_level(args.params, args.load, args.episodes, args.render, args.level)
 
@@ -123,12 +123,13 @@ def build_parser() -> argparse.ArgumentParser:
     test.add_argument("--load", required=True, metavar="MODEL", help="a saved table (models/<level>/passive.npy), "
                       "a level's models directory, or a deep level's checkpoint directory")
     test.add_argument("--level", help="level name (default: inferred from the --load path)")
-    test.add_argument("--episodes", type=int, default=10, metavar="N", help="greedy episodes (default 10)")
+    test.add_argument("--episodes", type=int, default=None, metavar="N",
+                      help="greedy episodes (default 10; 1 with --render on a deep level, whose episodes are long)")
     test.add_argument("--render", action="store_true", help="print the map with the agent at every step")
     test.set_defaults(func=cmd_test)
 
     plot = sub.add_parser("plot", help="figures (PNG, PDF) and convergence tables from run outputs")
-    from multinav.plots import add_plot_arguments
+    from multinav.plots import FIGURES, add_plot_arguments
 
     add_plot_arguments(plot)
     plot.set_defaults(func=cmd_plot)
@@ -139,11 +140,11 @@ def build_parser() -> argparse.ArgumentParser:
     tune.set_defaults(func=cmd_tune)
 
     reproduce = sub.add_parser("reproduce", help="train what is missing for a paper figure, then plot it")
-    reproduce.add_argument("figure", choices=["fig2a", "fig2b", "fig3", "fig4", "tabular"],
-                           help="a figure, or tabular for all four")
+    reproduce.add_argument("figure", choices=[*FIGURES, "tabular"], help="a figure, or tabular for all four")
     reproduce.add_argument("--out", default="outputs", metavar="DIR", help="run outputs root (default outputs)")
     reproduce.add_argument("--figures", default=None, metavar="DIR",
-                           help="where figures and tables go (default: experiments/results, shown by REPRODUCTION.md)")
+                           help="where figures and tables go (default: <out>/figures; the committed ones, shown by "
+                           "REPRODUCTION.md, were made with --figures experiments/results)")
     reproduce.add_argument("--address", metavar="ADDR", help="an existing Ray cluster to run on")
     reproduce.set_defaults(func=cmd_reproduce)
 

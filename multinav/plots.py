@@ -1,16 +1,25 @@
 """Figures and tables of the paper's experiments from run outputs: ``python -m multinav plot <targets>``.
 
-A target is an experiment's output directory (``outputs/rooms8-shaped``, holding ``seed*/``) or a figure name
-(``fig2a``, ``fig2b``, ``fig3``, ``fig4``): every ``experiments/<figure>/*.yaml`` is then one curve, whose runs are
-``<outputs>/<the yaml's name>/seed*/``. A curve is the bottom level's greedy evaluation (``length_mean`` of
-``logs/<last level of run.yaml>/evaluation.csv``) against ``total_step``, which already counts the upper levels'
-steps (the paper's shifted curves), as the mean over seeds with a band: ± std, or a 95% bootstrap CI of the mean.
-The dashed line is the level's exact optimum. Fig. 3 adds the paper's bottom panel: the discounted training return
-each agent observes per episode (``episodes.csv`` ``return_active``, i.e. the shaped return of a shaped learner).
+A target is a figure name (``fig2a``, ``fig2b``, ``fig3``, ``fig4``) or an experiment's output directory
+(``outputs/rooms8-shaped``, holding ``seed*/``). A figure name is one figure whose curves are its
+``experiments/<figure>/*.yaml``: it needs every run of each (``<outputs>/<the yaml's name>/seed<S>/`` finished, for
+the yaml's seeds), and names the command that trains the missing ones (``python -m multinav reproduce <figure>``).
+The directories among the targets are overlaid in one figure (every ``seed*/`` each holds), ``--together NAME``
+draws all targets in one figure.
 
-Each target also gets a table, one row per curve, from the exact evaluations: the first ``total_step`` at which
-``exact_length ≤ (1 + tolerance)·optimal_length`` (median and quartiles over the seeds that got there), the final
-exact gap (exact − optimal)/optimal and the area under the gap curve max(0, exact/optimal − 1) over total_step.
+A curve is the bottom level's greedy evaluation (``length_mean`` of ``logs/<last level of run.yaml>/evaluation.csv``)
+against ``total_step``, which already counts the upper levels' steps (the paper's shifted curves), as the mean over
+seeds with a band that stays within possible values: a 95% bootstrap CI of the mean (default), or ± std clipped to
+[optimum, episode limit]. The legend names the method in the paper's words (from run.yaml), the experiment and its
+number of seeds; the y label the greedy episodes per evaluation (from run.yaml). The dashed line is the level's exact
+optimum. Fig. 3 adds the paper's bottom panel: the discounted training return each agent observes per episode
+(``episodes.csv`` ``return_active``, i.e. the shaped return of a shaped learner).
+
+Each figure also gets a table, one row per curve, from the exact evaluations: the first ``total_step`` at which
+``exact_length ≤ (1 + tolerance)·optimal_length`` and the ``total_step`` from which it stays so until the end (median
+and quartiles over the seeds that got, or stayed, there), the final exact gap (exact − optimal)/optimal and the area
+under the gap curve max(0, exact/optimal − 1) over total_step. Without a known model (the deep level) the criterion
+is the greedy success rate ≥ 95%, and there are no gap columns.
 
 Every target is read and checked before anything is written: bad input raises ``ConfigError(<target>, <what>)``.
 """
@@ -32,27 +41,48 @@ from multinav.evaluation import atomic_write_text
 FIGURES = ("fig2a", "fig2b", "fig3", "fig4")
 #: Figures with the bottom panel of training returns (paper Fig. 3).
 RETURN_PANEL = ("fig3",)
-EVALUATION_COLUMNS = ("total_step", "length_mean", "success_rate")
+EVALUATION_COLUMNS = ("step", "total_step", "length_mean", "success_rate")
 #: Logged by levels with a known model (tabular): the exact evaluation the convergence table is based on.
 EXACT_COLUMNS = ("exact_length", "optimal_length")
 #: Without a known model (the deep level), a seed has converged once its greedy episodes succeed this often.
 SUCCESS_CRITERION = 0.95
 BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED = 1000, 0
-X_LABEL = "environment steps (shifted by the abstraction's)"
-Y_LABEL = "episode length (greedy, 10 episodes)"
+#: The paper's names of the learners (legends of Figs. 2–4, 6).
+METHODS = {"q_learning": "Q-learning", "delayed_q": "Delayed Q-learning", "dqn": "Dueling DQN"}
 
 
 @dataclass
 class Curve:
     """One experiment's runs, aligned on their shared total_step grid."""
 
-    name: str  # experiment name (legend, table row)
+    name: str  # experiment output directory name (table row)
+    method: str  # the learner and its shaping in the paper's words (legend)
     steps: np.ndarray  # [T] total_step of every evaluation, identical across seeds
     length: np.ndarray  # [seeds, T] greedy length_mean
     success: np.ndarray  # [seeds, T] greedy success_rate
     exact: np.ndarray | None  # [seeds, T] exact expected length of the greedy policy; None without a known model
     optimal: np.ndarray | None  # [seeds] exact optimal length; None without a known model
+    shift: float = 0.0  # total_step − step: the upper levels' training steps the curve is shifted by
+    episodes: int = 0  # greedy episodes per evaluation
+    time_limit: int = 0  # episode limit of the bottom level: the longest possible greedy length
     returns: np.ndarray | None = None  # [seeds, N] training return_active of the first N episodes common to all seeds
+
+    @property
+    def label(self) -> str:
+        seeds = len(self.length)
+        shifted = f", shifted by the upper levels' {self.shift:g} steps" if self.shift else ""
+        return f"{self.method} — {self.name}, {seeds} seed{'s' if seeds != 1 else ''}{shifted}"
+
+
+@dataclass
+class Source:
+    """Where a curve's runs are: its directory and, for a figure's curve, the experiment file and seeds it needs."""
+
+    name: str
+    directory: Path
+    experiment: Path | None = None  # experiments/<figure>/<name>.yaml
+    seeds: list[int] | None = None  # the runs the figure needs; None: every seed*/ of the directory
+    unfinished: tuple[int, ...] = ()  # those of them without finished.json
 
 
 # ====================================================================================================== reading
@@ -62,24 +92,34 @@ def experiments_dir(figure: str) -> Path:
     return here if here.is_dir() else Path(__file__).resolve().parent.parent / "experiments" / figure
 
 
-def resolve_target(target: str, outputs_root: str) -> tuple[str, list[tuple[str, Path]]]:
-    """The output name of a target and its curves as (experiment name, output directory)."""
-    if target in FIGURES:
-        folder = experiments_dir(target)
-        files = sorted(folder.glob("*.yaml"))
-        check(bool(files), target, f"no experiment files experiments/{target}/*.yaml in the working directory "
-              f"or in {folder.parent.parent}")
-        curves = []
-        for file in files:
-            raw = yaml.safe_load(file.read_text())
-            name = raw.get("name") if isinstance(raw, dict) else None
-            check(isinstance(name, str) and bool(name), target, f"{file} has no experiment name")
-            curves.append((name, Path(outputs_root) / name))
-        return target, curves
-    path = Path(target)
-    check(path.is_dir(), target, f"neither a figure ({', '.join(FIGURES)}) nor an experiment output directory")
-    name = path.resolve().name
-    return name, [(name, path)]
+def figure_sources(figure: str, outputs_root: str) -> list[Source]:
+    """The curves of a paper figure: one per ``experiments/<figure>/*.yaml``, with the seeds that yaml runs."""
+    from multinav.hierarchy import load_experiment
+    from multinav.runs import is_finished
+
+    folder = experiments_dir(figure)
+    files = sorted(folder.glob("*.yaml"))
+    check(bool(files), figure, f"no experiment files experiments/{figure}/*.yaml in the working directory "
+          f"or in {folder.parent.parent}")
+    sources = []
+    for file in files:
+        exp = load_experiment(str(file), [f"out={outputs_root}"])
+        sources.append(Source(exp.name, Path(outputs_root) / exp.name, file, exp.run_seeds,
+                              tuple(s for s in exp.run_seeds if not is_finished(exp, s))))
+    return sources
+
+
+def check_finished(figure: str, sources: list[Source], outputs_root: str) -> None:
+    """Refuse a figure whose runs are not all finished, naming them and the command that trains them."""
+    missing = []
+    for source in sources:
+        seeds = source.unfinished
+        if seeds:
+            which = f"seed {seeds[0]}" if len(seeds) == 1 else f"{len(seeds)} seeds {seeds[0]}..{seeds[-1]}"
+            missing.append(f"{source.directory} ({which} of {source.experiment})")
+    out = "" if Path(outputs_root) == Path("outputs") else f" --out {outputs_root}"
+    check(not missing, figure, f"needs runs that are not finished: {'; '.join(missing)}. "
+          f"`python -m multinav reproduce {figure}{out}` trains just those, then plots")
 
 
 def read_columns(path: Path, columns: tuple[str, ...], target: str, exact: bool = False) -> dict[str, np.ndarray]:
@@ -99,28 +139,72 @@ def read_columns(path: Path, columns: tuple[str, ...], target: str, exact: bool 
         raise ConfigError(target, f"{path} has a non-numeric value in {', '.join(columns)}") from None
 
 
-def bottom_level(run: Path, target: str) -> str:
-    """The last level of the run's run.yaml: the one the curve shows."""
+@dataclass
+class RunInfo:
+    """What a run's run.yaml says about the curve it makes."""
+
+    level: str  # the bottom level: the one the curve shows
+    method: str
+    episodes: int
+    time_limit: int
+
+
+def method_name(levels: list[dict]) -> str:
+    """The bottom level's learner and shaping in the paper's words, with what sets it apart: Delayed-Q's ε1, the
+    edges an abstraction adds to or removes from the map (the paper's wrong abstractions)."""
+    bottom = levels[-1]
+    algorithm = bottom.get("algorithm") or {}
+    method = METHODS.get(algorithm.get("kind"), str(algorithm.get("kind")))
+    if algorithm.get("kind") == "delayed_q":
+        method += f" (ε1 = {algorithm.get('epsilon1'):g})"
+    shaping = bottom.get("shaping")
+    if shaping:
+        method += " + return-invariant RS" if shaping.get("return_invariant") else " + RS (ours)"
+    for level in levels[:-1]:
+        env = level.get("env") or {}
+        for key, sign in (("add_edges", "+"), ("remove_edges", "−")):
+            if env.get(key):
+                method += f", abstraction {sign} " + ", ".join("–".join(map(str, edge)) for edge in env[key])
+    return method
+
+
+def describe_run(run: Path, target: str) -> RunInfo:
     record = run / "run.yaml"
     check(record.is_file(), target, f"{record}: no such file")
     raw = yaml.safe_load(record.read_text())
     levels = raw.get("levels") if isinstance(raw, dict) else None
-    check(isinstance(levels, list) and bool(levels) and isinstance(levels[-1], dict)
+    check(isinstance(levels, list) and bool(levels) and all(isinstance(level, dict) for level in levels)
           and isinstance(levels[-1].get("name"), str), target, f"{record} lists no named levels")
-    return levels[-1]["name"]
+    bottom = levels[-1]
+    episodes = (bottom.get("evaluation") or {}).get("episodes")
+    time_limit = (bottom.get("env") or {}).get("time_limit")
+    check(isinstance(episodes, int) and isinstance(time_limit, int), target,
+          f"{record}: level {bottom['name']!r} has no evaluation.episodes or env.time_limit")
+    return RunInfo(bottom["name"], method_name(levels), episodes, time_limit)
 
 
-def load_curve(name: str, directory: Path, target: str, with_returns: bool = False) -> Curve:
-    check(directory.is_dir(), target, f"{directory}: no such directory (has {name} been trained?)")
-    runs = sorted((p for p in directory.glob("seed*") if p.is_dir() and p.name[4:].isdigit()),
+def seed_runs(directory: Path, seeds: list[int] | None) -> list[Path]:
+    if seeds is not None:
+        return [directory / f"seed{s}" for s in seeds]
+    return sorted((p for p in directory.glob("seed*") if p.is_dir() and p.name[4:].isdigit()),
                   key=lambda p: int(p.name[4:]))
+
+
+def load_curve(source: Source, target: str, with_returns: bool = False) -> Curve:
+    name, directory = source.name, source.directory
+    check(directory.is_dir(), target, f"{directory}: no such directory (has {name} been trained?)")
+    runs = seed_runs(directory, source.seeds)
     check(bool(runs), target, f"{directory} has no runs (seed*/)")
-    evaluations, returns = [], []
+    evaluations, returns, infos = [], [], []
     for run in runs:
-        logs = run / "logs" / bottom_level(run, target)
+        info = describe_run(run, target)
+        infos.append(info)
+        logs = run / "logs" / info.level
         evaluations.append(read_columns(logs / "evaluation.csv", EVALUATION_COLUMNS, target, exact=True))
         if with_returns:
             returns.append(read_columns(logs / "episodes.csv", ("return_active",), target)["return_active"])
+    check(len({(i.method, i.episodes, i.time_limit) for i in infos}) == 1, target,
+          f"{name}: seeds differ in their method, evaluation episodes or episode limit")
     steps = evaluations[0]["total_step"]
     for run, evaluation in zip(runs[1:], evaluations[1:]):
         other = evaluation["total_step"]
@@ -131,10 +215,12 @@ def load_curve(name: str, directory: Path, target: str, with_returns: bool = Fal
     known = {"exact_length" in e for e in evaluations}
     check(len(known) == 1, target, f"{name}: some seeds have an exact evaluation and some do not")
     exact = known.pop()
-    curve = Curve(name, steps, np.stack([e["length_mean"] for e in evaluations]),
+    curve = Curve(name, infos[0].method, steps, np.stack([e["length_mean"] for e in evaluations]),
                   np.stack([e["success_rate"] for e in evaluations]),
                   np.stack([e["exact_length"] for e in evaluations]) if exact else None,
-                  np.array([e["optimal_length"][-1] for e in evaluations]) if exact else None)
+                  np.array([e["optimal_length"][-1] for e in evaluations]) if exact else None,
+                  shift=float(steps[0] - evaluations[0]["step"][0]), episodes=infos[0].episodes,
+                  time_limit=infos[0].time_limit)
     if with_returns:
         common = min(len(r) for r in returns)
         curve.returns = np.stack([r[:common] for r in returns])
@@ -142,12 +228,15 @@ def load_curve(name: str, directory: Path, target: str, with_returns: bool = Fal
 
 
 # ====================================================================================================== statistics
-def band(values: np.ndarray, ci: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean over seeds (axis 0) and its band: ± std, or the 95% percentile bootstrap CI of the mean."""
+def band(values: np.ndarray, ci: str, bounds: tuple | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean over seeds (axis 0) and its band: the 95% percentile bootstrap CI of the mean, or ± std clipped to
+    ``bounds`` (low, high: scalars or per-point arrays), widened where needed to keep the mean inside the band.
+    A bootstrap CI of a mean never leaves the range of the seeds' values."""
     mean = values.mean(axis=0)
     if ci == "std":
         std = values.std(axis=0)
-        return mean, mean - std, mean + std
+        low, high = (-np.inf, np.inf) if bounds is None else bounds
+        return mean, np.maximum(mean - std, np.minimum(low, mean)), np.minimum(mean + std, np.maximum(high, mean))
     n = len(values)
     rng = np.random.default_rng(BOOTSTRAP_SEED)  # fixed: the same outputs give the same figure
     picks = rng.integers(0, n, size=(BOOTSTRAP_RESAMPLES, n))
@@ -158,8 +247,18 @@ def band(values: np.ndarray, ci: str) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return mean, low, high
 
 
+def length_bounds(curve: Curve) -> tuple[float, float]:
+    """The possible greedy lengths: from the exact optimum (1 step without a known model) to the episode limit."""
+    return (float(curve.optimal.mean()) if curve.optimal is not None else 1.0), float(curve.time_limit)
+
+
+def quartiles(values: list[float]) -> tuple[float | None, float | None, float | None]:
+    return tuple(float(q) for q in np.percentile(values, [25, 50, 75])) if values else (None, None, None)
+
+
 def summarize(curve: Curve, tolerance: float) -> dict:
-    """One table row: steps until converged, final exact gap (%), area under the gap curve.
+    """One table row: when each seed first converged and from when it stayed converged (median, quartiles, how many
+    seeds), final exact gap (%), area under the gap curve.
 
     Converged: within tolerance of the exact optimum; without a known model (deep level), greedy success ≥ 95%
     (and no gap columns)."""
@@ -167,10 +266,15 @@ def summarize(curve: Curve, tolerance: float) -> dict:
         within, criterion = curve.success >= SUCCESS_CRITERION, f"success >= {SUCCESS_CRITERION:g}"
     else:
         within, criterion = curve.exact <= (1.0 + tolerance) * curve.optimal[:, None], f"exact <= (1+{tolerance:g})·optimal"
-    hits = np.array([curve.steps[row.argmax()] for row in within if row.any()])
-    q25, median, q75 = (float(q) for q in np.percentile(hits, [25, 50, 75])) if len(hits) else (None, None, None)
-    row = {"curve": curve.name, "seeds": len(curve.length), "reached": len(hits),
-           "steps_median": median, "steps_q25": q25, "steps_q75": q75, "final_gap_percent": None, "gap_area": None}
+    first = [curve.steps[row.argmax()] for row in within if row.any()]
+    # Stays: from the evaluation after the last one outside the criterion, for seeds that end inside it.
+    stays = [curve.steps[np.flatnonzero(~row)[-1] + 1] if not row.all() else curve.steps[0]
+             for row in within if row[-1]]
+    row = {"curve": curve.name, "method": curve.method, "seeds": len(curve.length)}
+    for key, hits in (("first", first), ("stays", stays)):
+        q25, median, q75 = quartiles(hits)
+        row.update({f"{key}_seeds": len(hits), f"{key}_median": median, f"{key}_q25": q25, f"{key}_q75": q75})
+    row.update({"final_gap_percent": None, "gap_area": None})
     if curve.exact is not None:
         gap = np.maximum(0.0, curve.exact / curve.optimal[:, None] - 1.0)
         row["final_gap_percent"] = float(100.0 * np.mean((curve.exact[:, -1] - curve.optimal) / curve.optimal))
@@ -187,53 +291,67 @@ def table_csv(rows: list[dict]) -> str:
 
 
 def table_markdown(rows: list[dict], tolerance: float) -> str:
-    tol = f"{100 * tolerance:g}%"
-    if all(row["gap_area"] is not None for row in rows):
-        steps, reached = f"steps to within {tol} of the optimum", f"seeds within {tol}"
-    else:  # some curves have no known model: each row's criterion is spelled out in its cell
-        steps, reached = "steps to convergence", "seeds converged"
-    lines = [f"| curve | {steps}: median [IQR] | {reached} | final exact gap | area under the gap curve |",
-             "|---|---|---|---|---|"]
+    tol, success = f"{100 * tolerance:g}%", f"{100 * SUCCESS_CRITERION:g}%"
+    known = [row["gap_area"] is not None for row in rows]
+    if all(known):
+        first, stays = f"first within {tol} of the optimum", f"stays within {tol} from"
+    elif not any(known):
+        first, stays = f"first with greedy success ≥ {success}", f"greedy success stays ≥ {success} from"
+    else:  # some curves have no known model: their criterion is spelled out in their cells
+        first, stays = "first converged", "stays converged from"
+    lines = [f"| curve | method | {first}: median [IQR], seeds | {stays}: median [IQR], seeds | final exact gap "
+             "| area under the gap curve |", "|---|---|---|---|---|---|"]
     for row in rows:
-        steps = "never" if row["steps_median"] is None else \
-            f"{row['steps_median']:.0f} [{row['steps_q25']:.0f}, {row['steps_q75']:.0f}]"
-        if row["gap_area"] is None:  # no known model: the criterion is the greedy success rate
-            steps, gap, area = f"{steps} (success ≥ {100 * SUCCESS_CRITERION:g}%)", "-", "-"
+        cells = []
+        for key in ("first", "stays"):
+            cell = "never" if row[f"{key}_median"] is None else \
+                f"{row[f'{key}_median']:.0f} [{row[f'{key}_q25']:.0f}, {row[f'{key}_q75']:.0f}]"
+            if row["gap_area"] is None and any(known):
+                cell += f" (success ≥ {success})"
+            cells.append(f"{cell}, {row[f'{key}_seeds']}/{row['seeds']} seeds")
+        if row["gap_area"] is None:
+            gap, area = "-", "-"
         else:
             gap, area = f"{row['final_gap_percent']:.2f}%", f"{row['gap_area']:.4g}"
-        lines.append(f"| {row['curve']} | {steps} | {row['reached']}/{row['seeds']} seeds | {gap} | {area} |")
+        lines.append(f"| {row['curve']} | {row['method']} | {cells[0]} | {cells[1]} | {gap} | {area} |")
     return "\n".join(lines) + "\n"
 
 
 # ====================================================================================================== drawing
+def y_label(curves: list[Curve]) -> str:
+    episodes = " or ".join(str(e) for e in sorted({c.episodes for c in curves}))
+    return f"episode length (greedy, mean of {episodes} episodes per evaluation)"
+
+
 def draw(name: str, curves: list[Curve], ci: str, out: Path) -> None:
     """``<out>/<name>.png`` and ``.pdf``: lengths over steps, and for Fig. 3 the training returns below."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    with_returns = curves[0].returns is not None
-    fig = Figure(figsize=(7.0, 8.0 if with_returns else 4.5), layout="constrained")
+    with_returns = all(c.returns is not None for c in curves)  # Fig. 3's panel, unless mixed with others
+    fig = Figure(figsize=(8.0, 9.0 if with_returns else 5.5), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(2 if with_returns else 1, 1, squeeze=False)[:, 0]
-    band_label = "± std over seeds" if ci == "std" else "95% bootstrap CI of the mean"
+    band_label = "mean ± std over seeds, clipped to the possible lengths" if ci == "std" else \
+        "mean and 95% bootstrap CI of the mean over seeds"
     top = axes[0]
     for curve in curves:
-        mean, low, high = band(curve.length, ci)
-        line, = top.plot(curve.steps, mean, label=curve.name)
+        mean, low, high = band(curve.length, ci, length_bounds(curve))
+        line, = top.plot(curve.steps, mean, label=curve.label)
         top.fill_between(curve.steps, low, high, color=line.get_color(), alpha=0.25, linewidth=0)
     for optimum in sorted({round(float(c.optimal.mean()), 6) for c in curves if c.optimal is not None}):
         top.axhline(optimum, linestyle="--", color="black", linewidth=1, label=f"exact optimum {optimum:.2f}")
-    top.set(xlabel=X_LABEL, ylabel=Y_LABEL, title=f"{name} (band: {band_label})")
-    top.legend()
+    top.set(xlabel="environment steps", ylabel=y_label(curves), title=f"{name} ({band_label})")
+    top.legend(fontsize="small")
     if with_returns:
         bottom = axes[1]
         for curve in curves:
-            mean, low, high = band(curve.returns, ci)
+            mean, low, high = band(curve.returns, ci, (curve.returns.min(axis=0), curve.returns.max(axis=0)))
             episodes = np.arange(len(mean))
-            line, = bottom.plot(episodes, mean, linewidth=0.8, label=curve.name)
+            line, = bottom.plot(episodes, mean, linewidth=0.8, label=curve.label)
             bottom.fill_between(episodes, low, high, color=line.get_color(), alpha=0.25, linewidth=0)
         bottom.set(xlabel="training episode", ylabel="discounted training return observed by the agent")
-        bottom.legend()
+        bottom.legend(fontsize="small")
     out.mkdir(parents=True, exist_ok=True)
     for suffix in ("png", "pdf"):
         # No creation date: the same outputs give byte-identical files.
@@ -241,19 +359,28 @@ def draw(name: str, curves: list[Curve], ci: str, out: Path) -> None:
 
 
 # ====================================================================================================== command
-def plot_command(targets: list[str], out: str | None, ci: str = "std", tolerance: float = 0.05,
+def plot_command(targets: list[str], out: str | None, ci: str = "bootstrap", tolerance: float = 0.05,
                  outputs_root: str = "outputs", together: str | None = None) -> int:
-    """Figure and table of every target (or one figure ``together`` of all); everything is read and checked before
-    the first file is written."""
+    """A figure and table per figure name, one of all the directories among the targets (or one figure
+    ``together`` of everything); everything is read and checked before the first file is written."""
     check(ci in ("std", "bootstrap"), "--ci", f"must be std or bootstrap, got {ci!r}")
     check(tolerance >= 0.0, "--tolerance", f"must be ≥ 0, got {tolerance}")
     check(together is None or ("/" not in together and bool(together)), "--together",
           f"must be a plain figure name, got {together!r}")
-    figures = []
+    figures, overlaid = [], []
     for target in targets:
-        name, sources = resolve_target(target, outputs_root)
-        with_returns = target in RETURN_PANEL
-        figures.append((name, [load_curve(curve, directory, target, with_returns) for curve, directory in sources]))
+        if target in FIGURES:
+            sources = figure_sources(target, outputs_root)
+            check_finished(target, sources, outputs_root)
+            with_returns = target in RETURN_PANEL
+            figures.append((target, [load_curve(source, target, with_returns) for source in sources]))
+        else:
+            path = Path(target)
+            check(path.is_dir(), target, f"neither a figure ({', '.join(FIGURES)}) nor an experiment output "
+                  "directory")
+            overlaid.append(load_curve(Source(path.resolve().name, path), target))
+    if overlaid:
+        figures.append(("_vs_".join(c.name for c in overlaid), overlaid))
     if together is not None:
         figures = [(together, [curve for _, curves in figures for curve in curves])]
     out_dir = Path(out) if out is not None else Path(outputs_root) / "figures"
@@ -269,12 +396,14 @@ def plot_command(targets: list[str], out: str | None, ci: str = "std", tolerance
 
 def add_plot_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("targets", nargs="+", metavar="TARGET",
-                        help=f"experiment output directories (e.g. outputs/rooms8-shaped) or figure names "
-                        f"({', '.join(FIGURES)}: one curve per experiments/<figure>/*.yaml)")
+                        help=f"figure names ({', '.join(FIGURES)}: one curve per experiments/<figure>/*.yaml; every "
+                        "run of each must be finished in --outputs, else the error names the reproduce command that "
+                        "trains them) or experiment output directories (e.g. outputs/rooms8-shaped outputs/rooms8-q: "
+                        "overlaid in one figure)")
     parser.add_argument("--out", metavar="DIR", help="where figures and tables go (default: <outputs>/figures)")
-    parser.add_argument("--ci", choices=["std", "bootstrap"], default="std",
-                        help=f"band: mean ± std over seeds, or a 95%% bootstrap CI of the mean "
-                        f"({BOOTSTRAP_RESAMPLES} resamples, fixed seed) (default std)")
+    parser.add_argument("--ci", choices=["std", "bootstrap"], default="bootstrap",
+                        help=f"band: a 95%% bootstrap CI of the mean ({BOOTSTRAP_RESAMPLES} resamples, fixed seed), "
+                        "or mean ± std over seeds clipped to [optimum, episode limit] (default bootstrap)")
     parser.add_argument("--tolerance", type=float, default=0.05,
                         help="relative gap to the exact optimum counted as converged, for the table (default 0.05)")
     parser.add_argument("--together", metavar="NAME", help="draw every target's curves in one figure NAME (e.g. "

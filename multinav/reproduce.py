@@ -1,11 +1,14 @@
 """``python -m multinav reproduce <figure|tabular>``: train every missing run of a figure's curves, then plot it.
 
 A figure's curves are its ``experiments/<figure>/*.yaml``; an experiment shared by two figures (Fig. 3's "ours" is
-Fig. 2b's) is trained once. All runs of all requested figures go through one Ray Tune session.
+Fig. 2b's) is trained once. All runs of all requested figures go through one Ray Tune session. Figures and tables go
+next to the runs, ``<out>/figures/``, unless ``--figures DIR`` says otherwise (the committed ones were made with
+``--figures experiments/results``).
 """
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -30,7 +33,12 @@ def reproduce(figure: str, out: str, figures_dir: str | None, address: str | Non
     print(f"reproduce {figure}: {len(experiments)} experiments, {total} runs")
     results = run_experiments(list(experiments.values()), address=address)
     failed = total - sum(len(r) for r in results.values())
-    destination = figures_dir or str(experiments_dir(figures[0]).parent / "results")
-    code = plot_command(figures, destination, outputs_root=out)
-    print(f"reproduce {figure}: {time.time() - start:.1f} s wall, figures and tables in {Path(destination)}")
-    return 1 if failed else code
+    if failed:
+        print(f"reproduce {figure}: {failed} run(s) failed, nothing plotted; re-run the same command to retry them",
+              file=sys.stderr)
+        return 1
+    # Next to the runs by default: the committed experiments/results change only when asked for (--figures).
+    destination = Path(figures_dir) if figures_dir is not None else Path(out) / "figures"
+    code = plot_command(figures, str(destination), outputs_root=out)
+    print(f"reproduce {figure}: {time.time() - start:.1f} s wall, figures and tables in {destination}")
+    return code

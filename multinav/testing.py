@@ -29,7 +29,7 @@ def load_table(load: Path) -> np.ndarray:
     return table
 
 
-def test_level(params: str, load: str, episodes: int, render: bool, level_name: str | None) -> int:
+def test_level(params: str, load: str, episodes: int | None, render: bool, level_name: str | None) -> int:
     from multinav.envs.registration import make_env
     from multinav.hierarchy import load_experiment
 
@@ -42,6 +42,8 @@ def test_level(params: str, load: str, episodes: int, render: bool, level_name: 
     check(name in levels, "--level", f"no level named {name!r} in {params} (levels: {', '.join(levels)})")
     level = levels[name]
     seed = exp.run_seeds[0]
+    if episodes is None:  # a rendered deep episode prints up to time_limit frames: one is what a reader can follow
+        episodes = 1 if render and level.algorithm.kind == "dqn" else 10
 
     if level.algorithm.kind == "dqn":
         from multinav.rllib.level import test_episodes
