@@ -8,6 +8,7 @@ attempt of the same run is loaded instead of retrained.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from dataclasses import dataclass, field
@@ -17,7 +18,8 @@ from typing import Any, Callable
 import numpy as np
 import yaml
 
-from multinav.config import ConfigError, check, from_dict, to_dict
+from multinav.config import (INT64_LIMIT, MAX_RUNS, ConfigError, check, check_name, check_seeds, from_dict,
+                             parse_yaml, read_yaml, to_dict)
 from multinav.evaluation import atomic_write_text, save_arrays
 from multinav.levels import LevelConfig, LevelContext, algorithm_runner
 
@@ -33,12 +35,23 @@ class ExperimentConfig:
     seeds: list[int] | None = None  # explicit seeds (overrides runs and seed)
     out: str = "outputs"  # output root directory
     max_concurrent: int = 2  # runs (Tune trials) at once
-    provenance: dict | None = None  # written into run.yaml (commit, diff, versions); informative only
+    overrides: list[str] = field(default_factory=list)  # the --set assignments that made this config from its file
+    provenance: dict | None = None  # written into run.yaml (commit, diff, versions, map hashes); informative only
 
     def validate(self, where: str) -> None:
-        check(bool(self.name) and "/" not in self.name, f"{where}name", f"must be a plain name, got {self.name!r}")
+        check_name(self.name, f"{where}name")
         check(bool(self.levels), f"{where}levels", "must list at least one level")
-        check(self.runs > 0, f"{where}runs", f"must be > 0, got {self.runs}")
+        check(0 < self.runs <= MAX_RUNS, f"{where}runs", f"must be in [1, {MAX_RUNS}], got {self.runs}")
+        check(0 <= self.seed and self.seed + self.runs <= INT64_LIMIT, f"{where}seed",
+              f"must be >= 0 (and seed + runs within 64 bits), got {self.seed}")
+        if self.seeds is not None:
+            check_seeds(self.seeds, f"{where}seeds")
+            check(len(self.seeds) <= MAX_RUNS, f"{where}seeds", f"must list at most {MAX_RUNS} seeds")
+            # `seeds` wins over `seed` and `runs`: one that disagrees with it (an edited run.yaml) is an error, not
+            # silently ignored.
+            check(self.seed == self.seeds[0] and self.runs == len(self.seeds), f"{where}seed",
+                  f"seed {self.seed} and runs {self.runs} disagree with seeds {self.seeds}: with seeds, seed must "
+                  "be its first and runs its length (or give seed and runs without seeds)")
         check(self.max_concurrent > 0, f"{where}max_concurrent", f"must be > 0, got {self.max_concurrent}")
         names = [level.name for level in self.levels]
         for i, level in enumerate(self.levels):
@@ -57,8 +70,17 @@ class ExperimentConfig:
     def run_seeds(self) -> list[int]:
         return list(self.seeds) if self.seeds is not None else [self.seed + i for i in range(self.runs)]
 
+    @property
+    def run_name(self) -> str:
+        """The experiment's directory: its name, plus a hash of its ``--set`` overrides if it has any, so a run
+        with overrides never lands in (or is refused by) the directory of the experiment as written."""
+        if not self.overrides:
+            return self.name
+        digest = hashlib.sha256("\n".join(self.overrides).encode()).hexdigest()[:8]
+        return f"{self.name}+{digest}"
+
     def run_dir(self, seed: int) -> Path:
-        return Path(self.out) / self.name / f"seed{seed}"
+        return Path(self.out) / self.run_name / f"seed{seed}"
 
     def for_seed(self, seed: int) -> "ExperimentConfig":
         return from_dict(ExperimentConfig, {**to_dict(self), "seed": seed, "seeds": [seed], "runs": 1,
@@ -76,8 +98,14 @@ def _parse_levels(raw: dict) -> dict:
     return raw
 
 
+#: Keys whose override does not change what a run computes (where it goes, how many, which seeds, its name), so
+#: they do not give the run a directory of its own.
+PLACEMENT_KEYS = {"out", "runs", "seed", "seeds", "max_concurrent", "name"}
+
+
 def apply_override(raw: dict, assignment: str) -> None:
-    """``dotted.key=value`` into the raw config; ``levels.<name>.`` addresses a level by name."""
+    """``dotted.key=value`` into the raw config; ``levels.<name>.`` addresses a level by name. An override of a
+    key outside :data:`PLACEMENT_KEYS` is recorded in ``raw["overrides"]`` (normalised ``key=value``)."""
     key, sep, text = assignment.partition("=")
     check(bool(sep) and bool(key), f"--set {assignment}", "expected dotted.key=value")
     try:
@@ -100,6 +128,9 @@ def apply_override(raw: dict, assignment: str) -> None:
         node = child
     check(isinstance(node, dict), f"--set {key}", "is not a section")
     node[parts[-1]] = value
+    if key not in PLACEMENT_KEYS:
+        recorded = [o for o in raw.get("overrides") or [] if o.partition("=")[0] != key]
+        raw["overrides"] = recorded + [f"{key}={json.dumps(value)}"]  # JSON is YAML: re-appliable
 
 
 def load_experiment(path: str | None, overrides: list[str] = ()) -> ExperimentConfig:
@@ -107,21 +138,30 @@ def load_experiment(path: str | None, overrides: list[str] = ()) -> ExperimentCo
     if path is None:
         from importlib import resources
 
-        text, where = (resources.files("multinav") / "default.yaml").read_text(), "default.yaml"
+        where = "default.yaml"
+        raw = parse_yaml((resources.files("multinav") / where).read_text(), where)
     else:
-        file = Path(path)
-        check(file.is_file(), str(path), "no such file")
-        text, where = file.read_text(), str(path)
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ConfigError(where, f"not valid YAML: {err}".splitlines()[0]) from None
+        raw, where = read_yaml(path), str(path)
     check(isinstance(raw, dict), where, "must be a mapping")
     _parse_levels(raw)
     for assignment in overrides:
         apply_override(raw, assignment)
     levels = [_named_level(level, i) for i, level in enumerate(raw["levels"])]
-    return from_dict(ExperimentConfig, {**raw, "levels": levels}, "")
+    exp = from_dict(ExperimentConfig, {**raw, "levels": levels}, "")
+    return resolve_paths(exp)
+
+
+def resolve_paths(exp: ExperimentConfig) -> ExperimentConfig:
+    """Absolute ``out`` and ``shaping.from`` run directories: libraries below (pyarrow under RLlib's checkpoints,
+    Tune's trial actors in their own working directories) must never see a path relative to some cwd."""
+    exp.out = str(Path(exp.out).expanduser().resolve())
+    names = {level.name for level in exp.levels}
+    for level in exp.levels:
+        if "\n" not in level.env.map and Path(level.env.map).is_file():
+            level.env.map = str(Path(level.env.map).resolve())
+        if level.shaping is not None and level.shaping.source not in names:
+            level.shaping.source = str(Path(level.shaping.source).expanduser().resolve())
+    return exp
 
 
 def _named_level(raw: dict, index: int) -> LevelConfig:
@@ -177,6 +217,7 @@ def load_run_level(path: str, where: str) -> TrainedLevel:
 
 def check_levels(exp: ExperimentConfig) -> None:
     """Build every level's env and mapping once, so a bad map, start, goal or mapping fails before any output."""
+    from multinav.envs.maps import read_map_text
     from multinav.envs.registration import make_env
     from multinav.mappings import make_mapping
 
@@ -187,9 +228,14 @@ def check_levels(exp: ExperimentConfig) -> None:
         if level.shaping is not None:
             src = level.shaping.source
             upper = (level_kind(exp, src), envs[src]) if src in envs else None
+            upper_map = next((lv.env.map for lv in exp.levels if lv.name == src), None)
             if upper is None:
                 trained = load_run_level(src, f"{where}.shaping.from")
                 upper = (trained.kind, trained.env)
+                upper_map = load_experiment(str(Path(src) / "run.yaml")).levels[-1].env.map
+            check(level.shaping.different_map or read_map_text(upper_map) == read_map_text(level.env.map),
+                  f"{where}.env.map", f"differs from the map of the level shaping it ({src}); set "
+                  f"shaping.different_map: true if the mapping between the two maps is intended")
             make_mapping(level.env.kind, env, upper[0], upper[1], f"{where}.shaping")
 
 

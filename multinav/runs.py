@@ -9,6 +9,7 @@ A run with ``finished.json`` is skipped; an unfinished one resumes (finished lev
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
@@ -22,6 +23,7 @@ import yaml
 from multinav.config import ConfigError, from_dict, to_dict
 from multinav.evaluation import atomic_write_text, read_csv
 from multinav.hierarchy import ExperimentConfig, run_hierarchy
+from multinav.levels import LevelConfig
 
 
 def provenance() -> dict:
@@ -48,10 +50,39 @@ def provenance() -> dict:
     return info
 
 
+def map_hashes(exp: ExperimentConfig) -> dict[str, str]:
+    """sha256 of each level's map *text* (a map is data: the same name or path with edited content is another
+    map)."""
+    return {level.name: _map_digest(level.env.map) for level in exp.levels}
+
+
+def _map_digest(spec: str) -> str:
+    from multinav.envs.maps import MapError, RoomsMap
+
+    try:
+        return hashlib.sha256("\n".join(RoomsMap.load(spec).rows).encode()).hexdigest()
+    except MapError:  # a map that no longer loads: its spec is all that identifies it
+        return f"missing:{spec}"
+
+
+def run_identity(config: dict) -> dict:
+    """What makes two runs the same run: the resolved config without where it is written (``out``), how it is
+    scheduled (``max_concurrent``) and its provenance; maps enter by content (see :func:`map_hashes`). Both sides
+    go through the config classes, so fields added with defaults after a run started do not change its identity."""
+    exp = from_dict(ExperimentConfig, {**config, "levels": [
+        from_dict(LevelConfig, level, f"levels.{level['name']}") for level in config["levels"]]}, "")
+    identity = to_dict(exp)
+    for key in ("out", "max_concurrent", "provenance"):
+        identity.pop(key, None)
+    for level in identity["levels"]:
+        level["env"]["map"] = _map_digest(level["env"]["map"])
+    return identity
+
+
 def write_run_record(exp: ExperimentConfig, seed: int, origin: dict) -> Path:
     run_dir = exp.run_dir(seed)
     record = to_dict(exp.for_seed(seed))
-    record["provenance"] = origin
+    record["provenance"] = {**origin, "maps": map_hashes(exp)}
     atomic_write_text(run_dir / "run.yaml", yaml.safe_dump(record, sort_keys=False, width=120))
     return run_dir
 
@@ -66,16 +97,24 @@ def run_one(exp: ExperimentConfig, seed: int, report=lambda row: None) -> dict:
 
 
 def _check_same_run(exp: ExperimentConfig, seed: int) -> None:
-    """An existing run directory may only be resumed by the config that made it."""
+    """An existing run directory may only be resumed by the config that made it, on the same maps."""
     record = exp.run_dir(seed) / "run.yaml"
-    if record.exists():
-        old = yaml.safe_load(record.read_text())
-        old.pop("provenance", None)
-        new = to_dict(exp.for_seed(seed))
-        new.pop("provenance", None)
-        if old != new:
-            raise ConfigError(str(record), "this run directory was made by a different config: "
-                              "use another --out or experiment name")
+    if not record.exists():
+        return
+    old = yaml.safe_load(record.read_text())
+    old_maps = (old.get("provenance") or {}).get("maps") or {}
+    for level, digest in map_hashes(exp).items():
+        if level in old_maps and old_maps[level] != digest:
+            raise ConfigError(str(record), f"the map of level {level!r} changed since this run started "
+                              "(its content hash differs): restore the map or use another --out")
+    new = to_dict(exp.for_seed(seed))
+    specs = {level["name"]: level["env"]["map"] for level in new["levels"]}
+    for level in old["levels"]:  # same content (checked above), however the map was named when it started
+        if level["name"] in old_maps and level["name"] in specs:
+            level["env"]["map"] = specs[level["name"]]
+    if run_identity(old) != run_identity(new):
+        raise ConfigError(str(record), "this run directory was made by a different config: "
+                          "use another --out or experiment name")
 
 
 def is_finished(exp: ExperimentConfig, seed: int) -> bool:
@@ -88,7 +127,7 @@ def _trial(config: dict) -> None:
     from ray import tune
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    os.chdir(config["cwd"])  # Tune starts trials in their own directory; config paths are relative to the caller's
+    os.chdir(config["cwd"])  # Tune starts trials in their own directory; user code may expect the caller's
     failures = []
     for item in config["trial"]["runs"]:
         exp, seed = from_dict(ExperimentConfig, item["experiment"], ""), item["seed"]

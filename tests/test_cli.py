@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from multinav.__main__ import main
+from conftest import experiment_dir
 
+ROOT = Path(__file__).resolve().parent.parent
 ROOM4_TINY = ["--params", "experiments/fig2a/rooms4-shaped.yaml", "--runs", "1",
               "--set", "levels.grid.algorithm.total_steps=3000", "--set", "levels.abstract.algorithm.total_steps=2000"]
 
@@ -69,11 +71,11 @@ def test_help_everywhere():
         assert result.returncode == 0 and "usage: multinav" in result.stdout
 
 
-def test_train_then_test_a_saved_table(tmp_path, capsys, ray_local):
+def test_train_then_test_a_saved_table(tmp_path, capsys, monkeypatch, ray_local):
     code, stdout, _ = run_cli(capsys, "train", *ROOM4_TINY, "--out", str(tmp_path))
     assert code == 0
     assert "within 5% at" in stdout  # the result table
-    run = tmp_path / "rooms4-shaped" / "seed0"
+    run = experiment_dir(tmp_path, "rooms4-shaped") / "seed0"
     for part in ("run.yaml", "finished.json", "logs/abstract/evaluation.csv", "logs/grid/evaluation.csv",
                  "models/grid/active.npy", "models/grid/passive.npy", "models/abstract/q.npy"):
         assert (run / part).is_file(), part
@@ -95,15 +97,26 @@ def test_train_then_test_a_saved_table(tmp_path, capsys, ray_local):
     assert code == 0 and "finished earlier, skipped" in stdout
     assert (run / "logs/grid/evaluation.csv").stat().st_mtime_ns == before
 
-    # A different config into the same run directory is refused.
-    code, _, stderr = run_cli(capsys, "train", *ROOM4_TINY, "--set", "levels.grid.algorithm.gamma=0.9",
-                              "--out", str(tmp_path))
+    # A different config into the same run directory is refused: the run's own record with one value edited.
+    import yaml
+
+    record = yaml.safe_load((run / "run.yaml").read_text())
+    record["levels"][-1]["algorithm"]["gamma"] = 0.9
+    (tmp_path / "edited.yaml").write_text(yaml.safe_dump(record))
+    code, _, stderr = run_cli(capsys, "train", "--params", str(tmp_path / "edited.yaml"), "--out", str(tmp_path))
     assert code == 2 and "made by a different config" in stderr
+
+    # The same run reached through a relative --out from another working directory is the same run: skipped.
+    monkeypatch.chdir(tmp_path.parent)
+    code, stdout, _ = run_cli(capsys, "train", *[str(ROOT / a) if a.endswith(".yaml") else a for a in ROOM4_TINY],
+                              "--out", f"{tmp_path.name}/")
+    assert code == 0 and "finished earlier, skipped" in stdout
 
 
 def test_reproduce_trains_what_is_missing_then_plots(tmp_path, capsys, monkeypatch, ray_local):
     """`reproduce fig2a` in a working directory whose experiments/fig2a holds two tiny curves: both are trained,
-    then drawn with their table into experiments/results; a second call trains nothing."""
+    then drawn with their table next to the runs (<out>/figures), experiments/results untouched; a second call
+    trains nothing, and --figures puts the figure where it says."""
     import yaml
 
     folder = tmp_path / "experiments" / "fig2a"
@@ -117,9 +130,11 @@ def test_reproduce_trains_what_is_missing_then_plots(tmp_path, capsys, monkeypat
     code, stdout, _ = run_cli(capsys, "reproduce", "fig2a", "--out", "runs")
     assert code == 0
     assert "4 runs" in stdout and "done [4/4 runs]" in stdout
-    results = tmp_path / "experiments" / "results"
-    assert (results / "fig2a.png").is_file() and (results / "fig2a.pdf").is_file()
-    table = (results / "fig2a-table.md").read_text()
-    assert "| rooms4-q |" in table and "| rooms4-shaped |" in table
-    code, stdout, _ = run_cli(capsys, "reproduce", "fig2a", "--out", "runs")
+    figures = tmp_path / "runs" / "figures"
+    assert (figures / "fig2a.png").is_file() and (figures / "fig2a.pdf").is_file()
+    table = (figures / "fig2a-table.md").read_text()
+    assert "| rooms4-q | Q-learning |" in table and "| rooms4-shaped | Q-learning + RS (ours) |" in table
+    assert not (tmp_path / "experiments" / "results").exists()
+    code, stdout, _ = run_cli(capsys, "reproduce", "fig2a", "--out", "runs", "--figures", "experiments/results")
     assert code == 0 and stdout.count("finished earlier, skipped") == 4
+    assert (tmp_path / "experiments" / "results" / "fig2a-table.md").read_text() == table

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import experiment_dir
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -57,4 +59,4 @@ def test_train_runs_its_trials_on_an_existing_cluster(tmp_path, head_node):
     assert result.returncode == 0, result.stderr[-2000:]
     assert "Connecting to existing Ray cluster" in result.stderr or "Connected to Ray cluster" in result.stderr
     for seed in (0, 1):
-        assert (tmp_path / f"rooms4-shaped/seed{seed}/finished.json").is_file()
+        assert (experiment_dir(tmp_path, "rooms4-shaped") / f"seed{seed}/finished.json").is_file()

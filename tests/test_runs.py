@@ -135,3 +135,37 @@ def test_shaping_from_an_unfinished_run_is_an_error(tmp_path):
     path.write_text(yaml.safe_dump({**raw, "name": "grid-only", "out": str(tmp_path)}))
     with pytest.raises(ConfigError, match="has not finished"):
         check_levels(load_experiment(str(path)))
+
+
+def test_overrides_get_their_own_run_directory_named_by_them(tmp_path):
+    plain = load_experiment(str(ROOT / "experiments/fig2a/rooms4-shaped.yaml"), [f"out={tmp_path}", "runs=3"])
+    assert plain.run_dir(0) == tmp_path / "rooms4-shaped" / "seed0" and plain.overrides == []
+    a, b = rooms4(tmp_path), rooms4(tmp_path, "levels.grid.algorithm.gamma=0.9")
+    assert a.run_dir(0).parent.name.startswith("rooms4-shaped+") and a.run_dir(0) != b.run_dir(0)
+    assert a.overrides == TINY  # placement keys (out) are not overrides
+    write_run_record(a, 0, provenance())
+    again = load_experiment(str(a.run_dir(0) / "run.yaml"))  # re-running a run.yaml finds its own directory
+    assert again.run_dir(0) == a.run_dir(0) and again.overrides == TINY
+
+
+def test_relative_out_is_resolved(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    exp = load_experiment(str(ROOT / "experiments/fig2a/rooms4-shaped.yaml"), ["out=rel/outputs"])
+    assert exp.out == str(tmp_path / "rel" / "outputs") and exp.run_dir(0).is_absolute()
+
+
+def test_an_edited_map_refuses_to_resume(tmp_path):
+    map_file = tmp_path / "my.txt"
+    map_file.write_text((ROOT / "multinav/envs/maps/rooms4.txt").read_text())
+    exp = rooms4(tmp_path, f"levels.abstract.env.map={map_file}", f"levels.grid.env.map={map_file}")
+    write_run_record(exp, 0, provenance())
+    from multinav.runs import _check_same_run
+
+    _check_same_run(exp, 0)  # same content: the same run
+    map_file.write_text(map_file.read_text() + "\n\n")  # blank lines around a map are not part of it
+    _check_same_run(exp, 0)
+    rows = map_file.read_text().strip("\n").split("\n")
+    rows[2] = rows[2][:1] + "#" + rows[2][2:]  # wall off a cell: another map
+    map_file.write_text("\n".join(rows))
+    with pytest.raises(ConfigError, match="map of level 'abstract' changed"):
+        _check_same_run(exp, 0)

@@ -35,7 +35,7 @@ def bundled_maps() -> list[str]:
     return sorted(p.name[: -len(".txt")] for p in folder.iterdir() if p.name.endswith(".txt"))
 
 
-def _read_map_text(spec: str) -> str:
+def read_map_text(spec: str) -> str:
     """Resolve a map given by bundled name, path to a text file, or inline text."""
     if "\n" in spec:
         return spec
@@ -63,7 +63,7 @@ class RoomsMap:
     @classmethod
     def load(cls, spec: str) -> "RoomsMap":
         """Load a map by bundled name, file path or inline text, and validate its shape."""
-        text = _read_map_text(spec)
+        text = read_map_text(spec)
         rows = tuple(line.rstrip("\r") for line in text.strip("\n").split("\n"))
         name = spec if "\n" not in spec else "inline"
         rooms_map = cls(rows=rows, name=Path(name).stem if "\n" not in spec else name)
