@@ -9,6 +9,9 @@ Every bad value raises :class:`ConfigError` naming the dotted path of the field,
 from __future__ import annotations
 
 import dataclasses
+import math
+import os
+import shutil
 import types
 import typing
 from dataclasses import dataclass, field
@@ -31,10 +34,101 @@ def check(condition: bool, where: str, what: str) -> None:
         raise ConfigError(where, what)
 
 
+#: Integers must fit in 64 bits: numpy arrays, numba kernels and seeds all hold them as int64.
+INT64_LIMIT = 2 ** 63
+#: Longest experiment or level name (it is a directory name; Tune trial names add to it).
+MAX_NAME_LENGTH = 100
+
+
+def _check_number(value: Any, where: str) -> None:
+    """Integers within int64, floats finite (NaN or ±inf would train garbage without an error)."""
+    if isinstance(value, bool):
+        return
+    if isinstance(value, int):
+        check(-INT64_LIMIT <= value < INT64_LIMIT, where, f"must fit in 64 bits (|x| < 2**63), got {value}")
+    elif isinstance(value, float):
+        check(math.isfinite(value), where, f"must be a finite number, got {value}")
+
+
+def _check_data(value: Any, where: str) -> None:
+    """:func:`_check_number` on every number inside free-form data (``Any`` fields, ``params`` mappings)."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            _check_data(item, f"{where}.{key}")
+    elif isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            _check_data(item, f"{where}[{i}]")
+    else:
+        _check_number(value, where)
+
+
+def check_name(name: Any, where: str) -> None:
+    """A plain name: one path component of a run's directory (no '/', no '..', no leading dot, not too long)."""
+    check(isinstance(name, str) and bool(name), where, f"must be a non-empty string, got {name!r}")
+    check("/" not in name and "\\" not in name and ".." not in name and not name.startswith(".")
+          and name.isprintable() and len(name) <= MAX_NAME_LENGTH, where,
+          f"must be a plain name (no '/', no '..', no leading '.', printable, at most {MAX_NAME_LENGTH} "
+          f"characters), got {name[:MAX_NAME_LENGTH + 20]!r}{'…' if len(name) > MAX_NAME_LENGTH + 20 else ''}")
+
+
+def check_seeds(seeds: list[int], where: str) -> None:
+    """A seed list: non-empty, every seed ≥ 0, no seed twice (a duplicate would train one run twice)."""
+    check(bool(seeds), where, "must list at least one seed")
+    negative = [s for s in seeds if s < 0]
+    check(not negative, where, f"seeds must be >= 0, got {negative[0] if negative else None}")
+    repeated = sorted({s for s in seeds if seeds.count(s) > 1}) if len(set(seeds)) < len(seeds) else []
+    check(not repeated, where, f"lists seed {repeated[0] if repeated else None} more than once")
+
+
+def read_yaml(path: str | Path) -> Any:
+    """A YAML file's data; a missing file, text that is not UTF-8 and bad YAML are one-line errors naming it."""
+    file = Path(path)
+    check(file.is_file(), str(path), "no such file")
+    try:
+        text = file.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(str(path), f"not UTF-8 text (byte {err.object[err.start]:#04x} at offset {err.start})") \
+            from None
+    except OSError as err:
+        raise ConfigError(str(path), f"cannot read: {err.strerror}") from None
+    return parse_yaml(text, str(path))
+
+
+def parse_yaml(text: str, where: str) -> Any:
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(where, f"not valid YAML: {err}".splitlines()[0]) from None
+
+
+def check_writable_dir(path: str | Path, where: str) -> None:
+    """``path`` is, or can be created as, a directory we can write to, on a disk with free space: checked before
+    anything runs, so an unwritable ``--out`` is one line instead of a traceback halfway through."""
+    target = Path(path).expanduser().absolute()
+    check(not target.exists() or target.is_dir(), where, f"{target} exists and is not a directory")
+    existing = target
+    while not existing.exists():
+        existing = existing.parent
+    check(existing.is_dir(), where, f"cannot create {target}: {existing} is not a directory")
+    check(os.access(existing, os.W_OK | os.X_OK), where, f"cannot write to {existing} "
+          f"({'read-only file system' if _read_only(existing) else 'permission denied'})")
+    check(shutil.disk_usage(existing).free > 0, where, f"no space left on the device of {existing}")
+
+
+def _read_only(path: Path) -> bool:
+    return bool(os.statvfs(path).f_flag & os.ST_RDONLY)
+
+
+def physical_memory() -> int:
+    """Bytes of RAM of this machine: the bound of anything a config makes us allocate at once."""
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
 def _coerce(value: Any, hint: Any, where: str) -> Any:
     """Check ``value`` against a type hint (int, float, bool, str, list[...], tuple, X | None, dataclass, Any)."""
     origin = typing.get_origin(hint)
     if hint is Any:
+        _check_data(value, where)
         return value
     if origin in (typing.Union, types.UnionType):
         options = typing.get_args(hint)
@@ -48,6 +142,8 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
             try:
                 return _coerce(value, option, where)
             except ConfigError as err:
+                if err.where != where:  # the value has this option's shape; one of its fields is wrong
+                    raise
                 errors.append(err.what)
         raise ConfigError(where, " or ".join(errors))
     if origin is typing.Literal:
@@ -63,9 +159,11 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
         return origin(_coerce(v, item, f"{where}[{i}]") for i, v in enumerate(value))
     if hint in (dict, list):
         check(isinstance(value, hint), where, f"must be a {'mapping' if hint is dict else 'list'}, got {value!r}")
+        _check_data(value, where)
         return hint(value)
     if origin is dict:
         check(isinstance(value, dict), where, f"must be a mapping, got {value!r}")
+        _check_data(value, where)
         return dict(value)
     if dataclasses.is_dataclass(hint):
         return from_dict(hint, value, where)
@@ -74,9 +172,11 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
         return value
     if hint is int:
         check(isinstance(value, int) and not isinstance(value, bool), where, f"must be an integer, got {value!r}")
+        _check_number(value, where)
         return value
     if hint is float:
         check(isinstance(value, (int, float)) and not isinstance(value, bool), where, f"must be a number, got {value!r}")
+        _check_number(value, where)
         return float(value)
     if hint is str:
         check(isinstance(value, str), where, f"must be a string, got {value!r}")
@@ -146,17 +246,50 @@ class EnvConfig:
 
 @dataclass
 class TaskConfig:
-    """The task automaton composed with the dynamics."""
+    """The task composed with the dynamics: an LTLf or LDLf formula over a fluent set, or an alias of the paper's.
 
-    kind: typing.Literal["reach", "office"] = "reach"  # reach a room colour, or the two-room office task
+    Validation makes the config canonical: the aliases ``reach`` (with ``goal``) and ``office`` become their
+    reference formulas (facts §2.1) as ``ldlf`` tasks, so a run written either way is the same run.
+    """
+
+    kind: typing.Literal["ltlf", "ldlf", "reach", "office"] = "reach"  # a formula's logic, or an alias of the paper's formulas
     goal: str | None = None  # reach only: the room letter to reach
-    params: dict = field(default_factory=dict)  # further keyword arguments of the task
+    formula: str | None = None  # ltlf/ldlf: the formula (multinav.envs.logic gives the syntax)
+    fluents: typing.Literal["rooms", "office"] | None = None  # ltlf/ldlf: what the atoms mean (rooms: colour names)
+    params: dict = field(default_factory=dict)  # office fluents: room1, room2, p_closed, p_person
 
     def validate(self, where: str) -> None:
+        from multinav.envs.logic import FormulaError, parse
+        from multinav.envs.tasks import OFFICE_FORMULA, reach_formula
+
         if self.kind == "reach":
             check(isinstance(self.goal, str) and len(self.goal) == 1, f"{where}.goal", "reach needs one room letter")
+            check(not self.params, f"{where}.params", "a reach task takes no params")
         else:
             check(self.goal is None, f"{where}.goal", "only a reach task has a goal")
+        if self.kind in ("reach", "office"):
+            for name in ("formula", "fluents"):
+                check(getattr(self, name) is None, f"{where}.{name}", f"an alias ({self.kind}) has no {name}")
+            self.formula = reach_formula(self.goal) if self.kind == "reach" else OFFICE_FORMULA
+            self.kind, self.goal, self.fluents = "ldlf", None, "rooms" if self.kind == "reach" else "office"
+            return
+        check(isinstance(self.formula, str), f"{where}.formula", f"a {self.kind} task needs a formula")
+        check(self.fluents is not None, f"{where}.fluents", "a formula needs its fluent set: rooms or office")
+        check(self.fluents == "office" or not self.params, f"{where}.params", "rooms fluents take no params")
+        try:
+            parse(self.formula, self.kind)
+        except FormulaError as err:
+            raise ConfigError(f"{where}.formula", str(err)) from None
+
+    def formula_form(self) -> tuple[str, str, str]:
+        """(logic, formula, fluent set) of this task, aliases included (a config built in code is not validated)."""
+        from multinav.envs.tasks import OFFICE_FORMULA, reach_formula
+
+        if self.kind == "reach":
+            return "ldlf", reach_formula(self.goal), "rooms"
+        if self.kind == "office":
+            return "ldlf", OFFICE_FORMULA, "office"
+        return self.kind, self.formula, self.fluents
 
 
 @dataclass
@@ -167,6 +300,11 @@ class ShapingConfig:
     return_invariant: bool = False  # zero the potential at every episode end (Grzes 2017) instead of keeping it
     gamma: float | None = None  # discount of the shaping term F = γΦ(s') − Φ(s); null = the level's own γ
     value: typing.Literal["passive", "exact"] = "passive"  # upper V̂*: the passive learner's max-Q, or exact V*
+    different_map: bool = False  # the upper level's map differs from this level's on purpose (else an error)
+
+    def validate(self, where: str) -> None:
+        # γ ≤ 0 or > 1 (or NaN) is no discount: F = γΦ(s') − Φ(s) would reward standing still or running away.
+        check(self.gamma is None or 0.0 < self.gamma <= 1.0, f"{where}.gamma", f"must be in (0, 1], got {self.gamma}")
 
 
 @dataclass
@@ -175,7 +313,19 @@ class EvaluationConfig:
 
     interval: int = 1000  # training steps between evaluations (and one at step 0)
     episodes: int = 10  # greedy episodes per evaluation
+    final_episodes: int = 0  # deep levels: greedy episodes per member of a final evaluation (final.csv); 0 = none
 
     def validate(self, where: str) -> None:
         check(self.interval > 0, f"{where}.interval", f"must be > 0, got {self.interval}")
-        check(self.episodes > 0, f"{where}.episodes", f"must be > 0, got {self.episodes}")
+        check(0 <= self.final_episodes <= MAX_EVALUATION_EPISODES, f"{where}.final_episodes",
+              f"must be in [0, {MAX_EVALUATION_EPISODES}], got {self.final_episodes}")
+        check(0 < self.episodes <= MAX_EVALUATION_EPISODES, f"{where}.episodes",
+              f"must be in [1, {MAX_EVALUATION_EPISODES}] (every evaluation runs them all, holding one result per "
+              f"episode), got {self.episodes}")
+
+
+#: Bounds of an evaluation schedule: beyond them a level spends its time evaluating, and its log outgrows memory.
+MAX_EVALUATION_EPISODES = 100_000
+MAX_EVALUATIONS = 100_000
+#: Most runs of one experiment (each is a directory, a run record and a Tune report stream).
+MAX_RUNS = 1_000_000

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from multinav.config import ConfigError, check
+
 #: Columns every level logs; tabular levels add the exact ones (see TABULAR_COLUMNS).
 COLUMNS = ["step", "total_step", "length_mean", "length_std", "success_rate", "return_mean"]
 #: exact_length / exact_value: expected episode length and discounted return (within the time limit) of the current
@@ -74,10 +76,33 @@ class EvaluationLog:
         atomic_write_text(self.path, buf.getvalue())
 
 
-def read_csv(path: Path) -> list[dict]:
-    """Rows of a CSV written by :class:`EvaluationLog`, numbers parsed."""
-    with open(path, newline="") as f:
-        return [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(f)]
+def read_csv(path: Path, columns: tuple[str, ...] | list[str] = ()) -> list[dict]:
+    """Rows of a CSV written by :class:`EvaluationLog`, numbers parsed; ``columns`` must be there, numeric.
+
+    A file without a header or rows, with a row of the wrong width or a required column missing or not a number is
+    a :class:`~multinav.config.ConfigError` naming the file (our writes are atomic, so such a file was damaged from
+    outside: nothing below should index into it)."""
+    where = str(path)
+    try:
+        with open(path, newline="") as f:
+            reader = csv.reader(f)
+            header = next(reader, None)
+            lines = list(reader)
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        raise ConfigError(where, f"cannot read this log: {err}") from None
+    check(bool(header), where, "empty log (no header): damaged; delete the run's directory to retrain it")
+    missing = [c for c in columns if c not in header]
+    check(not missing, where, f"damaged log: no column {', '.join(missing)}")
+    check(bool(lines), where, "log without rows: damaged; delete the run's directory to retrain it")
+    rows = []
+    for number, line in enumerate(lines, 2):
+        check(len(line) == len(header), where, f"damaged log: line {number} has {len(line)} fields, "
+              f"the header {len(header)}")
+        row = {k: _number(v) for k, v in zip(header, line)}
+        bad = [c for c in columns if isinstance(row[c], str)]
+        check(not bad, where, f"damaged log: line {number} has no number in {', '.join(bad)}")
+        rows.append(row)
+    return rows
 
 
 def _number(text: str) -> float | int | str:

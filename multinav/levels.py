@@ -13,7 +13,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from multinav.config import ConfigError, EnvConfig, EvaluationConfig, ShapingConfig, TaskConfig, check, from_dict
+from multinav.config import (MAX_EVALUATIONS, ConfigError, EnvConfig, EvaluationConfig, ShapingConfig, TaskConfig,
+                             check, check_name, from_dict)
 
 #: algorithm kind -> (its config class, its runner ``run(ctx) -> LevelResult``) as "module:name". Modules are
 #: imported only when used, so loading a tabular config never imports Ray or torch.
@@ -51,6 +52,9 @@ class LevelConfig:
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)  # greedy evaluation of the output
 
     def validate(self, where: str) -> None:
+        check_name(self.name, f"{where}.name")
+        # A level is addressed as `levels.<name>.<key>` by --set: a dot in its name would split the address.
+        check("." not in self.name, f"{where}.name", f"must not contain '.', got {self.name!r}")
         check(isinstance(self.algorithm, dict) or hasattr(self.algorithm, "kind"), f"{where}.algorithm",
               "must be a mapping with a kind")
         if isinstance(self.algorithm, dict):
@@ -64,6 +68,11 @@ class LevelConfig:
             raise ConfigError(f"{where}.algorithm.kind", "dqn needs a continuous_rooms level")
         if not tabular and not deep:
             raise ConfigError(f"{where}.algorithm.kind", f"{self.algorithm.kind} needs a tabular level")
+        evaluations = self.algorithm.total_steps // self.evaluation.interval + 1
+        check(evaluations <= MAX_EVALUATIONS, f"{where}.evaluation.interval",
+              f"total_steps {self.algorithm.total_steps} / interval {self.evaluation.interval} = {evaluations} "
+              f"evaluations, at most {MAX_EVALUATIONS} (each is a row of evaluation.csv, held in memory): "
+              "raise the interval")
 
 
 @dataclass

@@ -46,8 +46,11 @@ def test_level(params: str, load: str, episodes: int | None, render: bool, level
         episodes = 1 if render and level.algorithm.kind == "dqn" else 10
 
     if level.algorithm.kind == "dqn":
-        from multinav.rllib.level import test_episodes
+        from multinav.rllib.level import CHECKPOINT_PREFIX, list_checkpoints, test_episodes
 
+        check(path.is_dir() and ((path / "meta.json").is_file() or bool(list_checkpoints(path))), "--load",
+              f"level {name!r} is a deep level: --load takes one of its checkpoints ({CHECKPOINT_PREFIX}<step>/) "
+              f"or its models directory, got {load}")
         outcomes = test_episodes(level, path, episodes, seed, render)
     else:
         env = make_env(level.env, level.task, f"levels.{name}", render_mode="ansi" if render else None)

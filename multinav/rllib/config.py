@@ -61,6 +61,17 @@ class DQNConfig:
             check(0.0 <= value <= 1.0, f"{where}.{name}", f"must be in [0, 1], got {value}")
         check(self.epsilon_decay_steps is None or self.epsilon_decay_steps > 0, f"{where}.epsilon_decay_steps",
               f"must be > 0, got {self.epsilon_decay_steps}")
+        # The replay buffer is allocated whole at the start: refuse one this machine cannot hold, before it runs.
+        # A row: the columns of the 6-d continuous state, plus ≤ 4 float64 nodes per row in each of the 2 priority trees.
+        import numpy as np
+
+        from multinav.config import physical_memory
+        from multinav.rllib.replay import COLUMNS
+
+        row = sum(np.dtype(dtype).itemsize * (6 if shape == "d" else 1) for dtype, shape in COLUMNS.values()) + 64
+        need, have = self.buffer_size * row, physical_memory()
+        check(need <= have, f"{where}.buffer_size", f"{self.buffer_size} transitions need {need / 2**30:,.1f} GiB of "
+              f"replay memory, this machine has {have / 2**30:,.1f} GiB")
         check(0.0 <= self.priority_alpha <= 1.0, f"{where}.priority_alpha", f"must be in [0, 1], got {self.priority_alpha}")
         check(0.0 <= self.priority_beta <= 1.0, f"{where}.priority_beta", f"must be in [0, 1], got {self.priority_beta}")
         check(len(self.hiddens) >= 1 and all(h > 0 for h in self.hiddens), f"{where}.hiddens",

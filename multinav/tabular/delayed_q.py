@@ -38,7 +38,7 @@ import numpy as np
 
 from multinav.config import ConfigError, check
 from multinav.envs.model import TabularModel
-from multinav.tabular.q_learning import argmax_random_ties, sample_outcome
+from multinav.tabular.q_learning import argmax_random_ties, episode_log, grown, sample_outcome
 
 
 @dataclass
@@ -78,13 +78,17 @@ def pac_m(n_states: int, n_actions: int, gamma: float, epsilon1: float, delta: f
 def _train(next_state, cdf, reward, terminal, start_cdf, time_limit,
            q, u, l, attempt_time, learn, t_star, gamma, m, epsilon1,
            t0, n_steps, episode, returns, log_len, log_ret, n_logged, rng):
-    """Advance training by ``n_steps`` env steps from global step ``t0``; the episode carries over between calls.
+    """Advance training by up to ``n_steps`` env steps from global step ``t0``; the episode carries over between
+    calls. Returns the steps taken: fewer than ``n_steps`` when ``log_len`` / ``log_ret`` are full.
 
     ``t_star`` = [t*]; ``episode`` = [state, steps in episode]; ``returns`` = [discounted true return, current
     discount] of the running episode; finished episodes are appended to ``log_len`` / ``log_ret``.
     """
     s, k = episode[0], episode[1]
     for step in range(t0, t0 + n_steps):
+        if n_logged[0] == log_len.shape[0]:  # no room for an episode ending at this step
+            episode[0], episode[1] = s, k
+            return step - t0
         # The original counts t = 1, 2, …: a success at the first step must be later than the initial t(s,a) = 0.
         t = step + 1
         # The original leaves ties open; lowest-index tie-breaking would always pick action 0 on the all-equal
@@ -122,6 +126,7 @@ def _train(next_state, cdf, reward, terminal, start_cdf, time_limit,
         else:
             s = s2
     episode[0], episode[1] = s, k
+    return n_steps
 
 
 class DelayedQ:
@@ -144,16 +149,19 @@ class DelayedQ:
         self.t = 0
         self.episode = np.array([sample_outcome(model.start_cdf, rng.random()), 0], dtype=np.int64)
         self.returns = np.array([0.0, 1.0])
-        self.log = {name: np.zeros(cfg.total_steps + 1) for name in ("length", "return")}
+        self.log = episode_log(("length", "return"))
         self.n_logged = np.zeros(1, dtype=np.int64)
 
     def train(self, n_steps: int) -> None:
         cfg, model = self.cfg, self.model
-        _train(model.next_state, model.cdf, model.reward, model.terminal, model.start_cdf, model.time_limit,
-               self.q, self.u, self.l, self.attempt_time, self.learn, self.t_star, cfg.gamma, self.m, cfg.epsilon1,
-               self.t, n_steps, self.episode, self.returns, self.log["length"], self.log["return"], self.n_logged,
-               self.rng)
-        self.t += n_steps
+        while n_steps:
+            done = _train(model.next_state, model.cdf, model.reward, model.terminal, model.start_cdf,
+                          model.time_limit, self.q, self.u, self.l, self.attempt_time, self.learn, self.t_star,
+                          cfg.gamma, self.m, cfg.epsilon1, self.t, n_steps, self.episode, self.returns,
+                          self.log["length"], self.log["return"], self.n_logged, self.rng)
+            self.t, n_steps = self.t + done, n_steps - done
+            if n_steps:
+                self.log = grown(self.log)
 
     def output_q(self) -> np.ndarray:
         return self.q

@@ -81,7 +81,8 @@ def _train(next_state, cdf, reward, terminal, start_cdf, time_limit,
            q_act, q_out, two_learners, gamma,
            lr0, lr1, eps0, eps1, eps_steps, total_steps,
            t0, n_steps, episode, returns, log_len, log_ret_act, log_ret_out, n_logged, rng):
-    """Advance training by ``n_steps`` env steps from global step ``t0``; the episode carries over between calls.
+    """Advance training by up to ``n_steps`` env steps from global step ``t0``; the episode carries over between
+    calls. Returns the steps taken: fewer than ``n_steps`` when the ``log_*`` arrays are full (grow them, call again).
 
     ``episode`` = [state, steps in episode]; ``returns`` = [discounted shaped return, discounted true return,
     current discount] of the running episode; finished episodes are appended to the ``log_*`` arrays.
@@ -89,6 +90,9 @@ def _train(next_state, cdf, reward, terminal, start_cdf, time_limit,
     n_actions = q_act.shape[1]
     s, k = episode[0], episode[1]
     for t in range(t0, t0 + n_steps):
+        if n_logged[0] == log_len.shape[0]:  # no room for an episode ending at this step
+            episode[0], episode[1] = s, k
+            return t - t0
         frac = t / total_steps
         lr = lr0 + (lr1 - lr0) * frac
         eps = eps1 if t >= eps_steps else eps0 + (eps1 - eps0) * (t / eps_steps)
@@ -121,6 +125,21 @@ def _train(next_state, cdf, reward, terminal, start_cdf, time_limit,
         else:
             s = s2
     episode[0], episode[1] = s, k
+    return n_steps
+
+
+#: First capacity of a training-episode log; it doubles when full, so a level's memory follows the episodes it runs,
+#: not its total_steps (a preallocated log of total_steps rows made total_steps: 1e12 ask for terabytes).
+EPISODE_LOG_START = 4096
+
+
+def episode_log(names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    return {name: np.zeros(EPISODE_LOG_START) for name in names}
+
+
+def grown(log: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The log with twice the capacity, its rows kept."""
+    return {name: np.concatenate([values, np.zeros(len(values))]) for name, values in log.items()}
 
 
 class QLearning:
@@ -139,19 +158,23 @@ class QLearning:
         self.t = 0
         self.episode = np.array([sample_outcome(model.start_cdf, rng.random()), 0], dtype=np.int64)
         self.returns = np.array([0.0, 0.0, 1.0])
-        self.log = {name: np.zeros(cfg.total_steps + 1) for name in ("length", "return_active", "return_passive")}
+        self.log = episode_log(("length", "return_active", "return_passive"))
         self.n_logged = np.zeros(1, dtype=np.int64)
 
     def train(self, n_steps: int) -> None:
         cfg, m = self.cfg, self.model
         lr1 = cfg.learning_rate if cfg.learning_rate_end is None else cfg.learning_rate_end
-        _train(m.next_state, m.cdf, m.reward, m.terminal, m.start_cdf, m.time_limit,
-               self.potential, self.shaping_gamma, self.return_invariant,
-               self.q_active, self.q_passive, self.two_learners, cfg.gamma,
-               cfg.learning_rate, lr1, cfg.epsilon, cfg.epsilon_end, cfg.epsilon_decay_steps or cfg.total_steps,
-               cfg.total_steps, self.t, n_steps, self.episode, self.returns,
-               self.log["length"], self.log["return_active"], self.log["return_passive"], self.n_logged, self.rng)
-        self.t += n_steps
+        while n_steps:
+            done = _train(m.next_state, m.cdf, m.reward, m.terminal, m.start_cdf, m.time_limit,
+                          self.potential, self.shaping_gamma, self.return_invariant,
+                          self.q_active, self.q_passive, self.two_learners, cfg.gamma,
+                          cfg.learning_rate, lr1, cfg.epsilon, cfg.epsilon_end,
+                          cfg.epsilon_decay_steps or cfg.total_steps, cfg.total_steps, self.t, n_steps, self.episode,
+                          self.returns, self.log["length"], self.log["return_active"], self.log["return_passive"],
+                          self.n_logged, self.rng)
+            self.t, n_steps = self.t + done, n_steps - done
+            if n_steps:
+                self.log = grown(self.log)
 
     def output_q(self) -> np.ndarray:
         """Q of the level's output learner: the passive one when there is one."""

@@ -1,0 +1,181 @@
+"""The Ray instance of one command, and only its processes: started, found and ended by a directory we own.
+
+A local instance lives in ``<root>/<driver pid>/`` (``root`` = ``$MULTINAV_RAY_TEMP``, default
+``/tmp/multinav-ray-<uid>``; short, since Ray's socket paths must stay under 108 bytes), with ``owner.json`` naming
+the driver. Every Ray process of that instance carries the directory in its command line, so on any exit of ours (an
+error, Ctrl-C, even during ``ray.init``) the ones ``ray.shutdown`` left behind are ended by it; and a driver killed
+with SIGKILL, which cannot clean up, leaves a directory whose owner is gone: the next command ends that directory's
+processes and removes it before starting its own instance. Processes of other users, other directories, or a live
+driver's instance are never touched. A cluster given by ``--address`` is someone else's: we only connect to it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+from multinav.config import ConfigError
+
+#: Seconds to wait for a cluster given by --address to accept a connection.
+CONNECT_TIMEOUT = 5.0
+#: Seconds a process gets between SIGTERM and SIGKILL when its session ends.
+TERMINATE_GRACE = 3.0
+
+
+def temp_root() -> Path:
+    return Path(os.environ.get("MULTINAV_RAY_TEMP") or f"/tmp/multinav-ray-{os.getuid()}")
+
+
+def local_cpus() -> int:
+    """The cores this process may run on (a container's or taskset's limit, not the host's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+# ====================================================================================================== --address
+def check_address(address: str) -> None:
+    """One-line error, within :data:`CONNECT_TIMEOUT`, if no Ray cluster listens at ``address``; checked before
+    anything is written (``ray.init`` on an unreachable address retries for minutes)."""
+    host_port = _bootstrap_address(address)
+    host, _, port = host_port.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError("--address", f"expected host:port, auto or ray://host:port, got {address!r}")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT):
+            pass
+    except OSError as err:
+        reason = "no answer" if isinstance(err, (socket.timeout, TimeoutError)) else err.strerror or str(err)
+        raise ConfigError("--address", f"no Ray cluster reachable at {host_port} within {CONNECT_TIMEOUT:g} s "
+                          f"({reason})") from None
+
+
+def _bootstrap_address(address: str) -> str:
+    if address.startswith("ray://"):
+        return address[len("ray://"):]
+    if address == "auto":  # the cluster of the last `ray start` on this machine (or $RAY_ADDRESS), as Ray finds it
+        from ray._private.services import canonicalize_bootstrap_address
+
+        try:
+            found = canonicalize_bootstrap_address(address)
+        except ConnectionError as err:
+            raise ConfigError("--address", f"auto: {err}".splitlines()[0]) from None
+        if found is None:
+            raise ConfigError("--address", "auto: no running Ray cluster found on this machine (ray start --head)")
+        return found
+    return address
+
+
+# ====================================================================================================== sessions
+@contextmanager
+def ray_session(address: str | None) -> Iterator[None]:
+    """Ray for the duration of the block: the cluster at ``address``, or a local instance on this machine's cores
+    (see the module docstring). If Ray is already initialised (a test's fixture, a user's script), that instance
+    is used and left alone."""
+    import ray
+
+    if ray.is_initialized():
+        yield
+        return
+    if address:
+        try:
+            ray.init(address=address, log_to_driver=False)  # the cluster's own resources and dashboard settings
+        except ConnectionError as err:  # reachable, but no Ray cluster answered
+            raise ConfigError("--address", str(err).splitlines()[0]) from None
+        try:
+            yield
+        finally:
+            ray.shutdown()
+        return
+    clean_stale_sessions()
+    session = temp_root() / str(os.getpid())
+    session.mkdir(parents=True, exist_ok=True)
+    (session / "owner.json").write_text(json.dumps({"pid": os.getpid(), "started": _start_time(os.getpid())}))
+    try:
+        ray.init(num_cpus=local_cpus(), include_dashboard=False, log_to_driver=False, _temp_dir=str(session))
+        yield
+    finally:
+        try:
+            if ray.is_initialized():
+                ray.shutdown()
+        finally:
+            end_session(session)
+
+
+def end_session(session: Path) -> None:
+    """End every process of ours still running in ``session`` and remove the directory."""
+    import psutil
+
+    procs = _session_processes(session)
+    for proc in procs:
+        try:
+            proc.terminate()
+        except psutil.NoSuchProcess:
+            pass
+    _, alive = psutil.wait_procs(procs, timeout=TERMINATE_GRACE)
+    for proc in alive:
+        try:
+            proc.kill()
+        except psutil.NoSuchProcess:
+            pass
+    psutil.wait_procs(alive, timeout=TERMINATE_GRACE)
+    shutil.rmtree(session, ignore_errors=True)
+
+
+def clean_stale_sessions() -> list[Path]:
+    """End the sessions of drivers that are gone (killed before they could clean up); returns their directories."""
+    root = temp_root()
+    stale = [path for path in sorted(root.iterdir()) if path.is_dir() and not _owner_alive(path)] \
+        if root.is_dir() else []
+    for path in stale:
+        end_session(path)
+    return stale
+
+
+def _owner_alive(session: Path) -> bool:
+    try:
+        owner = json.loads((session / "owner.json").read_text())
+        pid, started = int(owner["pid"]), owner["started"]
+    except (OSError, ValueError, KeyError, TypeError):
+        # Written right after mkdir: without it, the directory's name is the driver's pid.
+        if not session.name.isdigit():
+            return True  # not a session of ours: leave it
+        pid, started = int(session.name), None
+        if time.time() - session.stat().st_mtime < 60:
+            return True  # a driver may be between mkdir and writing owner.json
+    current = _start_time(pid)
+    # A pid is reused by later processes: the owner is alive only if its start time is the recorded one.
+    return current is not None and (started is None or abs(current - started) < 1e-3)
+
+
+def _start_time(pid: int) -> float | None:
+    import psutil
+
+    try:
+        return psutil.Process(pid).create_time()
+    except psutil.Error:
+        return None
+
+
+def _session_processes(session: Path) -> list:
+    """Our user's processes (not this one) whose command line names ``session``: Ray's, for that instance."""
+    import psutil
+
+    path = str(session)
+    inside = path + os.sep
+    found = []
+    for proc in psutil.process_iter(["pid", "uids", "cmdline"]):
+        info = proc.info
+        if info["pid"] == os.getpid() or not info["cmdline"] or info["uids"] is None \
+                or info["uids"].real != os.getuid():
+            continue
+        if any(arg == path or arg.endswith("=" + path) or inside in arg for arg in info["cmdline"]):
+            found.append(proc)
+    return found
