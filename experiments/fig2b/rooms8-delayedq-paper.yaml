@@ -4,7 +4,8 @@
 # Why it is here: with goal transitions terminal (values in [0, 1]) an update must lower Q by 2ε1, so zero-reward
 # cycles stop at Q ≈ 2ε1/(1 − γ) = 0.5. On 4-rooms with ε1 = 0.01 that floor (1.0) is above every V* and nothing is
 # learned (fig2a/rooms4-delayedq.yaml); on 8-rooms with ε1 = 0.005 it is 0.5, below V* near the start
-# (0.98^27 ≈ 0.58), so the values can still be ranked and the paper's parameters do learn (see REPRODUCTION.md).
+# (V*(start) = 0.59, more on the way to the goal), so those values can still be ranked and the paper's parameters
+# do learn (see REPRODUCTION.md).
 # Q starts at 1 (= r_max, the tight optimistic bound of a goal MDP), as rooms8-delayedq.yaml.
 name: rooms8-delayedq-paper
 runs: 10

@@ -3,8 +3,9 @@
 # facts §3.5 and §6.3. Environment as rooms8-q.yaml.
 # Deviation, and why (see fig2a/rooms4-delayedq.yaml): the reference's goal rows kept Q = 1/(1 − γ) = 50, so its
 # values were 50× ours; the same run in our units (goal terminal, values in [0, 1]) is ε1 × (1 − γ) = 0.0001 with
-# Q starting at 1 (= r_max). With the paper's ε1 = 0.005 unscaled, the original algorithm cannot separate values
-# below 2ε1/(1 − γ) = 0.5 and never reaches the goal.
+# Q starting at 1 (= r_max). The paper's ε1 = 0.005 unscaled is rooms8-delayedq-paper.yaml: it cannot separate
+# values below 2ε1/(1 − γ) = 0.5, but the 8-rooms V* stays above that (0.59 at the start, more on the way to the
+# goal), and it does learn.
 name: rooms8-delayedq
 runs: 10
 levels:
