@@ -17,6 +17,9 @@ from multinav.plots import FIGURES, experiments_dir, plot_command
 from multinav.runs import run_experiments
 
 TABULAR = FIGURES  # the four tabular figures: fig2a, fig2b, fig3, fig4
+#: Deep-level figures (RLlib): Fig. 6 at the paper's stated replay ratio, at the reference's realised one, and the
+#: ablations of the shaped arm at the reference's ratio.
+DEEP = ("fig6", "fig6-reference", "fig6-ablations")
 
 
 def reproduce(figure: str, out: str, figures_dir: str | None, address: str | None) -> int:
@@ -39,6 +42,11 @@ def reproduce(figure: str, out: str, figures_dir: str | None, address: str | Non
         return 1
     # Next to the runs by default: the committed experiments/results change only when asked for (--figures).
     destination = Path(figures_dir) if figures_dir is not None else Path(out) / "figures"
-    code = plot_command(figures, str(destination), outputs_root=out)
+    if figure in DEEP:
+        from multinav.deep_plots import plot_deep_figure
+
+        code = plot_deep_figure(figure, list(experiments.values()), destination)
+    else:
+        code = plot_command(figures, str(destination), outputs_root=out)
     print(f"reproduce {figure}: {time.time() - start:.1f} s wall, figures and tables in {destination}")
     return code

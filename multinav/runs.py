@@ -121,27 +121,33 @@ def is_finished(exp: ExperimentConfig, seed: int) -> bool:
     return (exp.run_dir(seed) / "finished.json").exists()
 
 
-def _trial(config: dict) -> None:
-    """Tune function trainable: a group of runs, one after the other (a trial costs ~1.5 s to start here, a tabular
-    run ~0.5 s, so tabular runs share trials). A run that fails is reported and the group goes on."""
+def _trial(config: dict, plan: dict) -> None:
+    """Tune function trainable: the runs ``plan`` gives this trial's config, one after the other (a trial costs ~1.5 s
+    to start here, a tabular run ~0.5 s, so `train` groups tabular runs into a few trials). Each run writes its
+    run.yaml when it starts, so the records of many seeds cost nothing before Ray starts. A run that fails is
+    reported and the group goes on."""
     from ray import tune
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    os.chdir(config["cwd"])  # Tune starts trials in their own directory; user code may expect the caller's
+    os.chdir(plan["cwd"])  # Tune starts trials in their own directory; user code may expect the caller's
+    runs = plan["trials"][trial_key(config)]
     failures = []
-    for item in config["trial"]["runs"]:
-        exp, seed = from_dict(ExperimentConfig, item["experiment"], ""), item["seed"]
+    for name, seed in runs:
+        exp = from_dict(ExperimentConfig, plan["experiments"][name], "")
         run = f"{exp.name}/seed{seed}"
         last = [0.0]
 
         def report(row: dict, run=run, last=last) -> None:
-            # A Tune report costs ~10 ms and a tabular level evaluates hundreds of times a second: ≤ 1 per second.
+            # A Tune report costs ~5-10 ms and a tabular level evaluates hundreds of times a second: a trial of its
+            # own reports every evaluation (what Tune users read), a group of runs at most one per second.
             now = time.monotonic()
-            if now - last[0] >= 1.0:
+            if len(runs) == 1 or now - last[0] >= 1.0:
                 last[0] = now
                 tune.report({"event": "evaluation", "run": run, **row})
 
         try:
+            if not (exp.run_dir(seed) / "run.yaml").exists():  # a resumed run keeps the record it started with
+                write_run_record(exp, seed, plan["provenance"])
             run_one(exp, seed, report=report)
         except Exception as err:  # noqa: BLE001 - reported to the driver, and the trial fails at its end
             failures.append(f"{run}: {type(err).__name__}: {err}")
@@ -152,15 +158,25 @@ def _trial(config: dict) -> None:
         raise RuntimeError("; ".join(failures))
 
 
+def trial_key(config: dict) -> str:
+    """A trial's config as text: its key in the plan of runs."""
+    return json.dumps(config, sort_keys=True)
+
+
 def run_experiment(exp: ExperimentConfig, address: str | None = None, log=print) -> list[dict]:
     """All runs of one experiment; see :func:`run_experiments`."""
     return run_experiments([exp], address, log)[exp.name]
 
 
-def run_experiments(exps: list[ExperimentConfig], address: str | None = None, log=print) -> dict[str, list[dict]]:
+def run_experiments(exps: list[ExperimentConfig], address: str | None = None, log=print,
+                    trial_configs: dict[tuple[str, int], dict] | None = None,
+                    session: str | None = None) -> dict[str, list[dict]]:
     """Every run of every experiment through one Ray Tune session; finished runs are skipped.
 
-    Returns, per experiment name, the summaries of its finished runs (a failed run has none)."""
+    ``trial_configs`` maps (experiment name, seed) to the Tune config of that run's trial, making every run a trial
+    of its own (a grid search: the point's swept keys and the seed); ``session`` names Tune's directory
+    (``<out>/.tune/<session>``). Returns, per experiment name, the summaries of its finished runs (a failed run has
+    none)."""
     for exp in exps:
         for seed in exp.run_seeds:
             _check_same_run(exp, seed)
@@ -171,12 +187,9 @@ def run_experiments(exps: list[ExperimentConfig], address: str | None = None, lo
                 log(f"{exp.name}/seed{seed}: finished earlier, skipped")
             else:
                 pending.append((exp, seed))
-    if pending:
-        origin = provenance()
-        for exp, seed in pending:
-            if not (exp.run_dir(seed) / "run.yaml").exists():  # a resumed run keeps the record it started with
-                write_run_record(exp, seed, origin)
-        _run_trials(pending, min(exp.max_concurrent for exp in exps), address, log)
+    if pending:  # run records are written by the trials, as each run starts
+        limits = [exp.max_concurrent for exp in exps if exp.max_concurrent is not None]
+        _run_trials(pending, min(limits, default=None), address, log, trial_configs, session)
     return {exp.name: [json.loads((exp.run_dir(s) / "finished.json").read_text())
                        for s in exp.run_seeds if is_finished(exp, s)] for exp in exps}
 
@@ -194,41 +207,59 @@ def group_runs(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int)
     return deep + [tabular[g::n_groups] for g in range(n_groups)]
 
 
-def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int, address: str | None, log) -> None:
+def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int | None, address: str | None, log,
+                trial_configs: dict[tuple[str, int], dict] | None = None, session: str | None = None) -> None:
+    """The pending runs as Tune trials, at most ``max_concurrent`` (None: one per CPU of the cluster) at once.
+
+    A trial's config is small (Tune repeats it in every report): the swept keys and seed of a grid search, else the
+    first run it holds and how many; the experiments themselves reach the trials once, through the object store."""
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # our progress lines replace Tune's tables
+    # Ctrl-C ends the command (KeyboardInterrupt, exit 130) instead of making fit() return as if the trials ended.
+    os.environ.setdefault("TUNE_DISABLE_SIGINT_HANDLER", "1")
     import ray
     from ray import tune
+    from ray.tune.search import BasicVariantGenerator
 
-    started_here = not ray.is_initialized()
-    if started_here and address:
-        ray.init(address=address, log_to_driver=False)  # the cluster's own resources and dashboard settings
-    elif started_here:
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    groups = group_runs(pending, max_concurrent)
-    trials = [{"runs": [{"experiment": to_dict(exp), "seed": seed} for exp, seed in group]} for group in groups]
-    first = pending[0][0]
-    try:
+    from multinav.ray_session import ray_session
+
+    with ray_session(address):
+        cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        concurrent = cpus if max_concurrent is None else min(max_concurrent, cpus)
+        if trial_configs is None:
+            groups = group_runs(pending, concurrent)
+            configs = [{"experiment": group[0][0].name, "seed": group[0][1], "runs": len(group)} for group in groups]
+        else:
+            groups = [[item] for item in pending]
+            configs = [trial_configs[(exp.name, seed)] for exp, seed in pending]
+        plan = {"cwd": os.getcwd(), "provenance": provenance(),
+                "experiments": {exp.name: to_dict(exp) for exp, _ in pending},
+                "trials": {trial_key(c): [(exp.name, seed) for exp, seed in g] for c, g in zip(configs, groups)}}
+        names = {trial_key(c): _trial_name(g) for c, g in zip(configs, groups)}
+
+        def trial_name(trial) -> str:
+            return f"{names[trial_key(trial.config)]}-{trial.trial_id}"
+
+        first = pending[0][0]
         tuner = tune.Tuner(
-            tune.with_resources(_trial, {"cpu": 1}),
-            param_space={"trial": tune.grid_search(trials), "cwd": os.getcwd()},
-            tune_config=tune.TuneConfig(max_concurrent_trials=max_concurrent, trial_name_creator=_trial_name,
-                                        trial_dirname_creator=_trial_name),
-            run_config=tune.RunConfig(storage_path=str((Path(first.out) / ".tune").resolve()),
-                                      name=first.name if len({e.name for e, _ in pending}) == 1 else "multi",
+            tune.with_resources(tune.with_parameters(_trial, plan=plan), {"cpu": 1}),
+            # Each trial's config exactly as given; Tune resolves a preset config against the space's keys.
+            param_space={key: None for key in configs[0]},
+            tune_config=tune.TuneConfig(search_alg=BasicVariantGenerator(points_to_evaluate=configs),
+                                        num_samples=len(configs), max_concurrent_trials=concurrent,
+                                        trial_name_creator=trial_name, trial_dirname_creator=trial_name),
+            run_config=tune.RunConfig(storage_path=str(Path(first.out) / ".tune"),
+                                      name=session or (first.name if len({e.name for e, _ in pending}) == 1
+                                                       else "multi"),
                                       verbose=0, callbacks=[_progress_callback(len(pending), log)],
                                       failure_config=tune.FailureConfig(max_failures=0)),
         )
         tuner.fit()
-    finally:
-        if started_here:
-            ray.shutdown()
 
 
-def _trial_name(trial) -> str:
-    """Short trial names: Tune's default spells out the whole nested config (past the file-name limit)."""
-    runs = trial.config["trial"]["runs"]
-    first = f"{runs[0]['experiment']['name']}-seed{runs[0]['seed']}"
-    return f"{first}+{len(runs) - 1}-{trial.trial_id}" if len(runs) > 1 else f"{first}-{trial.trial_id}"
+def _trial_name(group: list[tuple[ExperimentConfig, int]]) -> str:
+    """Short trial names: Tune's default spells out the config (past the file-name limit)."""
+    first = f"{group[0][0].name}-seed{group[0][1]}"
+    return f"{first}+{len(group) - 1}" if len(group) > 1 else first
 
 
 def _progress_callback(total: int, log):
@@ -250,9 +281,16 @@ def _progress_callback(total: int, log):
             if event != "evaluation" or now - self.last.get(run, 0.0) < 2.0:
                 return
             self.last[run] = now
-            log(f"{run} [{self.done}/{total} runs done] level {result.get('level')} step {result.get('step')} "
-                f"length {result.get('length_mean', float('nan')):.1f} "
-                f"success {result.get('success_rate', float('nan')):.2f}")
+            line = (f"{run} [{self.done}/{total} runs done] level {result.get('level')} step {result.get('step')} "
+                    f"length {result.get('length_mean', float('nan')):.1f} "
+                    f"success {result.get('success_rate', float('nan')):.2f}")
+            if "env_steps_per_s" in result:  # deep levels: the active member, training successes, speed, time left
+                eta = result.get("eta_s")
+                line += (f" (active {result.get('active_success_rate', float('nan')):.2f}); training episodes "
+                         f"reaching the goal {result['train_successes']}/{result['train_episodes']}; "
+                         f"{result['env_steps_per_s']:.0f} env steps/s, ETA "
+                         f"{'?' if eta is None or eta != eta else time.strftime('%H:%M:%S', time.gmtime(eta))}")
+            log(line)
 
     return Progress()
 

@@ -157,7 +157,7 @@ def test_passive_learns_true_reward_active_learns_shaped_reward():
     q_taken = q.gather(-1, batch["actions"].view(1, -1, 1).expand(2, -1, 1)).squeeze(-1)
     assert q_taken[0].mean() == pytest.approx(-1.0, abs=0.1)
     assert q_taken[1].mean() == pytest.approx(1.0, abs=0.1)
-    assert learner.num_target_updates > 0 and learner.num_sgd_steps == 150
+    assert learner.num_sgd_steps == 150
 
 
 def test_gradient_clipping_is_per_member():
@@ -305,3 +305,71 @@ def test_resume_after_interruption_continues_exactly(tmp_path):
     # A finished level called again does not train further.
     again = deep.run_level(context(level, killed))
     assert again.steps == 800
+
+
+# ================================================================================================== issue 7 pieces
+def test_reference_network_selects_one_block_per_row_as_the_full_graph_does():
+    from multinav.rllib.module import StackedReferenceQNet
+
+    net = StackedReferenceQNet(members=2, state_dim=6, n_automaton=4, n_actions=6, hiddens=[8, 8], block_units=5,
+                               seed=0)
+    with torch.no_grad():  # non-trivial affine maps, so their indexing is checked too
+        for p in (*net.scales, net.block_scale):
+            p.uniform_(0.5, 1.5)
+        for p in (*net.shifts, net.block_shift):
+            p.uniform_(-0.2, 0.2)
+    x, q = torch.randn(7, 6), torch.tensor([0, 1, 2, 3, 2, 1, 0])
+    out = net(x, q)
+    assert out.shape == (2, 7, 6)
+    relu = torch.relu
+    for m in range(2):
+        for i in range(7):  # the reference's graph row by row: every block computed, then the row's one taken
+            h = x[i]
+            for w, b, s, t in zip(net.weights, net.biases, net.scales, net.shifts):
+                h = relu(h @ w[m] + b[m, 0]) * s[m, 0] + t[m, 0]
+            blocks = [relu(h @ net.block_w[m].view(8, 4, 5)[:, d] + net.block_b[m, d]) * net.block_scale[m, d]
+                      + net.block_shift[m, d] for d in range(4)]
+            outs = [relu(blocks[d] @ net.out_w[m, d] + net.out_b[m, d]) for d in range(4)]
+            z = outs[int(q[i])]
+            v = relu(z @ net.value_hidden_w[m] + net.value_hidden_b[m, 0]) @ net.value_w[m] + net.value_b[m, 0]
+            a = relu(z @ net.adv_hidden_w[m] + net.adv_hidden_b[m, 0]) @ net.adv_w[m] + net.adv_b[m, 0]
+            torch.testing.assert_close(out[m, i], v + a - a.mean())
+
+
+def test_episode_schedule_counts_sgd_steps_per_episode_and_syncs_targets_by_env_steps(tmp_path):
+    level = corridor_level(1200, shaped=True, update_on="episodes", updates_per_episode=16, learning_starts=300,
+                           target_update_interval=250)
+    trainer = deep.DeepLevelTrainer(context(level, tmp_path))
+    trainer.train_until(1200)
+    eligible = [e for e in trainer.episodes if e["step"] >= 300]
+    assert eligible and trainer.learner.num_sgd_steps == 16 * len(eligible)
+    first_update = eligible[0]["step"]
+    # A sync at every multiple of 250 env steps once SGD has started, however the episodes fall.
+    assert trainer.learner.num_target_updates == len([s for s in range(250, 1201, 250) if s >= first_update])
+
+
+def test_both_members_are_evaluated_on_the_same_episodes(tmp_path):
+    level = corridor_level(600, shaped=True, eval_interval=300)
+    trainer = deep.DeepLevelTrainer(context(level, tmp_path))
+    with torch.no_grad():  # make the active member's greedy policy differ from the passive one's: never move
+        trainer.module.qnet.head_w[0].zero_()
+        trainer.module.qnet.head_b[0] = torch.tensor([0.0, 0, 0, 0, 0, 0, 1.0])  # NoOp is the last action
+    row = trainer.evaluate()
+    assert row["active_length_mean"] == 30 and row["active_success_rate"] == 0  # time limit, never the goal
+    assert set(deep.DEEP_COLUMNS) <= set(row)
+    passive = trainer.greedy_episodes(trainer.greedy_output_action, 2)
+    assert row["length_mean"] == passive["length_mean"]  # the same episode seeds at the same step
+    plain = deep.DeepLevelTrainer(context(corridor_level(600, shaped=False), tmp_path / "plain"))
+    row = plain.evaluate()
+    assert [row[f"active_{k}"] for k in ("length_mean", "success_rate", "return_mean")] == \
+        [row[k] for k in ("length_mean", "success_rate", "return_mean")]
+
+
+def test_timeouts_can_be_terminal_as_in_rllib_1_13(tmp_path):
+    for terminal in (False, True):
+        level = corridor_level(100, shaped=False, timeout_terminal=terminal, epsilon=1.0, epsilon_end=1.0)
+        trainer = deep.DeepLevelTrainer(context(level, tmp_path / str(terminal)))
+        trainer.train_until(100)
+        timeouts = [e["step"] - 1 for e in trainer.episodes if not e["success"]]  # replay row of the last step
+        assert timeouts
+        assert all(trainer.replay.data["terminated"][i] == float(terminal) for i in timeouts)

@@ -13,7 +13,9 @@
 #     Priorities come from the passive learner's TD errors (priority_from: passive; also active or max).
 #   * shaping from the grid level (main's office2-0sh) with 700000 steps and ε over 700000 and buffer 80000 (branch
 #     a042c8f): the combination the paper's 840000 = 700000 + 130000 + 10000 implies (facts §6.5).
-#   * network, truncation, priorities refresh and evaluation schedule: as office-dqn.yaml.
+#   * network, truncation, priorities refresh, replay ratio and evaluation schedule: as office-dqn.yaml.
+#   * evaluation of both members: the passive one (our output) in length_mean/success_rate, the active one (the
+#     paper's plotted ρ̂^{b*}_0) in active_length_mean/active_success_rate, on the same episodes.
 #
 # Full run: python -m multinav train --params experiments/fig6/office-dqn-shaped.yaml
 #   (the upper levels take seconds; 700k DQN steps at ≈60–100 env steps/s: ≈2.5 h per run, 2 runs at once).
@@ -52,7 +54,7 @@ levels:
       learning_rate: 0.0005
       batch_size: 64
       updates_per_step: 4         # paper: 4 optimisations per env step (each step trains both learners)
-      rollout_fragment_length: 4  # RLlib 1.13 default: 16 minibatches every 4 env steps
+      rollout_fragment_length: 4  # 16 SGD steps every 4 env steps (what the paper states)
       buffer_size: 80000
       learning_starts: 1000
       target_update_interval: 1000
@@ -68,4 +70,5 @@ levels:
       passive: true
       checkpoint_interval: 20000
     shaping: {from: grid, return_invariant: false}  # γ_s: null = the level's γ (0.99)
-    evaluation: {interval: 5000, episodes: 2}  # paper: mean length of 2 greedy episodes
+    evaluation: {interval: 5000, episodes: 2, final_episodes: 20}  # paper: mean length of 2 greedy episodes;
+    # final_episodes: 20 greedy episodes per member at the end, for a final success rate with less noise

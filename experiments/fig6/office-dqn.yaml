@@ -5,7 +5,10 @@
 #   state (x, y, cos θ, sin θ, v cos θ, v sin θ); fail 3%; episode limit 200; γ0 = 0.99; 21-wide office map, start
 #   (16, 6).
 #   DQN: lr 0.0005; ε 0.85 → 0.05 linear (reference: over 700000 steps); buffer 80000; batch 64; "4 optimizations
-#   per env step" (reference: training_intensity 256 with rollout_fragment_length 4 = 16 minibatches every 4 steps);
+#   per env step", run here as stated: 16 SGD steps of 64 every 4 env steps. The reference's settings did not realise
+#   that ratio: with batch_mode complete_episodes each RLlib 1.13 sample call returned a whole episode, then
+#   training_intensity 256 gave 16 SGD steps, ≈ 0.08 SGD steps per env step on 200-step episodes (facts §5); that
+#   regime is experiments/fig6-reference/;
 #   target update every 1000 steps; 840000 steps; prioritised replay α 0.6, β 0.4 (RLlib 1.13 defaults);
 #   Huber loss, gradient-norm clip 40, learning starts at 1000 steps (RLlib 1.13 defaults).
 #   Evaluation: 2 greedy episodes every ≈5000 steps (RLlib: every 5 iterations of ≥ 1000 steps), 5 runs.
@@ -15,6 +18,7 @@
 #     256-unit dueling hidden layers (RLlib 1.13's default `hiddens`; the paper describes [64, 64, 64·|D|]).
 #   * timeouts are truncations (bootstrapped); RLlib 1.13 treated them as terminal (DESIGN.md decision 5).
 #   * priorities refresh after each learner call of 16 minibatches (sampled together), not after each minibatch.
+#   * the paper's stated replay ratio (see above), not the reference's realised one (experiments/fig6-reference/).
 #   * evaluation every 5000 env steps exactly, with its own seeded env (not RLlib's iteration-based schedule).
 #
 # Full run: python -m multinav train --params experiments/fig6/office-dqn.yaml
@@ -40,7 +44,7 @@ levels:
       learning_rate: 0.0005
       batch_size: 64
       updates_per_step: 4         # paper: 4 optimisations per env step
-      rollout_fragment_length: 4  # RLlib 1.13 default: 16 minibatches every 4 env steps
+      rollout_fragment_length: 4  # 16 SGD steps every 4 env steps (what the paper states)
       buffer_size: 80000
       learning_starts: 1000
       target_update_interval: 1000
@@ -54,4 +58,5 @@ levels:
       block_units: 64
       checkpoint_interval: 20000
     shaping: null
-    evaluation: {interval: 5000, episodes: 2}  # paper: mean length of 2 greedy episodes
+    evaluation: {interval: 5000, episodes: 2, final_episodes: 20}  # paper: mean length of 2 greedy episodes;
+    # final_episodes: 20 greedy episodes per member at the end, for a final success rate with less noise

@@ -22,8 +22,10 @@ class DQNConfig:
     learning_rate: float = 5e-4  # Adam step size
     adam_eps: float = 1e-8  # Adam ε (RLlib 1.13 default)
     batch_size: int = 64  # rows per SGD step (minibatch)
-    updates_per_step: int = 4  # replay ratio: K SGD steps of batch_size per env step (paper: "4 optimizations per step")
-    rollout_fragment_length: int = 4  # env steps collected between learner calls (RLlib 1.13 default, as the reference)
+    update_on: Literal["steps", "episodes"] = "steps"  # SGD every rollout_fragment_length steps, or per episode
+    updates_per_step: int = 4  # update_on steps: K SGD steps of batch_size per env step (paper: "4 optimizations per step")
+    rollout_fragment_length: int = 4  # update_on steps: env steps between learner calls (RLlib 1.13 default)
+    updates_per_episode: int = 16  # update_on episodes: SGD steps after each training episode (reference: 16)
     buffer_size: int = 80_000  # replay capacity in transitions
     learning_starts: int = 1000  # env steps before the first SGD step
     target_update_interval: int = 1000  # env steps between hard target-network syncs
@@ -40,11 +42,14 @@ class DQNConfig:
     hiddens: list[int] = field(default_factory=lambda: [64, 64])  # shared dense layers on the 6-d state (ReLU)
     block_units: int = 64  # units of the per-automaton-state block selected by the automaton state (ReLU)
     passive: bool = True  # with shaping: train a passive learner on the true reward and output it (Algorithm 1)
+    network: Literal["paper", "reference"] = "paper"  # the paper's net, or the reference's graph (facts §3.6)
+    timeout_terminal: bool = False  # treat time-limit truncations as terminal (no bootstrap), as RLlib 1.13 did
     checkpoint_interval: int = 20_000  # env steps between checkpoints (and one at the end)
     fused_adam: bool = True  # torch's fused CPU Adam kernel (same maths, ≈2× faster step)
 
     def validate(self, where: str) -> None:
-        positive = ("total_steps", "batch_size", "updates_per_step", "rollout_fragment_length", "buffer_size",
+        positive = ("total_steps", "batch_size", "updates_per_step", "rollout_fragment_length", "updates_per_episode",
+                    "buffer_size",
                     "target_update_interval", "block_units", "checkpoint_interval")
         for name in positive:
             value = getattr(self, name)
@@ -56,11 +61,6 @@ class DQNConfig:
         check(self.learning_starts >= 0, f"{where}.learning_starts", f"must be >= 0, got {self.learning_starts}")
         check(self.buffer_size >= self.batch_size, f"{where}.buffer_size",
               f"must be >= batch_size ({self.batch_size}), got {self.buffer_size}")
-        for name in ("epsilon", "epsilon_end"):
-            value = getattr(self, name)
-            check(0.0 <= value <= 1.0, f"{where}.{name}", f"must be in [0, 1], got {value}")
-        check(self.epsilon_decay_steps is None or self.epsilon_decay_steps > 0, f"{where}.epsilon_decay_steps",
-              f"must be > 0, got {self.epsilon_decay_steps}")
         # The replay buffer is allocated whole at the start: refuse one this machine cannot hold, before it runs.
         # A row: the columns of the 6-d continuous state, plus ≤ 4 float64 nodes per row in each of the 2 priority trees.
         import numpy as np
@@ -72,6 +72,11 @@ class DQNConfig:
         need, have = self.buffer_size * row, physical_memory()
         check(need <= have, f"{where}.buffer_size", f"{self.buffer_size} transitions need {need / 2**30:,.1f} GiB of "
               f"replay memory, this machine has {have / 2**30:,.1f} GiB")
+        for name in ("epsilon", "epsilon_end"):
+            value = getattr(self, name)
+            check(0.0 <= value <= 1.0, f"{where}.{name}", f"must be in [0, 1], got {value}")
+        check(self.epsilon_decay_steps is None or self.epsilon_decay_steps > 0, f"{where}.epsilon_decay_steps",
+              f"must be > 0, got {self.epsilon_decay_steps}")
         check(0.0 <= self.priority_alpha <= 1.0, f"{where}.priority_alpha", f"must be in [0, 1], got {self.priority_alpha}")
         check(0.0 <= self.priority_beta <= 1.0, f"{where}.priority_beta", f"must be in [0, 1], got {self.priority_beta}")
         check(len(self.hiddens) >= 1 and all(h > 0 for h in self.hiddens), f"{where}.hiddens",

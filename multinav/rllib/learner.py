@@ -7,8 +7,9 @@ bootstrap), importance-weighted Huber loss, global-norm gradient clipping, Adam.
 share no parameter, so the sum's gradient is each member's own gradient, and one (fused) Adam over stacked tensors
 is exactly two Adams (Adam is elementwise). Clipping is computed per member, as two separate optimisers would.
 
-The target nets are synced every ``target_network_update_freq`` sampled env steps, checked after every update call
-(the sampler calls every ``rollout_fragment_length`` steps, which divides the period in all our configs).
+The target nets are synced by the sampler (:meth:`ActivePassiveDQNLearner.sync_target_networks`) every
+``target_update_interval`` env steps: the sampler knows the env steps, and with SGD steps once per episode a check
+after each update call would sync at episode ends instead.
 The |TD errors| of every minibatch, per member, are kept in :attr:`ActivePassiveDQNLearner.td_errors` for the
 replay priorities (a local learner: no Ray round trip).
 """
@@ -25,7 +26,6 @@ from ray.rllib.core.learner.torch.torch_learner import TorchLearner
 from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
 from ray.rllib.utils.metrics import (
     ALL_MODULES,
-    NUM_ENV_STEPS_SAMPLED_LIFETIME,
     NUM_ENV_STEPS_TRAINED,
     NUM_ENV_STEPS_TRAINED_LIFETIME,
     NUM_MODULE_STEPS_TRAINED,
@@ -83,7 +83,7 @@ class ActivePassiveDQNLearner(TorchLearner):
     """Learner of :class:`ActivePassiveQModule`; hyper-parameters come from ``config.learner_config_dict``.
 
     ``learner_config_dict`` keys: ``gamma``, ``lr``, ``adam_eps``, ``grad_clip``, ``huber_delta``,
-    ``target_update_interval``, ``fused_adam``, ``reward_columns`` (per member: ``"shaped_rewards"`` or
+    ``fused_adam``, ``reward_columns`` (per member: ``"shaped_rewards"`` or
     ``"rewards"``).
     """
 
@@ -93,9 +93,7 @@ class ActivePassiveDQNLearner(TorchLearner):
         self.gamma = float(hp["gamma"])
         self.grad_clip = float(hp["grad_clip"])
         self.huber_delta = float(hp["huber_delta"])
-        self.target_update_interval = int(hp["target_update_interval"])
         self.reward_columns = list(hp["reward_columns"])
-        self.last_target_update = 0
         self.num_target_updates = 0
         self.num_sgd_steps = 0
         self.num_skipped_steps = 0
@@ -196,10 +194,6 @@ class ActivePassiveDQNLearner(TorchLearner):
     def after_gradient_based_update(self, *, timesteps: dict[str, Any]) -> None:
         super().after_gradient_based_update(timesteps=timesteps)
         self._flush_trained_metrics()
-        step = int(timesteps.get(NUM_ENV_STEPS_SAMPLED_LIFETIME, 0))
-        if step - self.last_target_update >= self.target_update_interval:
-            self.sync_target_networks()
-            self.last_target_update = step
 
     def sync_target_networks(self) -> None:
         with torch.no_grad():
@@ -218,7 +212,7 @@ class ActivePassiveDQNLearner(TorchLearner):
     def get_state(self, *args, **kwargs):
         state = super().get_state(*args, **kwargs)
         state["multinav_counters"] = {
-            "last_target_update": self.last_target_update, "num_target_updates": self.num_target_updates,
+            "num_target_updates": self.num_target_updates,
             "num_sgd_steps": self.num_sgd_steps, "num_skipped_steps": self.num_skipped_steps}
         return state
 
@@ -226,7 +220,6 @@ class ActivePassiveDQNLearner(TorchLearner):
         super().set_state(state)
         counters = state.get("multinav_counters")
         if counters:
-            self.last_target_update = counters["last_target_update"]
             self.num_target_updates = counters["num_target_updates"]
             self.num_sgd_steps = counters["num_sgd_steps"]
             self.num_skipped_steps = counters["num_skipped_steps"]

@@ -6,14 +6,25 @@ Ray cluster): it is a local learner, as in an Algorithm built with ``num_env_run
 
 Per env step t (1-based): the active member acts ε-greedily (ε linear from ``epsilon`` to ``epsilon_end`` over
 ``epsilon_decay_steps``); the transition (s, a, r, r + F, s', terminated) enters the replay buffer (F from the shaping
-wrapper; r + F = r without shaping). Every ``rollout_fragment_length`` steps from ``learning_starts`` on, the learner
-takes K = ``updates_per_step`` × ``rollout_fragment_length`` SGD steps on K prioritised minibatches sampled together
-(priorities refresh after the K steps: a K-step staleness RLlib 1.13's per-minibatch loop did not have), then the
-TD errors of the member named by ``priority_from`` (or the larger of the two) update the priorities. The target nets
-are synced every ``target_update_interval`` env steps. Timeouts are truncations (bootstrapped), the goal is terminal.
+wrapper; r + F = r without shaping). The replay schedule (from ``learning_starts`` on):
+
+* ``update_on: steps`` (the paper's "4 optimizations per env step"): every ``rollout_fragment_length`` steps, K =
+  ``updates_per_step`` × ``rollout_fragment_length`` SGD steps;
+* ``update_on: episodes`` (what the reference's RLlib 1.13 settings realised, facts §5: ``batch_mode:
+  complete_episodes`` makes each sample call one whole episode, then 16 SGD steps): K = ``updates_per_episode`` SGD
+  steps after each completed training episode.
+
+The K minibatches are sampled together (priorities refresh after the K steps: a K-step staleness RLlib 1.13's
+per-minibatch loop did not have), then the TD errors of the member named by ``priority_from`` (or the larger of the
+two) update the priorities. The target nets are synced every ``target_update_interval`` env steps (at the step
+itself, after that step's update), whatever the schedule. Timeouts are truncations (bootstrapped) unless
+``timeout_terminal``; the goal is terminal.
 
 Evaluation, at step 0 and every ``evaluation.interval`` steps (and at the end): ``evaluation.episodes`` greedy
-episodes of the output (passive) member on a separate unshaped env. **Evaluation seeds**: the episodes of the
+episodes of the output member (passive with shaping) and, on the same episode seeds, of the acting member (the
+active one, whose greedy policy ρ̂^{b*}_0 is the curve the paper plots for "DQN + our RS"; without shaping the one
+member is both), on a separate unshaped env. After training, ``evaluation.final_episodes`` greedy episodes per member
+go to ``final.csv``. **Evaluation seeds**: the episodes of the
 evaluation at step s are reset with the seeds ``SeedSequence(E.entropy, spawn_key=E.spawn_key + (s,))
 .generate_state(episodes)``, where E is the level's evaluation stream (child 4 of the level's SeedSequence). They
 depend only on the level seed and s, so a checkpoint taken at step s (which stores E) reproduces its logged
@@ -53,7 +64,13 @@ logger = logging.getLogger(__name__)
 SEED_INIT, SEED_ENV, SEED_EXPLORE, SEED_REPLAY, SEED_EVAL = range(5)
 CHECKPOINT_PREFIX = "checkpoint_"
 MODULE_SUBDIR = Path("learner") / "rl_module" / "default_policy"
-EPISODE_COLUMNS = ["episode", "step", "length", "return", "shaped_return", "success"]
+#: Training episodes; ``sink``: the automaton entered its failure sink; ``automaton``: its state at the episode's end.
+EPISODE_COLUMNS = ["episode", "step", "length", "return", "shaped_return", "success", "sink", "automaton"]
+#: A deep level's evaluation.csv: the output member's columns, then the acting member's on the same episodes.
+ACTIVE_COLUMNS = ["active_length_mean", "active_success_rate", "active_return_mean"]
+DEEP_COLUMNS = COLUMNS + ACTIVE_COLUMNS
+FINAL_COLUMNS = ["member", "step", "total_step", "episodes", "length_mean", "length_std", "success_rate",
+                 "return_mean"]
 LEARNER_COLUMNS = ["step", "epsilon", "loss_active", "loss_passive", "td_abs_mean", "sgd_steps", "target_updates",
                    "env_steps_per_s", "updates_per_s"]
 
@@ -95,12 +112,11 @@ def build_learner(cfg: DQNConfig, observation_space, action_space, members: int,
     algo_config = AlgorithmConfig().framework("torch").learners(num_learners=0, num_gpus_per_learner=0)
     algo_config.learner_config_dict = {
         "gamma": cfg.gamma, "lr": cfg.learning_rate, "adam_eps": cfg.adam_eps, "grad_clip": cfg.grad_clip,
-        "huber_delta": cfg.huber_delta, "target_update_interval": cfg.target_update_interval,
-        "fused_adam": cfg.fused_adam, "reward_columns": list(reward_columns)}
+        "huber_delta": cfg.huber_delta, "fused_adam": cfg.fused_adam, "reward_columns": list(reward_columns)}
     spec = MultiRLModuleSpec(rl_module_specs={DEFAULT_MODULE_ID: RLModuleSpec(
         module_class=ActivePassiveQModule, observation_space=observation_space, action_space=action_space,
         model_config={"members": members, "hiddens": list(cfg.hiddens), "block_units": cfg.block_units,
-                      "seed": int(init_seed)})})
+                      "network": cfg.network, "seed": int(init_seed)})})
     learner = ActivePassiveDQNLearner(config=algo_config, module_spec=spec)
     learner.build()
     return learner
@@ -128,8 +144,10 @@ class DeepLevelTrainer:
         space = self.core_env.observation_space
         self.state_dim = int(space["state"].shape[0])
         self.n_actions = int(self.core_env.action_space.n)
+        self.sink = self.core_env.task.dfa.sink
         init_seed = int(child_seed(ctx.seed, SEED_INIT).generate_state(1)[0])
         self.learner = build_learner(cfg, space, self.core_env.action_space, self.members, reward_columns, init_seed)
+        self.successes = 0  # training episodes that reached the goal (progress lines)
         from ray.rllib.core import DEFAULT_MODULE_ID
         self.module_id = DEFAULT_MODULE_ID
         self.module = self.learner.module[DEFAULT_MODULE_ID].unwrapped()
@@ -150,14 +168,12 @@ class DeepLevelTrainer:
     def _wrap(self, core_env):
         if not self.shaped:
             return core_env
-        from multinav.shaping import ShapedReward
-        shaping = self.level.shaping
-        gamma = self.cfg.gamma if shaping is None or shaping.gamma is None else shaping.gamma
-        invariant = bool(shaping is not None and shaping.return_invariant)
-        return ShapedReward(core_env, self.ctx.potential, gamma, return_invariant=invariant)
+        from multinav.shaping import shape_level
+        # The true reward is the step reward (passive member); r + F comes in info["shaped_reward"] (active one).
+        return shape_level(core_env, self.ctx.potential, self.level.shaping, self.cfg.gamma, reward="true")
 
     def _new_episode_stats(self) -> None:
-        self.ep_len, self.ep_return, self.ep_shaped, self.ep_discount = 0, 0.0, 0.0, 1.0
+        self.ep_len, self.ep_return, self.ep_shaped, self.ep_discount, self.ep_sink = 0, 0.0, 0.0, 1.0, False
 
     # ------------------------------------------------------------------------------------------------ acting
     def act(self, obs: dict) -> int:
@@ -173,34 +189,48 @@ class DeepLevelTrainer:
             out = self.module.forward_inference(obs_batch(obs))
         return int(out["actions"][0])
 
+    def greedy_acting_action(self, obs: dict) -> int:
+        with torch.no_grad():
+            out = self.module.forward_exploration(obs_batch(obs))
+        return int(out["actions"][0])
+
     # ------------------------------------------------------------------------------------------------ training
     def train_until(self, stop: int) -> None:
         """Advance training to env step ``stop``."""
         cfg = self.cfg
-        fragment, gamma = cfg.rollout_fragment_length, cfg.gamma
+        fragment, gamma, per_episode = cfg.rollout_fragment_length, cfg.gamma, cfg.update_on == "episodes"
         env, replay = self.env, self.replay
         while self.step < stop:
             obs = self.obs
             action = self.act(obs)
             next_obs, reward, terminated, truncated, info = env.step(action)
             shaped = info.get("shaped_reward", reward)
+            done = terminated or truncated
             replay.add(obs["state"], obs["automaton"], action, reward, shaped, next_obs["state"],
-                       next_obs["automaton"], float(terminated))
+                       next_obs["automaton"], float(terminated or (truncated and cfg.timeout_terminal)))
             self.step += 1
             self.ep_len += 1
             self.ep_return += self.ep_discount * reward
             self.ep_shaped += self.ep_discount * shaped
             self.ep_discount *= gamma
-            if terminated or truncated:
+            self.ep_sink = self.ep_sink or int(next_obs["automaton"]) == self.sink
+            if done:
+                self.successes += int(bool(terminated))
                 self.episodes.append({"episode": len(self.episodes), "step": self.step, "length": self.ep_len,
                                       "return": self.ep_return, "shaped_return": self.ep_shaped,
-                                      "success": int(bool(terminated))})
+                                      "success": int(bool(terminated)), "sink": int(self.ep_sink),
+                                      "automaton": int(next_obs["automaton"])})
                 self._new_episode_stats()
                 self.obs, _ = env.reset()
             else:
                 self.obs = next_obs
-            if self.step >= cfg.learning_starts and self.step % fragment == 0 and len(replay) >= cfg.batch_size:
-                self.update(cfg.updates_per_step * fragment)
+            if self.step >= cfg.learning_starts and len(replay) >= cfg.batch_size:
+                if per_episode and done:
+                    self.update(cfg.updates_per_episode)
+                elif not per_episode and self.step % fragment == 0:
+                    self.update(cfg.updates_per_step * fragment)
+            if self.step % cfg.target_update_interval == 0 and self.learner.num_sgd_steps:
+                self.learner.sync_target_networks()
 
     def update(self, n_minibatches: int) -> None:
         from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
@@ -232,19 +262,38 @@ class DeepLevelTrainer:
         self._last_td = td
 
     # ------------------------------------------------------------------------------------------------ evaluation
-    def evaluate(self) -> dict:
-        rows = run_episodes(self.eval_env, self.greedy_output_action,
-                            evaluation_seeds(self.eval_seed, self.step, self.level.evaluation.episodes),
+    def greedy_episodes(self, policy: Callable[[Any], int], episodes: int) -> dict:
+        """Mean length (and std), success rate and discounted true return of a greedy policy on the evaluation
+        episodes of the current step."""
+        rows = run_episodes(self.eval_env, policy, evaluation_seeds(self.eval_seed, self.step, episodes),
                             self.cfg.gamma)
-        lengths = np.array([r[0] for r in rows], dtype=float)
-        returns = np.array([r[1] for r in rows], dtype=float)
-        successes = np.array([r[2] for r in rows], dtype=float)
-        row = {"step": self.step, "total_step": self.step + self.ctx.step_offset,
-               "length_mean": float(lengths.mean()), "length_std": float(lengths.std()),
-               "success_rate": float(successes.mean()), "return_mean": float(returns.mean())}
+        lengths, returns, successes = (np.array(column, dtype=float) for column in zip(*rows))
+        return {"length_mean": float(lengths.mean()), "length_std": float(lengths.std()),
+                "success_rate": float(successes.mean()), "return_mean": float(returns.mean())}
+
+    def evaluate(self) -> dict:
+        episodes = self.level.evaluation.episodes
+        output = self.greedy_episodes(self.greedy_output_action, episodes)
+        acting = self.greedy_episodes(self.greedy_acting_action, episodes) if self.members == 2 else output
+        row = {"step": self.step, "total_step": self.step + self.ctx.step_offset, **output,
+               **{f"active_{key}": acting[key] for key in ("length_mean", "success_rate", "return_mean")}}
         self.eval_rows.append(row)
         self._log_learner()
         return row
+
+    def final_evaluation(self, episodes: int) -> list[dict]:
+        """``episodes`` greedy episodes per member at the end (the first ones are the last evaluation's)."""
+        members = [("passive", self.greedy_output_action), ("active", self.greedy_acting_action)] \
+            if self.members == 2 else [("single", self.greedy_output_action)]
+        return [{"member": name, "step": self.step, "total_step": self.step + self.ctx.step_offset,
+                 "episodes": episodes, **self.greedy_episodes(policy, episodes)} for name, policy in members]
+
+    def progress(self) -> dict:
+        """What a progress line shows besides the evaluation: training successes, throughput, time left."""
+        rate = self.learner_rows[-1]["env_steps_per_s"] if self.learner_rows and self.step else 0.0
+        left = (self.cfg.total_steps - self.step) / rate if rate > 0 else math.nan
+        return {"train_successes": self.successes, "train_episodes": len(self.episodes),
+                "env_steps_per_s": round(rate, 1), "eta_s": left}
 
     def _log_learner(self) -> None:
         now, steps0, sgd0 = self._timer
@@ -262,7 +311,7 @@ class DeepLevelTrainer:
         self.learner.metrics.reduce()  # keep RLlib's metric buffers bounded
 
     def write_logs(self) -> None:
-        for name, columns, rows in (("evaluation.csv", COLUMNS, self.eval_rows),
+        for name, columns, rows in (("evaluation.csv", DEEP_COLUMNS, self.eval_rows),
                                     ("episodes.csv", EPISODE_COLUMNS, self.episodes),
                                     ("learner.csv", LEARNER_COLUMNS, self.learner_rows)):
             log = EvaluationLog(self.ctx.logs_dir / name, columns)
@@ -282,7 +331,7 @@ class DeepLevelTrainer:
         state = {
             "step": self.step, "members": self.members, "shaped": self.shaped,
             "obs": self.obs, "env": pickle.dumps(self.core_env),
-            "episode": (self.ep_len, self.ep_return, self.ep_shaped, self.ep_discount),
+            "episode": (self.ep_len, self.ep_return, self.ep_shaped, self.ep_discount, self.ep_sink),
             "explore_rng": self.explore_rng.bit_generator.state, "replay_rng": self.replay_rng.bit_generator.state,
             "eval_seed": {"entropy": self.eval_seed.entropy, "spawn_key": tuple(self.eval_seed.spawn_key)},
             "eval_rows": self.eval_rows, "episodes": self.episodes, "learner_rows": self.learner_rows,
@@ -320,11 +369,12 @@ class DeepLevelTrainer:
         self.env = self._wrap(self.core_env)
         self.obs = state["obs"]
         if self.shaped:  # the wrapper's Φ(s) of the running episode, recomputed from its observation
-            self.env._phi = float(self.ctx.potential(self.obs))
-        self.ep_len, self.ep_return, self.ep_shaped, self.ep_discount = state["episode"]
+            self.env.resume(self.obs)
+        self.ep_len, self.ep_return, self.ep_shaped, self.ep_discount, self.ep_sink = state["episode"]
         self.explore_rng.bit_generator.state = state["explore_rng"]
         self.replay_rng.bit_generator.state = state["replay_rng"]
         self.eval_rows, self.episodes = list(state["eval_rows"]), list(state["episodes"])
+        self.successes = sum(int(e["success"]) for e in self.episodes)
         self.learner_rows = list(state["learner_rows"])
         self._last_td = None if state["last_td"] is None else torch.from_numpy(state["last_td"])
         torch.set_rng_state(state["torch_rng"])
@@ -372,7 +422,7 @@ def run_level(ctx: LevelContext) -> LevelResult:
         trainer.restore_checkpoint(checkpoints[-1])
     else:
         row = trainer.evaluate()
-        ctx.report({"level": ctx.level.name, **row})
+        ctx.report({"level": ctx.level.name, **row, **trainer.progress()})
     total = cfg.total_steps
     while trainer.step < total:
         next_eval = (trainer.step // evaluation.interval + 1) * evaluation.interval
@@ -381,7 +431,7 @@ def run_level(ctx: LevelContext) -> LevelResult:
         trainer.train_until(stop)
         if trainer.step % evaluation.interval == 0 or trainer.step == total:
             row = trainer.evaluate()
-            ctx.report({"level": ctx.level.name, **row})
+            ctx.report({"level": ctx.level.name, **row, **trainer.progress()})
         if trainer.step % cfg.checkpoint_interval == 0 or trainer.step == total:
             trainer.write_logs()
             trainer.save_checkpoint()
@@ -389,6 +439,10 @@ def run_level(ctx: LevelContext) -> LevelResult:
     if not list_checkpoints(ctx.models_dir) or list_checkpoints(ctx.models_dir)[-1].name != \
             f"{CHECKPOINT_PREFIX}{trainer.step:09d}":
         trainer.save_checkpoint()
+    if evaluation.final_episodes:
+        log = EvaluationLog(ctx.logs_dir / "final.csv", FINAL_COLUMNS)
+        log.rows = trainer.final_evaluation(evaluation.final_episodes)
+        log.write()
     module = trainer.module
 
     def value(obs: Any) -> float:

@@ -82,6 +82,76 @@ class StackedDuelingQNet(nn.Module):
         return value + adv - adv.mean(dim=-1, keepdim=True)
 
 
+class StackedReferenceQNet(nn.Module):
+    """``members`` stacked copies of the reference's RLlib 1.13 graph (facts §3.6), for ablations.
+
+    Per member: dense ``hiddens`` (ReLU, then a learnable per-unit affine map: the reference's Keras BatchNorm, which
+    most likely never left inference mode); a ``block_units``-unit block per automaton state (ReLU, then an affine map
+    with one scale and shift per automaton state: that BN normalised the block axis); a 256-unit block output layer
+    per automaton state with ReLU (RLlib set ``num_outputs`` to the default ``fcnet_hiddens[-1]`` = 256); selection of
+    the block of the automaton state; dueling heads with a 256-unit ReLU hidden layer each (RLlib's default
+    ``hiddens`` [256]). Only the selected block's output layer is computed (its weights gathered per row): the full
+    layer for all 10 states would be 10× the FLOPs of the rest of the net.
+    """
+
+    HEAD_UNITS = 256
+
+    def __init__(self, members: int, state_dim: int, n_automaton: int, n_actions: int, hiddens: list[int],
+                 block_units: int, seed: int):
+        super().__init__()
+        gen = torch.Generator().manual_seed(seed)
+        m, d, out = members, n_automaton, self.HEAD_UNITS
+        self.members, self.n_automaton, self.block_units = members, n_automaton, block_units
+
+        def dense(fan_in: int, fan_out: int, copies: int = 1) -> tuple[nn.Parameter, nn.Parameter]:
+            w = torch.cat([_glorot((m, fan_in, fan_out), fan_in, fan_out, gen) for _ in range(copies)], dim=2)
+            return nn.Parameter(w), nn.Parameter(torch.zeros(m, 1, fan_out * copies))
+
+        self.weights, self.biases = nn.ParameterList(), nn.ParameterList()
+        self.scales, self.shifts = nn.ParameterList(), nn.ParameterList()
+        fan_in = state_dim
+        for width in hiddens:
+            w, b = dense(fan_in, width)
+            self.weights.append(w)
+            self.biases.append(b)
+            self.scales.append(nn.Parameter(torch.ones(m, 1, width)))
+            self.shifts.append(nn.Parameter(torch.zeros(m, 1, width)))
+            fan_in = width
+        self.block_w, block_b = dense(fan_in, block_units, d)
+        self.block_b = nn.Parameter(block_b.view(m, d, block_units).detach().clone())
+        self.block_scale = nn.Parameter(torch.ones(m, d, 1))
+        self.block_shift = nn.Parameter(torch.zeros(m, d, 1))
+        # Block output layer: [members, |D|, units, 256], one Dense per automaton state.
+        self.out_w = nn.Parameter(torch.stack([_glorot((m, block_units, out), block_units, out, gen)
+                                               for _ in range(d)], dim=1))
+        self.out_b = nn.Parameter(torch.zeros(m, d, out))
+        self.value_hidden_w, self.value_hidden_b = dense(out, out)
+        self.adv_hidden_w, self.adv_hidden_b = dense(out, out)
+        self.value_w, self.value_b = dense(out, 1)
+        self.adv_w, self.adv_b = dense(out, n_actions)
+
+    def forward(self, state: torch.Tensor, automaton: torch.Tensor) -> torch.Tensor:
+        m, b = self.members, state.shape[0]
+        h = state.unsqueeze(0).expand(m, b, state.shape[1])
+        for w, bias, scale, shift in zip(self.weights, self.biases, self.scales, self.shifts):
+            h = torch.relu(torch.baddbmm(bias, h, w)) * scale + shift
+        q = automaton.long()
+        blocks = torch.bmm(h, self.block_w).view(m, b, self.n_automaton, self.block_units)
+        index = q.view(1, b, 1, 1).expand(m, b, 1, self.block_units)
+        z = torch.relu(blocks.gather(2, index).squeeze(2) + self.block_b[:, q])
+        z = z * self.block_scale[:, q] + self.block_shift[:, q]
+        z = torch.relu(torch.einsum("mbu,mbuo->mbo", z, self.out_w[:, q]) + self.out_b[:, q])
+        value = torch.baddbmm(self.value_b, torch.relu(torch.baddbmm(self.value_hidden_b, z, self.value_hidden_w)),
+                              self.value_w)
+        adv = torch.baddbmm(self.adv_b, torch.relu(torch.baddbmm(self.adv_hidden_b, z, self.adv_hidden_w)),
+                            self.adv_w)
+        return value + adv - adv.mean(dim=-1, keepdim=True)
+
+
+#: ``model_config["network"]`` → the stacked Q-net class.
+NETWORKS = {"paper": StackedDuelingQNet, "reference": StackedReferenceQNet}
+
+
 def _split_obs(obs: Any) -> tuple[torch.Tensor, torch.Tensor]:
     if isinstance(obs, dict):
         return obs[STATE], obs[AUTOMATON]
@@ -91,7 +161,8 @@ def _split_obs(obs: Any) -> tuple[torch.Tensor, torch.Tensor]:
 class ActivePassiveQModule(TorchRLModule, TargetNetworkAPI):
     """RLModule holding the active and the passive Q-nets (or one, without shaping) and their target nets.
 
-    ``model_config``: ``members`` (1 or 2), ``hiddens``, ``block_units``, ``seed`` (initialisation). The observation
+    ``model_config``: ``members`` (1 or 2), ``hiddens``, ``block_units``, ``network`` (``paper`` or ``reference``,
+    see :data:`NETWORKS`), ``seed`` (initialisation). The observation
     space is the product env's ``Dict(state=Box(d), automaton=Discrete(|Q|))``.
 
     * ``forward_exploration``: greedy actions and Q-values of the acting member (ε is applied by the sampler);
@@ -112,7 +183,7 @@ class ActivePassiveQModule(TorchRLModule, TargetNetworkAPI):
             raise ValueError(f"members must be 1 or 2, got {self.members}")
         self.acting_member = ACTIVE
         self.output_member = PASSIVE if self.members == 2 else ACTIVE
-        self.qnet = StackedDuelingQNet(
+        self.qnet = NETWORKS[cfg.get("network", "paper")](
             members=self.members, state_dim=int(obs_space[STATE].shape[0]), n_automaton=int(obs_space[AUTOMATON].n),
             n_actions=int(act_space.n), hiddens=list(cfg.get("hiddens", [64, 64])),
             block_units=int(cfg.get("block_units", 64)), seed=int(cfg.get("seed", 0)))
