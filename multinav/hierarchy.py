@@ -34,7 +34,7 @@ class ExperimentConfig:
     seed: int = 0  # seed of the first run
     seeds: list[int] | None = None  # explicit seeds (overrides runs and seed)
     out: str = "outputs"  # output root directory
-    max_concurrent: int = 2  # runs (Tune trials) at once
+    max_concurrent: int | None = None  # runs (Tune trials) at once; null = one per CPU of the machine or cluster
     overrides: list[str] = field(default_factory=list)  # the --set assignments that made this config from its file
     provenance: dict | None = None  # written into run.yaml (commit, diff, versions, map hashes); informative only
 
@@ -52,7 +52,8 @@ class ExperimentConfig:
             check(self.seed == self.seeds[0] and self.runs == len(self.seeds), f"{where}seed",
                   f"seed {self.seed} and runs {self.runs} disagree with seeds {self.seeds}: with seeds, seed must "
                   "be its first and runs its length (or give seed and runs without seeds)")
-        check(self.max_concurrent > 0, f"{where}max_concurrent", f"must be > 0, got {self.max_concurrent}")
+        check(self.max_concurrent is None or self.max_concurrent > 0, f"{where}max_concurrent",
+              f"must be > 0 or null, got {self.max_concurrent}")
         names = [level.name for level in self.levels]
         for i, level in enumerate(self.levels):
             check(names.count(level.name) == 1, f"{where}levels.{level.name}", "duplicate level name")
@@ -103,9 +104,9 @@ def _parse_levels(raw: dict) -> dict:
 PLACEMENT_KEYS = {"out", "runs", "seed", "seeds", "max_concurrent", "name"}
 
 
-def apply_override(raw: dict, assignment: str) -> None:
-    """``dotted.key=value`` into the raw config; ``levels.<name>.`` addresses a level by name. An override of a
-    key outside :data:`PLACEMENT_KEYS` is recorded in ``raw["overrides"]`` (normalised ``key=value``)."""
+def apply_override(raw: dict, assignment: str, record: bool = True) -> None:
+    """``dotted.key=value`` into the raw config; ``levels.<name>.`` addresses a level by name. With ``record``, an
+    override of a key outside :data:`PLACEMENT_KEYS` is recorded in ``raw["overrides"]`` (normalised ``key=value``)."""
     key, sep, text = assignment.partition("=")
     check(bool(sep) and bool(key), f"--set {assignment}", "expected dotted.key=value")
     try:
@@ -128,7 +129,7 @@ def apply_override(raw: dict, assignment: str) -> None:
         node = child
     check(isinstance(node, dict), f"--set {key}", "is not a section")
     node[parts[-1]] = value
-    if key not in PLACEMENT_KEYS:
+    if record and key not in PLACEMENT_KEYS:
         recorded = [o for o in raw.get("overrides") or [] if o.partition("=")[0] != key]
         raw["overrides"] = recorded + [f"{key}={json.dumps(value)}"]  # JSON is YAML: re-appliable
 
@@ -143,12 +144,33 @@ def load_experiment(path: str | None, overrides: list[str] = ()) -> ExperimentCo
     else:
         raw, where = read_yaml(path), str(path)
     check(isinstance(raw, dict), where, "must be a mapping")
+    if "base" in raw:
+        raw = _derived(raw, Path(where).parent, where)
     _parse_levels(raw)
     for assignment in overrides:
         apply_override(raw, assignment)
     levels = [_named_level(level, i) for i, level in enumerate(raw["levels"])]
     exp = from_dict(ExperimentConfig, {**raw, "levels": levels}, "")
     return resolve_paths(exp)
+
+
+def _derived(raw: dict, folder: Path, where: str) -> dict:
+    """An experiment written as another one plus changes (ablations): ``base`` (a YAML path relative to this file),
+    ``set`` (``dotted.key=value`` assignments applied to it, part of the experiment: not recorded as overrides),
+    and any top-level keys (at least ``name``) replacing the base's."""
+    raw = dict(raw)
+    base, assignments = raw.pop("base"), raw.pop("set", [])
+    check(isinstance(base, str), f"{where}: base", f"must be the path of an experiment YAML, got {base!r}")
+    check(isinstance(assignments, list) and all(isinstance(a, str) for a in assignments), f"{where}: set",
+          "must be a list of dotted.key=value strings")
+    check("name" in raw, f"{where}: name", "a derived experiment needs its own name")
+    base_where = str(folder / base)
+    derived = read_yaml(base_where)
+    check(isinstance(derived, dict) and "base" not in derived, base_where, "must be a plain experiment mapping")
+    _parse_levels(derived)
+    for assignment in assignments:
+        apply_override(derived, assignment, record=False)
+    return {**derived, **raw}
 
 
 def resolve_paths(exp: ExperimentConfig) -> ExperimentConfig:
