@@ -1,4 +1,4 @@
-"""Command line: ``python -m multinav {train,test,plot,reproduce,tune,bench} ...`` (``--help`` on each).
+"""Command line: ``python -m multinav {train,test,plot,reproduce,tune,bench,automaton} ...`` (``--help`` on each).
 
 Bad input (config, map, path, flag) prints one line ``error: <where>: <what>`` and exits with 2, writing nothing.
 """
@@ -109,6 +109,38 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_automaton(args) -> int:
+    import json
+    import time
+
+    from multinav.envs import logic
+    from multinav.envs.maps import RoomsMap
+    from multinav.envs.tasks import make_fluents, make_task
+
+    start = time.perf_counter()
+    try:
+        dfa = logic.compile_formula(args.formula, args.logic)
+    except logic.FormulaError as err:
+        raise ConfigError("--formula", str(err)) from None
+    header = [f"{args.logic}: {args.formula}", f"compiled in {1000 * (time.perf_counter() - start):.1f} ms"]
+    if args.fluents is not None:
+        # As the product would use it: atoms checked, and the paper's tasks in their hand-coded numbering.
+        letters = RoomsMap.load(args.map or ("rooms8" if args.fluents == "rooms" else "office")).rooms
+        task = make_task(args.logic, args.formula, make_fluents(args.fluents, letters, {}), "--formula")
+        numbering = "canonical" if task.dfa is dfa else f"the paper's {type(task).__name__} (facts §2.2)"
+        problem = task.exact_model_problem(letters)
+        header += [f"numbering: {numbering}",
+                   f"exact model: {'valid' if problem is None else 'refused, ' + problem}"]
+        dfa = task.dfa
+    if args.json:
+        print(json.dumps(logic.automaton_json(dfa)))
+    elif args.dot:
+        print(logic.automaton_dot(dfa))
+    else:
+        print("\n".join(header + [logic.automaton_text(dfa)]))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="multinav", description="Reward shaping from a hierarchy of abstractions "
                      "(Cipollone et al., AAAI 2023).")
@@ -147,6 +179,19 @@ def build_parser() -> argparse.ArgumentParser:
                            "REPRODUCTION.md, were made with --figures experiments/results)")
     reproduce.add_argument("--address", metavar="ADDR", help="an existing Ray cluster to run on")
     reproduce.set_defaults(func=cmd_reproduce)
+
+    automaton = sub.add_parser("automaton", help="compile an LTLf or LDLf task formula and print its minimal DFA")
+    automaton.add_argument("--formula", required=True, help="the formula (syntax: multinav/envs/logic.py)")
+    automaton.add_argument("--logic", required=True, choices=["ltlf", "ldlf"], help="its logic")
+    automaton.add_argument("--fluents", choices=["rooms", "office"], help="check the atoms against this fluent set "
+                           "and print the automaton as the product uses it")
+    automaton.add_argument("--map", metavar="NAME", help="the map of the fluents (default rooms8 for rooms, office "
+                           "for office)")
+    output = automaton.add_mutually_exclusive_group()
+    output.add_argument("--json", action="store_true", help='{"atoms", "states", "initial", "accepting", "delta"}: '
+                        "delta[q][k] is the successor of q under interpretation k, bit j of k is atoms[j]")
+    output.add_argument("--dot", action="store_true", help="Graphviz source")
+    automaton.set_defaults(func=cmd_automaton)
 
     bench = sub.add_parser("bench", help="throughput against a baseline measured in the same run")
     bench.add_argument("what", choices=["tabular", "dqn"], help="which learner")

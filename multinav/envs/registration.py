@@ -29,7 +29,7 @@ from multinav.config import ConfigError, EnvConfig, TaskConfig, check, from_dict
 from multinav.envs.abstract_rooms import AbstractRoomsEnv
 from multinav.envs.grid_rooms import GridRoomsEnv
 from multinav.envs.maps import MapError, RoomsMap
-from multinav.envs.tasks import OfficeTask, ReachTask, Task, TaskProduct
+from multinav.envs.tasks import Task, TaskProduct, make_fluents, make_task
 
 #: env kind → entry point of its dynamics.
 ENTRY_POINTS = {
@@ -49,7 +49,7 @@ def make_env(env: EnvConfig, task: TaskConfig, where: str = "", render_mode: str
         raise ConfigError(f"{at}env.map", str(err)) from None
     check(env.start is not None, f"{at}env.start",
           "required: a room letter (abstract_rooms) or an [x, y] cell (grid_rooms, continuous_rooms)")
-    the_task = _make_task(task, rooms_map, f"{at}task")
+    the_task = _make_task(task, rooms_map, f"{at}task", exact=env.kind != "continuous_rooms")
 
     if env.kind == "abstract_rooms":
         check(isinstance(env.start, str), f"{at}env.start", f"must be a room letter, got {env.start!r}")
@@ -60,8 +60,8 @@ def make_env(env: EnvConfig, task: TaskConfig, where: str = "", render_mode: str
                 raise ConfigError(f"{at}env.{key}", str(err)) from None
         _check_map(rooms_map.validate_room, env.start, f"{at}env.start")
         start: Any = env.start
-        # The office task reads "interact" (bip), which the abstract rooms only have as an extra action.
-        kwargs: dict[str, Any] = {"interact_action": task.kind == "office"}
+        # The office fluents read "interact" (bip), which the abstract rooms only have as an extra action.
+        kwargs: dict[str, Any] = {"interact_action": the_task.fluent_set.interacts}
         cls: type = AbstractRoomsEnv
     else:
         check(isinstance(env.start, (list, tuple)) and len(env.start) == 2
@@ -88,18 +88,24 @@ def _check_map(validate: Any, value: Any, where: str) -> None:
         raise ConfigError(where, str(err)) from None
 
 
-def _make_task(task: TaskConfig, rooms_map: RoomsMap, where: str) -> Task:
-    if task.kind == "reach":
+def _make_task(task: TaskConfig, rooms_map: RoomsMap, where: str, exact: bool) -> Task:
+    """The task of a config on a map (:func:`multinav.envs.tasks.make_task`); ``exact``: the level is tabular, so
+    its product needs an exact model."""
+    if task.kind == "reach":  # built in code, not validated (validation turns aliases into formulas)
         check(not task.params, f"{where}.params", "a reach task takes no params")
         _check_map(rooms_map.validate_room, task.goal, f"{where}.goal")
-        return ReachTask(task.goal)
+    logic, formula, fluents = task.formula_form()
     try:
-        office = OfficeTask(**task.params)
+        fluent_set = make_fluents(fluents, rooms_map.rooms, task.params)
     except (TypeError, ValueError) as err:
         raise ConfigError(f"{where}.params", str(err)) from None
-    for letter in office.rooms:
+    for letter in fluent_set.rooms:
         _check_map(rooms_map.validate_room, letter, f"{where}.params")
-    return office
+    the_task = make_task(logic, formula, fluent_set, f"{where}.formula")
+    if exact:
+        problem = the_task.exact_model_problem(rooms_map.rooms)
+        check(problem is None, where, f"{problem}; a tabular level needs its exact model")
+    return the_task
 
 
 def make_from_sections(env: dict, task: dict, render_mode: str | None = None) -> TaskProduct:
