@@ -26,7 +26,7 @@ BAD_INPUT = [
     (["train", "--params", "nope.yaml"], "error: nope.yaml: no such file"),
     (["train", "--set", "levels.grid.env.map=nowhere"], "error: levels.grid.env.map: map 'nowhere'"),
     (["train", "--set", "levels.grid.env.start=[0, 0]"], "error: levels.grid.env.start: start [0, 0] is not a free"),
-    (["train", "--set", "levels.grid.task.goal=Z"], "error: levels.grid.task.goal: room 'Z'"),
+    (["train", "--set", "levels.grid.task.formula=<true*; purple>end"], "error: levels.grid.task.formula: atom 'purple'"),
     (["train", "--set", "levels.grid.algorithm.gamma=2"], "error: levels.grid.algorithm.gamma: must be in (0, 1]"),
     (["train", "--set", "levels.grid.evaluation.episodes=0"], "error: levels.grid.evaluation.episodes"),
     (["train", "--set", "nokey"], "error: --set nokey: expected dotted.key=value"),

@@ -54,7 +54,7 @@ def _write(tmp_path, raw) -> str:
     ("levels.grid.evaluation.interval=0", "levels.grid.evaluation.interval"),
     ("levels.nope.env.map=rooms4", "--set levels.nope"),
     ("runs=0", "runs"),
-    ("levels.grid.task.kind=office", "levels.grid.task.goal"),
+    ("levels.grid.task.kind=office", "levels.grid.task.formula"),  # an alias has no formula
 ])
 def test_bad_values_name_their_field(override, where):
     with pytest.raises(ConfigError) as err:

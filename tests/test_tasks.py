@@ -1,13 +1,21 @@
 """Task automata (facts §2.2), office fluents (§1.5) and the product's reward, termination and observations."""
 
+import hashlib
 import itertools
+
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from multinav.envs.abstract_rooms import AbstractRoomsEnv
 from multinav.envs.grid_rooms import INTERACT, GridRoomsEnv
-from multinav.envs.tasks import DFA, Guard, OfficeHidden, OfficeTask, ReachTask, TaskProduct
+from multinav.config import ConfigError, EnvConfig, TaskConfig, from_dict, to_dict
+from multinav.envs.registration import make_env, make_from_sections
+from multinav.envs.tasks import (
+    DFA, OFFICE_FORMULA, Guard, OfficeHidden, OfficeTask, ReachTask, Task, TaskProduct, reach_formula,
+)
+from multinav.tabular.value_iteration import value_iteration
 
 PROPOSITIONS = ("out1", "in1", "out2", "in2", "closed", "person", "bip")
 ALL_INTERPRETATIONS = [frozenset(c) for n in range(8) for c in itertools.combinations(PROPOSITIONS, n)]
@@ -65,9 +73,16 @@ def test_guard_and_incomplete_dfa():
     assert guard == Guard(frozenset({"out1"}), frozenset({"closed"}))
     assert guard.holds(frozenset({"out1", "bip"})) and not guard.holds(frozenset({"out1", "closed"}))
     assert Guard.parse("true").holds(frozenset())
-    partial = DFA.from_table({"a": [("x", "b")], "b": [("true", "b")]}, initial="a", accepting={"b"}, sink=None)
-    with pytest.raises(ValueError, match="no sink"):
-        partial.step(0, frozenset())
+    with pytest.raises(ValueError, match="no edge of state a matches"):  # found when the table is built
+        DFA.from_table({"a": [("x", "b")], "b": [("true", "b")]}, initial="a", accepting={"b"}, sink=None)
+
+
+def test_dfa_steps_by_table_lookup():
+    dfa = OfficeTask().dfa
+    assert dfa.atoms == ("bip", "closed", "in1", "in2", "out1", "out2", "person")
+    assert len(dfa.delta) == 10 and all(len(row) == 128 for row in dfa.delta)
+    k = dfa.interpretation(frozenset({"out1", "closed", "red"}))  # a fluent that is not an atom does not count
+    assert k == 0b10010 and dfa.step(Q0, frozenset({"out1", "closed"})) == dfa.delta[Q0][k] == Q4
 
 
 @pytest.mark.parametrize("closed", [False, True])
@@ -193,3 +208,134 @@ def test_product_box_observation():
     assert obs["automaton"] == 0 and obs["state"].tolist() == [2.0] and env.observation_space.contains(obs)
     obs, reward, terminated, _, _ = env.step(1)
     assert (obs["automaton"], reward, terminated) == (1, 1.0, True)
+
+
+# ====================================================================================================== tasks as formulas
+OFFICE_GRID = {"kind": "grid_rooms", "map": "office", "start": [9, 1], "fail_p": 0.04, "time_limit": 70}
+OFFICE_ABSTRACT = {"kind": "abstract_rooms", "map": "office", "start": "G", "fail_p": 0.1, "time_limit": 30}
+ROOMS8_GRID = {"kind": "grid_rooms", "map": "rooms8", "start": [2, 3], "fail_p": 0.04, "time_limit": 70}
+OFFICE_AS_FORMULA = {"kind": "ldlf", "formula": OFFICE_FORMULA, "fluents": "office"}
+
+
+def observation_digest(env, steps: int = 3000, seed: int = 3) -> str:
+    """Observations, rewards and ends of a fixed-seed run acting 80% optimally (so every automaton state is visited)."""
+    policy = value_iteration(env.model, 0.98)[1].argmax(axis=1)
+    rng, digest = np.random.default_rng(seed), hashlib.sha256()
+    obs, _ = env.reset(seed=seed)
+    for _ in range(steps):
+        a = int(policy[env.state_id(obs)]) if rng.random() < 0.8 else int(rng.integers(env.action_space.n))
+        obs, r, term, trunc, _ = env.step(a)
+        digest.update(np.asarray(obs, dtype=np.int64).tobytes() + bytes([int(r), term, trunc]))
+        if term or trunc:
+            obs, _ = env.reset()
+    return digest.hexdigest()[:16]
+
+
+# Recorded with the hand-coded automata before tasks became formulas (commit 9021665): the numbering of the office
+# (q0..q7 = 0..7, qA = 8, qS = 9) and reach (q0, qA, qS = 0, 1, 2) automata, which checkpoints are indexed by.
+@pytest.mark.parametrize("env, tasks, digest", [
+    (OFFICE_GRID, [{"kind": "office"}, OFFICE_AS_FORMULA], "7d0f9f1fe03cedc9"),
+    (OFFICE_ABSTRACT, [{"kind": "office"}, OFFICE_AS_FORMULA], "eebf1b6f9c19a259"),
+    (ROOMS8_GRID, [{"kind": "reach", "goal": "G"},
+                   {"kind": "ldlf", "formula": "<(!gray)*; gray>end", "fluents": "rooms"}], "26294a7c4230aa49"),
+])
+def test_paper_tasks_unchanged_as_formulas(env, tasks, digest):
+    for task in tasks:
+        product = make_from_sections(env, task)
+        assert type(product.task) in (OfficeTask, ReachTask)  # recognised: the hand-coded numbering
+        assert observation_digest(product) == digest
+
+
+def test_aliases_load_canonical():
+    """A run written with an alias or with its formula is the same config (run identity compares to_dict)."""
+    def loaded(section):
+        return to_dict(from_dict(TaskConfig, section, "task"))
+
+    office = loaded({"kind": "office"})
+    assert office == loaded(OFFICE_AS_FORMULA) == loaded({**OFFICE_AS_FORMULA, "params": {}})
+    assert office == {"kind": "ldlf", "goal": None, "formula": OFFICE_FORMULA, "fluents": "office", "params": {}}
+    assert loaded({"kind": "office", "params": {"p_closed": 0.3}})["params"] == {"p_closed": 0.3}
+    for goal, colour in (("G", "gray"), ("y", "yellow")):
+        formula = {"kind": "ldlf", "formula": f"<(!{colour})*; {colour}>end", "fluents": "rooms"}
+        assert loaded({"kind": "reach", "goal": goal, "params": {}}) == loaded(formula)
+        assert reach_formula(goal) == formula["formula"]
+    assert loaded(office) == office  # canonical is a fixed point
+
+
+def test_bundled_experiments_same_runs_as_with_aliases():
+    """Every bundled experiment that names a paper task by formula has the run identity of its alias version."""
+    import yaml
+
+    from multinav.runs import run_identity
+
+    root = Path(__file__).resolve().parent.parent
+    aliases = {OFFICE_FORMULA: {"kind": "office"}, reach_formula("G"): {"kind": "reach", "goal": "G"},
+               reach_formula("y"): {"kind": "reach", "goal": "y"}}
+    files = sorted(root.glob("experiments/fig[0-9]/*.yaml")) + [root / "multinav" / "default.yaml"]
+    for path in files:
+        config = yaml.safe_load(path.read_text())
+        old = yaml.safe_load(path.read_text())
+        for level in old["levels"]:
+            level["task"] = aliases[level["task"]["formula"]]  # every bundled task is one of the paper's
+        assert run_identity(config) == run_identity(old), path
+
+
+def test_formula_task_config_errors():
+    def error(section):
+        with pytest.raises(ConfigError) as err:
+            make_env(EnvConfig(**ROOMS8_GRID), from_dict(TaskConfig, section, "lvl.task"), "lvl")
+        return str(err.value)
+
+    assert error({"kind": "ltlf", "fluents": "rooms"}) == "lvl.task.formula: a ltlf task needs a formula"
+    assert error({"kind": "ltlf", "formula": "F gray"}).startswith("lvl.task.fluents: a formula needs")
+    assert error({"kind": "ltlf", "formula": "F (gray", "fluents": "rooms"}) == (
+        "lvl.task.formula: position 8: expected ')', got the end of the formula")
+    assert error({"kind": "ltlf", "formula": "F purple", "fluents": "rooms"}) == (
+        "lvl.task.formula: atom 'purple' is not a fluent of rooms (its fluents: brown, gray, blue, green, orange, "
+        "pink, red, yellow)")
+    assert error({"kind": "ldlf", "formula": "<true*; red>end", "fluents": "office"}).startswith(
+        "lvl.task.formula: atom 'red' is not a fluent of office")
+    assert error({"kind": "office", "formula": OFFICE_FORMULA}) == "lvl.task.formula: an alias (office) has no formula"
+    assert error({"kind": "ltlf", "formula": "F gray", "fluents": "rooms", "goal": "G"}).startswith("lvl.task.goal")
+    assert error({"kind": "ltlf", "formula": "F gray", "fluents": "rooms", "params": {"p": 1}}).startswith(
+        "lvl.task.params: rooms fluents take no params")
+
+
+def test_formula_task_on_abstract_rooms():
+    """Visit blue, then red, never yellow: reward on the step that completes it, the sink on yellow."""
+    task = {"kind": "ltlf", "formula": "F(blue & F red) & G !yellow", "fluents": "rooms"}
+    env = make_from_sections({"kind": "abstract_rooms", "map": "rooms8", "start": "g", "time_limit": 30}, task)
+    assert type(env.task) is Task and env.task.rooms == ("b", "r", "y") and env.action_space.n == 8
+    B, G, b, g, o, p, r, y = range(8)
+    env.reset(seed=0)
+    steps = [env.step(a)[1:3] for a in (r, g, b, g, r)]  # red before blue does not count
+    assert steps == [(0.0, False)] * 4 + [(1.0, True)]
+    env.reset(seed=0)
+    states = [env.step(a)[0][-1] for a in (r, y, r, g, b, g, r)]  # yellow first: never completed any more
+    assert states[0] != env.task.dfa.sink and states[1:] == [env.task.dfa.sink] * 6
+    model = env.model  # the exact model follows the same automaton
+    v, _ = value_iteration(model, 0.9)
+    assert v[env.state_id(env.reset(seed=0)[0])] == pytest.approx(0.9 ** 2)  # b, g, r: the 3rd step is rewarded
+
+
+def test_formula_keeps_the_abstract_interact_action():
+    assert make_from_sections(OFFICE_ABSTRACT, OFFICE_AS_FORMULA).action_space.n == 6
+    assert make_from_sections({**OFFICE_ABSTRACT, "map": "rooms8", "start": "g"},
+                              {"kind": "ltlf", "formula": "F gray", "fluents": "rooms"}).action_space.n == 8
+
+
+def test_hidden_variable_read_twice_is_caught():
+    """The exact model draws closed afresh per step: valid only if each door is read at most once per episode."""
+    twice = {"kind": "ldlf", "formula": "<true*; out1 & closed; true*; out1 & !closed>end", "fluents": "office"}
+    product = make_from_sections({**OFFICE_GRID, "kind": "continuous_rooms", "start": [16, 6]}, twice)  # no model
+    problem = product.task.exact_model_problem(product.rooms_map.rooms)
+    assert problem.startswith("the automaton may read hidden variable door1_closed twice in an episode")
+    with pytest.raises(ConfigError, match="^lvl.task: the automaton may read hidden variable door1_closed twice"):
+        make_env(EnvConfig(**OFFICE_GRID), from_dict(TaskConfig, twice, "lvl.task"), "lvl")
+    assert OfficeTask().exact_model_problem(product.rooms_map.rooms) is None
+    # Revisiting an open door's entrance reads it again: in truth it stays open, the per-step model redraws it.
+    again = {"kind": "ltlf", "formula": "F(out1 & closed)", "fluents": "office"}
+    with pytest.raises(ConfigError, match="door1_closed twice"):
+        make_env(EnvConfig(**OFFICE_GRID), from_dict(TaskConfig, again, "lvl.task"), "lvl")
+    once = {"kind": "ltlf", "formula": "!out1 U (out1 & closed)", "fluents": "office"}  # the first visit decides
+    assert make_env(EnvConfig(**OFFICE_GRID), from_dict(TaskConfig, once, "lvl.task"), "lvl").model.n_states > 0

@@ -12,7 +12,7 @@ runs: 10
 levels:
   - name: grid
     env: {kind: grid_rooms, map: rooms4, start: [1, 9], fail_p: 0.04, time_limit: 50}
-    task: {kind: reach, goal: y}
+    task: {kind: ldlf, formula: "<(!yellow)*; yellow>end", fluents: rooms}
     algorithm: {kind: delayed_q, total_steps: 60000, gamma: 0.98, epsilon1: 0.0002, delta: 0.1, r_max: 1.0, m: 15,
                 q_init: 1.0}
     evaluation: {interval: 1000, episodes: 10}

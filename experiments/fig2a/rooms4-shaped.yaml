@@ -9,13 +9,13 @@ runs: 10
 levels:
   - name: abstract
     env: {kind: abstract_rooms, map: rooms4, start: r, fail_p: 0.1, time_limit: 30}
-    task: {kind: reach, goal: y}
+    task: {kind: ldlf, formula: "<(!yellow)*; yellow>end", fluents: rooms}
     algorithm: {kind: q_learning, total_steps: 10000, gamma: 0.9, learning_rate: 0.1, learning_rate_end: 0.02,
                 epsilon: 1.0, epsilon_end: 0.0}
     evaluation: {interval: 1000, episodes: 10}
   - name: grid
     env: {kind: grid_rooms, map: rooms4, start: [1, 9], fail_p: 0.04, time_limit: 50}
-    task: {kind: reach, goal: y}
+    task: {kind: ldlf, formula: "<(!yellow)*; yellow>end", fluents: rooms}
     algorithm: {kind: q_learning, total_steps: 50000, gamma: 0.98, learning_rate: 0.1, learning_rate_end: 0.02,
                 epsilon: 1.0, epsilon_end: 0.0}
     shaping: {from: abstract, return_invariant: false}

@@ -11,7 +11,7 @@ runs: 10
 levels:
   - name: grid
     env: {kind: grid_rooms, map: rooms8, start: [2, 3], fail_p: 0.04, time_limit: 70}
-    task: {kind: reach, goal: G}
+    task: {kind: ldlf, formula: "<(!gray)*; gray>end", fluents: rooms}
     algorithm: {kind: delayed_q, total_steps: 300000, gamma: 0.98, epsilon1: 0.0001, delta: 0.1, r_max: 1.0, m: 15,
                 q_init: 1.0}
     evaluation: {interval: 1000, episodes: 10}

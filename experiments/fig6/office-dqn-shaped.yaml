@@ -30,14 +30,22 @@ out: outputs
 levels:
   - name: abstract
     env: {kind: abstract_rooms, map: office, start: G, fail_p: 0.1, time_limit: 30}
-    task: {kind: office}
+    task:  # the reference's office formula (facts §2.1), read as the automaton of paper Fig. 5
+      kind: ldlf
+      fluents: office
+      formula: "<!out1*; (out1 & closed + (out1 & !closed; !in1*; ((in1 & !person; !bip) + (in1 & person; bip))))>\
+                <!out2*; (out2 & closed + (out2 & !closed; !in2*; ((in2 & !person; !bip) + (in2 & person; bip))))>end"
     algorithm: {kind: q_learning, total_steps: 10000, gamma: 0.9, learning_rate: 0.1, learning_rate_end: 0.02,
                 epsilon: 1.0, epsilon_end: 0.0}
     shaping: null
     evaluation: {interval: 1000, episodes: 10}
   - name: grid
     env: {kind: grid_rooms, map: office, start: [16, 6], fail_p: 0.04, time_limit: 70}
-    task: {kind: office}
+    task:  # the reference's office formula (facts §2.1), read as the automaton of paper Fig. 5
+      kind: ldlf
+      fluents: office
+      formula: "<!out1*; (out1 & closed + (out1 & !closed; !in1*; ((in1 & !person; !bip) + (in1 & person; bip))))>\
+                <!out2*; (out2 & closed + (out2 & !closed; !in2*; ((in2 & !person; !bip) + (in2 & person; bip))))>end"
     algorithm: {kind: q_learning, total_steps: 130000, gamma: 0.98, learning_rate: 0.1, learning_rate_end: 0.05,
                 epsilon: 1.0, epsilon_end: 0.1, epsilon_decay_steps: 100000}
     shaping: {from: abstract, return_invariant: false}
@@ -45,7 +53,11 @@ levels:
   - name: continuous
     env: {kind: continuous_rooms, map: office, start: [16, 6], fail_p: 0.03, time_limit: 200,
           params: {angular_speed: 40.0, acceleration: 0.2, max_velocity: 0.6, min_velocity: 0.0}}
-    task: {kind: office}
+    task:  # the reference's office formula (facts §2.1), read as the automaton of paper Fig. 5
+      kind: ldlf
+      fluents: office
+      formula: "<!out1*; (out1 & closed + (out1 & !closed; !in1*; ((in1 & !person; !bip) + (in1 & person; bip))))>\
+                <!out2*; (out2 & closed + (out2 & !closed; !in2*; ((in2 & !person; !bip) + (in2 & person; bip))))>end"
     algorithm:
       kind: dqn
       total_steps: 700000         # paper: 700000 (curve shifted by the 140000 steps of the upper levels)

@@ -35,7 +35,11 @@ levels:
   - name: continuous
     env: {kind: continuous_rooms, map: office, start: [16, 6], fail_p: 0.03, time_limit: 200,
           params: {angular_speed: 40.0, acceleration: 0.2, max_velocity: 0.6, min_velocity: 0.0}}
-    task: {kind: office}
+    task:  # the reference's office formula (facts §2.1), read as the automaton of paper Fig. 5
+      kind: ldlf
+      fluents: office
+      formula: "<!out1*; (out1 & closed + (out1 & !closed; !in1*; ((in1 & !person; !bip) + (in1 & person; bip))))>\
+                <!out2*; (out2 & closed + (out2 & !closed; !in2*; ((in2 & !person; !bip) + (in2 & person; bip))))>end"
     algorithm:
       kind: dqn
       total_steps: 840000         # paper: 840000 (= 700000 + the 140000 steps of the shaped run's upper levels)

@@ -16,13 +16,21 @@ runs: 5
 levels:
   - name: abstract
     env: {kind: abstract_rooms, map: office, start: G, fail_p: 0.1, time_limit: 30}
-    task: {kind: office}
+    task:  # the reference's office formula (facts §2.1), read as the automaton of paper Fig. 5
+      kind: ldlf
+      fluents: office
+      formula: "<!out1*; (out1 & closed + (out1 & !closed; !in1*; ((in1 & !person; !bip) + (in1 & person; bip))))>\
+                <!out2*; (out2 & closed + (out2 & !closed; !in2*; ((in2 & !person; !bip) + (in2 & person; bip))))>end"
     algorithm: {kind: q_learning, total_steps: 10000, gamma: 0.9, learning_rate: 0.1, learning_rate_end: 0.02,
                 epsilon: 1.0, epsilon_end: 0.0}
     evaluation: {interval: 1000, episodes: 10}
   - name: grid
     env: {kind: grid_rooms, map: office, start: [16, 6], fail_p: 0.04, time_limit: 70}
-    task: {kind: office}
+    task:  # the reference's office formula (facts §2.1), read as the automaton of paper Fig. 5
+      kind: ldlf
+      fluents: office
+      formula: "<!out1*; (out1 & closed + (out1 & !closed; !in1*; ((in1 & !person; !bip) + (in1 & person; bip))))>\
+                <!out2*; (out2 & closed + (out2 & !closed; !in2*; ((in2 & !person; !bip) + (in2 & person; bip))))>end"
     algorithm: {kind: q_learning, total_steps: 130000, gamma: 0.98, learning_rate: 0.1, learning_rate_end: 0.05,
                 epsilon: 1.0, epsilon_end: 0.1, epsilon_decay_steps: 100000}
     shaping: {from: abstract, return_invariant: false}

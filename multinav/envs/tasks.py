@@ -1,12 +1,14 @@
 """Task automata and their product with a rooms MDP.
 
-A task is a deterministic finite automaton (DFA) over fluents, the propositions that hold after a step: which room
-the agent is in, and (office task) whether a door is closed, whether a person is in a room, and whether the agent
-interacted. :class:`TaskProduct` composes any rooms env of multinav with a task; it is the only source of reward
-(+1 when the automaton enters an accepting state, which ends the episode) and the same automaton, with the same
-state numbering, is used at every level of a hierarchy, so potentials can be looked up by automaton state.
+A task is a deterministic finite automaton (DFA) over fluents, the propositions that hold after a step, given by a
+fluent set: ``rooms`` (the colour name of the room the agent is in) or ``office`` (which office room or entrance,
+whether its door is closed or a person is inside, and whether the agent interacted). A task is usually an LTLf or
+LDLf formula compiled to its minimal DFA (:func:`make_task`, :mod:`multinav.envs.logic`). :class:`TaskProduct`
+composes any rooms env of multinav with a task; it is the only source of reward (+1 when the automaton enters an
+accepting state, which ends the episode) and the same automaton, with the same state numbering, is used at every
+level of a hierarchy, so potentials can be looked up by automaton state.
 
-Tasks of the paper:
+Tasks of the paper, hand-coded (facts §2.2) and recognised in their formulas (facts §2.1):
 
 * :class:`ReachTask`: reach a room, ``<(!goal)*; goal>end`` (4-rooms: yellow; 8-rooms: gray).
 * :class:`OfficeTask`: visit the two office rooms in order; at each, a closed door means "skip this room", and an open
@@ -49,43 +51,90 @@ class Guard:
 
 @dataclass(frozen=True)
 class DFA:
-    """A complete DFA given by ordered guarded edges per state: the first guard that holds wins, none → ``sink``."""
+    """A complete DFA over the interpretations of its atoms, stepped by table lookup.
 
-    state_names: tuple[str, ...]
+    ``delta[q][k]`` is the successor of state q under interpretation k, where bit j of k is ``atoms[j]``; fluents
+    that are not atoms do not matter. ``sink`` is the failure sink (rejecting, loops on everything), if any.
+    """
+
+    atoms: tuple[str, ...]
+    delta: tuple[tuple[int, ...], ...]
     initial: int
     accepting: frozenset[int]
     sink: int | None
-    edges: tuple[tuple[tuple[Guard, int], ...], ...]
+    state_names: tuple[str, ...]
 
     @property
     def n_states(self) -> int:
-        return len(self.state_names)
+        return len(self.delta)
+
+    @cached_property
+    def _bits(self) -> dict[str, int]:
+        return {atom: 1 << j for j, atom in enumerate(self.atoms)}
+
+    def interpretation(self, fluents: frozenset[str]) -> int:
+        """The index k of a set of true fluents."""
+        bits = self._bits
+        return sum(bits[f] for f in fluents if f in bits)
 
     def step(self, q: int, fluents: frozenset[str]) -> int:
-        for guard, nxt in self.edges[q]:
-            if guard.holds(fluents):
-                return nxt
-        if self.sink is None:
-            raise ValueError(f"no edge of state {self.state_names[q]} matches {sorted(fluents)} and there is no sink")
-        return self.sink
+        return self.delta[q][self.interpretation(fluents)]
 
     @classmethod
     def from_table(cls, table: dict[str, list[tuple[str, str]]], initial: str, accepting: set[str],
                    sink: str | None) -> "DFA":
-        """Build from ``{state: [(guard text, next state), ...]}``; states are numbered in the table's order."""
+        """Build from ``{state: [(guard text, next state), ...]}``: the first guard that holds wins, none → ``sink``.
+
+        States are numbered in the table's order; atoms are the fluents the guards name, sorted (as a compiled
+        formula's). An interpretation that no guard takes, without a sink, is a ValueError.
+        """
         names = tuple(table)
         index = {name: i for i, name in enumerate(names)}
-        edges = tuple(tuple((Guard.parse(g), index[nxt]) for g, nxt in table[name]) for name in names)
-        return cls(names, index[initial], frozenset(index[a] for a in accepting),
-                   None if sink is None else index[sink], edges)
+        guards = {name: [(Guard.parse(g), index[nxt]) for g, nxt in table[name]] for name in names}
+        atoms = tuple(sorted({f for edges in guards.values() for g, _ in edges for f in g.true | g.false}))
+        delta = []
+        for name in names:
+            row = []
+            for k in range(1 << len(atoms)):
+                fluents = frozenset(a for j, a in enumerate(atoms) if k >> j & 1)
+                nxt = next((t for g, t in guards[name] if g.holds(fluents)), None if sink is None else index[sink])
+                if nxt is None:
+                    raise ValueError(f"no edge of state {name} matches {sorted(fluents)} and there is no sink")
+                row.append(nxt)
+            delta.append(tuple(row))
+        return cls(atoms, tuple(delta), index[initial], frozenset(index[a] for a in accepting),
+                   None if sink is None else index[sink], names)
+
+    def isomorphism(self, other: "DFA") -> tuple[int, ...] | None:
+        """The bijection ``m`` (``m[q]`` = other's state) with m(initial) = other's initial, m(δ(q, k)) = δ'(m(q), k)
+        and the same accepting states, if there is one. Between minimal DFAs it exists iff their languages agree."""
+        if self.atoms != other.atoms or self.n_states != other.n_states:
+            return None
+        m = {self.initial: other.initial}
+        queue = [self.initial]
+        for q in queue:
+            if (q in self.accepting) != (m[q] in other.accepting):
+                return None
+            for t, u in zip(self.delta[q], other.delta[m[q]]):
+                if t not in m:
+                    m[t] = u
+                    queue.append(t)
+                elif m[t] != u:
+                    return None
+        if len(m) != self.n_states or len(set(m.values())) != self.n_states:
+            return None
+        return tuple(m[q] for q in range(self.n_states))
 
 
-# ====================================================================================================== tasks
-class Task(abc.ABC):
-    """A task automaton with the fluents it reads, possibly depending on hidden variables drawn per episode."""
+# ====================================================================================================== fluents
+class Fluents(abc.ABC):
+    """A fluent set: what the atoms of a task mean, i.e. the propositions true after a step, possibly depending on
+    hidden variables drawn once per episode."""
 
-    dfa: DFA
-    rooms: tuple[str, ...]  # room letters the task refers to (they must exist in the map)
+    name: str  # as in the config's task.fluents
+    propositions: tuple[str, ...]  # every fluent it can produce (the atoms a formula may use)
+    rooms: tuple[str, ...]  # room letters it refers to (they must exist in the map)
+    interacts: bool  # it reads the interact action (an abstract level then gets its extra interact action)
 
     @abc.abstractmethod
     def sample_hidden(self, rng: np.random.Generator) -> Any:
@@ -93,39 +142,23 @@ class Task(abc.ABC):
 
     @abc.abstractmethod
     def hidden_outcomes(self) -> list[tuple[Any, float]]:
-        """The distribution of :meth:`sample_hidden` as (value, probability) pairs."""
+        """The distribution of :meth:`sample_hidden` as (value, probability) pairs; values are tuples of variables
+        (a NamedTuple names them) or None."""
 
     @abc.abstractmethod
     def fluents(self, letter: str, interacted: bool, hidden: Any) -> frozenset[str]:
         """Fluents true after a step that ends in room ``letter`` (``interacted``: the chosen action was interact)."""
 
-    def fluent_outcomes(self, letter: str, interacted: bool) -> list[tuple[frozenset[str], float]]:
-        """Distribution of :meth:`fluents` with the hidden variables marginalised (zero-probability sets dropped).
 
-        The exact product model uses it as if the hidden variables were drawn afresh at every step. That gives the
-        same episode distribution as drawing them once per episode only if the automaton reads each hidden variable
-        at most once per episode, which holds for both tasks here (see :class:`OfficeTask`).
-        """
-        dist: dict[frozenset[str], float] = {}
-        for hidden, p in self.hidden_outcomes():
-            if p > 0:
-                f = self.fluents(letter, interacted, hidden)
-                dist[f] = dist.get(f, 0.0) + p
-        return sorted(dist.items(), key=lambda item: sorted(item[0]))
+class RoomFluents(Fluents):
+    """``rooms``: after each step, exactly the colour name of the room the agent is in (no hidden variables)."""
 
+    name = "rooms"
+    interacts = False
 
-class ReachTask(Task):
-    """Reach the room ``goal``: ``<(!goal)*; goal>end`` over the colour names of the rooms (no hidden variables)."""
-
-    def __init__(self, goal: str):
-        self.goal = goal
-        self.rooms = (goal,)
-        self.goal_fluent = COLOUR_NAMES.get(goal, goal)
-        self.dfa = DFA.from_table({
-            "q0": [(f"!{self.goal_fluent}", "q0"), (self.goal_fluent, "qA")],
-            "qA": [("true", "qS")],
-            "qS": [("true", "qS")],
-        }, initial="q0", accepting={"qA"}, sink="qS")
+    def __init__(self, letters: tuple[str, ...]):
+        self.rooms = tuple(letters)
+        self.propositions = tuple(COLOUR_NAMES.get(letter, letter) for letter in self.rooms)
 
     def sample_hidden(self, rng: np.random.Generator) -> None:
         return None
@@ -135,6 +168,9 @@ class ReachTask(Task):
 
     def fluents(self, letter: str, interacted: bool, hidden: None) -> frozenset[str]:
         return frozenset({COLOUR_NAMES.get(letter, letter)})
+
+    def letter_of(self, proposition: str) -> str:
+        return self.rooms[self.propositions.index(proposition)]
 
 
 class OfficeHidden(NamedTuple):
@@ -146,20 +182,17 @@ class OfficeHidden(NamedTuple):
     person2: bool
 
 
-class OfficeTask(Task):
-    """The office task of the paper (Fig. 5): rooms 1 then 2, each skipped if its door is closed, else entered, and
-    the agent must interact (talk) on the step right after entering iff a person is inside.
+class OfficeFluents(Fluents):
+    """``office``: two rooms, each a pair (entrance letter, inside letter), with a door and maybe a person.
 
-    Each room is a pair (entrance letter, inside letter). Fluents: ``out_i`` on the entrance of room i (plus
-    ``closed`` if door i is closed this episode), ``in_i`` inside room i (plus ``person`` if a person is in room i),
-    ``bip`` iff the chosen action is the env's interact action. Doors are not physical: a closed door only changes
-    what the agent perceives on the entrance.
-
-    Every hidden variable is read by the automaton at most once per episode: ``closed`` matters only on the edges
-    out of q0 (door 1) and q4 (door 2), and ``person`` only out of q1 (person 1) and q5 (person 2); each of these
-    states is left for good the first time its guard reads the variable, and no other edge reads it. So the exact
-    model may marginalise the hidden variables step by step (:meth:`Task.fluent_outcomes`).
+    ``out_i`` on the entrance of room i (plus ``closed`` if door i is closed this episode), ``in_i`` inside room i
+    (plus ``person`` if a person is in room i), ``bip`` iff the chosen action is the env's interact action. Doors are
+    not physical: a closed door only changes what the agent perceives on the entrance.
     """
+
+    name = "office"
+    propositions = ("out1", "in1", "out2", "in2", "closed", "person", "bip")
+    interacts = True
 
     def __init__(self, room1: tuple[str, str] = ("r", "g"), room2: tuple[str, str] = ("b", "y"),
                  p_closed: float = 0.5, p_person: float = 0.5):
@@ -173,19 +206,6 @@ class OfficeTask(Task):
         self.room1, self.room2 = tuple(room1), tuple(room2)
         self.p_closed, self.p_person = float(p_closed), float(p_person)
         self.rooms = letters
-        # States and numbering of facts §2.2: q0..q7 = 0..7, qA = 8, qS = 9.
-        self.dfa = DFA.from_table({
-            "q0": [("!out1", "q0"), ("out1 & closed", "q4"), ("out1 & !closed", "q1")],
-            "q1": [("!in1", "q1"), ("in1 & person", "q2"), ("in1 & !person", "q3")],
-            "q2": [("bip", "q4"), ("!bip", "qS")],
-            "q3": [("!bip", "q4"), ("bip", "qS")],
-            "q4": [("!out2", "q4"), ("out2 & closed", "qA"), ("out2 & !closed", "q5")],
-            "q5": [("!in2", "q5"), ("in2 & person", "q6"), ("in2 & !person", "q7")],
-            "q6": [("bip", "qA"), ("!bip", "qS")],
-            "q7": [("!bip", "qA"), ("bip", "qS")],
-            "qA": [("true", "qS")],
-            "qS": [("true", "qS")],
-        }, initial="q0", accepting={"qA"}, sink="qS")
 
     def sample_hidden(self, rng: np.random.Generator) -> OfficeHidden:
         u = rng.random(4)
@@ -211,6 +231,191 @@ class OfficeTask(Task):
         elif letter == in2:
             true |= {"in2", "person"} if hidden.person2 else {"in2"}
         return frozenset(true)
+
+
+# ====================================================================================================== tasks
+class Task:
+    """A task automaton over the propositions of a fluent set (see :func:`make_task` for tasks as formulas)."""
+
+    def __init__(self, dfa: DFA, fluent_set: Fluents):
+        self.dfa, self.fluent_set = dfa, fluent_set
+        if isinstance(fluent_set, RoomFluents):  # the rooms the automaton reads
+            self.rooms = tuple(fluent_set.letter_of(a) for a in dfa.atoms if a in fluent_set.propositions)
+        else:
+            self.rooms = fluent_set.rooms
+
+    def sample_hidden(self, rng: np.random.Generator) -> Any:
+        return self.fluent_set.sample_hidden(rng)
+
+    def hidden_outcomes(self) -> list[tuple[Any, float]]:
+        return self.fluent_set.hidden_outcomes()
+
+    def fluents(self, letter: str, interacted: bool, hidden: Any) -> frozenset[str]:
+        return self.fluent_set.fluents(letter, interacted, hidden)
+
+    def fluent_outcomes(self, letter: str, interacted: bool) -> list[tuple[frozenset[str], float]]:
+        """Distribution of :meth:`fluents` with the hidden variables marginalised (zero-probability sets dropped).
+
+        The exact product model uses it as if the hidden variables were drawn afresh at every step. That gives the
+        same episode distribution as drawing them once per episode only if the automaton reads each hidden variable
+        at most once per episode: :meth:`exact_model_problem` checks it.
+        """
+        dist: dict[frozenset[str], float] = {}
+        for hidden, p in self.hidden_outcomes():
+            if p > 0:
+                f = self.fluents(letter, interacted, hidden)
+                dist[f] = dist.get(f, 0.0) + p
+        return sorted(dist.items(), key=lambda item: sorted(item[0]))
+
+    def exact_model_problem(self, letters: tuple[str, ...]) -> str | None:
+        """Why per-step marginalisation of the hidden variables would be wrong on rooms ``letters``, or None.
+
+        A step *reads* hidden variable i if the automaton's successor depends on it (other variables fixed). If,
+        from a state reached by such a step, the automaton can reach (before accepting) a state with another step
+        that reads i, an episode may read i twice: the true episode sees the same value twice, the marginalised
+        model two independent draws. Reachability ignores the dynamics, so the check is conservative.
+        """
+        outcomes = [(h, p) for h, p in self.hidden_outcomes() if p > 0]
+        if len(outcomes) < 2:
+            return None
+        dfa, n_vars = self.dfa, len(outcomes[0][0])
+        names = getattr(outcomes[0][0], "_fields", [f"hidden[{i}]" for i in range(n_vars)])
+        live = [q for q in range(dfa.n_states) if q not in dfa.accepting]  # an episode ends on acceptance
+        graph: dict[int, set[int]] = {q: set() for q in range(dfa.n_states)}
+        reads: list[list[tuple[int, str, set[int]]]] = [[] for _ in range(n_vars)]
+        for q in live:
+            for letter in letters:
+                for interacted in (False, True):
+                    succ = {h: dfa.step(q, self.fluents(letter, interacted, h)) for h, _ in outcomes}
+                    graph[q] |= set(succ.values())
+                    for i in range(n_vars):
+                        by_others: dict[tuple, set[int]] = {}
+                        for h, t in succ.items():
+                            by_others.setdefault(h[:i] + h[i + 1:], set()).add(t)
+                        if any(len(ts) > 1 for ts in by_others.values()):
+                            reads[i].append((q, letter, set(succ.values())))
+        reachable = {dfa.initial}
+        stack = [dfa.initial]
+        while stack:
+            for t in graph[stack.pop()] - reachable:
+                reachable.add(t)
+                stack.append(t)
+        for i, steps in enumerate(reads):
+            reading = {q for q, _, _ in steps}
+            for q, letter, targets in steps:
+                if q not in reachable:
+                    continue
+                seen, stack = set(targets), list(targets)
+                while stack:
+                    u = stack.pop()
+                    if u in reading:
+                        return (f"the automaton may read hidden variable {names[i]} twice in an episode (in state "
+                                f"{dfa.state_names[q]} on room {letter!r}, then again in state "
+                                f"{dfa.state_names[u]}), so its exact model cannot draw it afresh at each step")
+                    for t in graph[u] - seen:
+                        seen.add(t)
+                        stack.append(t)
+        return None
+
+
+#: The reference's formulas (facts §2.1, verbatim): the office task, and reach with ``{goal}`` a colour name.
+REACH_FORMULA = "<(!{goal})*; {goal}>end"
+OFFICE_FORMULA = ("<!out1*; (out1 & closed + (out1 & !closed; !in1*; ((in1 & !person; !bip) + (in1 & person; bip))))>"
+                  "<!out2*; (out2 & closed + (out2 & !closed; !in2*; ((in2 & !person; !bip) + (in2 & person; bip))))>"
+                  "end")
+
+
+def reach_formula(goal: str) -> str:
+    """The reference's reach formula of a room letter: ``<(!gray)*; gray>end`` for ``G``."""
+    return REACH_FORMULA.format(goal=COLOUR_NAMES.get(goal, goal))
+
+
+class ReachTask(Task):
+    """Reach the room ``goal``: ``<(!goal)*; goal>end`` over the colour names of the rooms (no hidden variables).
+
+    The hand-coded automaton (facts §2.2: q0 = 0, qA = 1, qS = 2) is the numbering of every task whose formula it
+    recognises (:func:`make_task`).
+    """
+
+    def __init__(self, goal: str):
+        self.goal = goal
+        self.goal_fluent = COLOUR_NAMES.get(goal, goal)
+        dfa = DFA.from_table({
+            "q0": [(f"!{self.goal_fluent}", "q0"), (self.goal_fluent, "qA")],
+            "qA": [("true", "qS")],
+            "qS": [("true", "qS")],
+        }, initial="q0", accepting={"qA"}, sink="qS")
+        super().__init__(dfa, RoomFluents((goal,)))
+
+
+class OfficeTask(Task):
+    """The office task of the paper (Fig. 5): rooms 1 then 2, each skipped if its door is closed, else entered, and
+    the agent must interact (talk) on the step right after entering iff a person is inside (:class:`OfficeFluents`).
+
+    The hand-coded automaton (facts §2.2: q0..q7 = 0..7, qA = 8, qS = 9) is the numbering of every task whose
+    formula it recognises (:func:`make_task`): deep checkpoints index network blocks by it. Every hidden variable is
+    read at most once per episode: ``closed`` matters only on the edges out of q0 (door 1) and q4 (door 2), and
+    ``person`` only out of q1 (person 1) and q5 (person 2); each of these states is left for good the first time its
+    guard reads the variable, and no other edge reads it.
+    """
+
+    def __init__(self, room1: tuple[str, str] = ("r", "g"), room2: tuple[str, str] = ("b", "y"),
+                 p_closed: float = 0.5, p_person: float = 0.5):
+        fluent_set = OfficeFluents(room1, room2, p_closed, p_person)
+        self.room1, self.room2 = fluent_set.room1, fluent_set.room2
+        self.p_closed, self.p_person = fluent_set.p_closed, fluent_set.p_person
+        dfa = DFA.from_table({
+            "q0": [("!out1", "q0"), ("out1 & closed", "q4"), ("out1 & !closed", "q1")],
+            "q1": [("!in1", "q1"), ("in1 & person", "q2"), ("in1 & !person", "q3")],
+            "q2": [("bip", "q4"), ("!bip", "qS")],
+            "q3": [("!bip", "q4"), ("bip", "qS")],
+            "q4": [("!out2", "q4"), ("out2 & closed", "qA"), ("out2 & !closed", "q5")],
+            "q5": [("!in2", "q5"), ("in2 & person", "q6"), ("in2 & !person", "q7")],
+            "q6": [("bip", "qA"), ("!bip", "qS")],
+            "q7": [("!bip", "qA"), ("bip", "qS")],
+            "qA": [("true", "qS")],
+            "qS": [("true", "qS")],
+        }, initial="q0", accepting={"qA"}, sink="qS")
+        super().__init__(dfa, fluent_set)
+
+
+def make_fluents(name: str, letters: tuple[str, ...], params: dict) -> Fluents:
+    """The fluent set ``name`` on a map with rooms ``letters`` (office: ``params`` are OfficeFluents' arguments;
+    bad ones raise TypeError or ValueError)."""
+    if name == "rooms":
+        if params:
+            raise ValueError("rooms fluents take no params")
+        return RoomFluents(letters)
+    return OfficeFluents(**params)
+
+
+def make_task(logic: str, formula: str, fluent_set: Fluents, where: str) -> Task:
+    """The task of a formula over a fluent set; bad input is a ConfigError at ``where`` (the formula's place).
+
+    The formula is compiled (:func:`multinav.envs.logic.compile_formula`, canonical numbering). If its automaton is
+    isomorphic to a paper task's hand-coded one (office; reach of the formula's single room), that task is returned:
+    the same language, with the numbering that checkpoints and value tables of the paper's tasks are indexed by.
+    """
+    from multinav.config import ConfigError
+    from multinav.envs.logic import FormulaError, compile_formula
+
+    try:
+        dfa = compile_formula(formula, logic)
+    except FormulaError as err:
+        raise ConfigError(where, str(err)) from None
+    for atom in dfa.atoms:
+        if atom not in fluent_set.propositions:
+            raise ConfigError(where, f"atom {atom!r} is not a fluent of {fluent_set.name} (its "
+                                                  f"fluents: {', '.join(fluent_set.propositions)})")
+    if isinstance(fluent_set, OfficeFluents):
+        paper: Task | None = OfficeTask(fluent_set.room1, fluent_set.room2, fluent_set.p_closed, fluent_set.p_person)
+    elif isinstance(fluent_set, RoomFluents) and len(dfa.atoms) == 1:
+        paper = ReachTask(fluent_set.letter_of(dfa.atoms[0]))
+    else:
+        paper = None
+    if paper is not None and dfa.isomorphism(paper.dfa) is not None:
+        return paper
+    return Task(dfa, fluent_set)
 
 
 # ====================================================================================================== product
@@ -343,6 +548,9 @@ class TaskProduct(gym.Wrapper):
 
         # Automaton outcome table per (room letter, interacted, q): distinct next states with probabilities.
         letters = sorted({base.room_letter(base.observation(s)) for s in range(n_s)})
+        problem = task.exact_model_problem(tuple(letters))
+        if problem is not None:
+            raise ValueError(f"no exact model of this product: {problem}")
         letter_of = np.array([letters.index(base.room_letter(base.observation(s))) for s in range(n_s)])
         table: dict[tuple[int, int, int], dict[int, float]] = {}
         for li, letter in enumerate(letters):
