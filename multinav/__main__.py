@@ -6,15 +6,20 @@ Bad input (config, map, path, flag) prints one line ``error: <where>: <what>`` a
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # the nets and tables here are tiny: threads only add overhead
 
-from multinav.config import ConfigError  # noqa: E402
+from multinav.config import (INT64_LIMIT, MAX_EVALUATION_EPISODES, ConfigError,  # noqa: E402
+                             check_writable_dir)
 
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command ended by Ctrl-C
+#: errno of a write that no retry can fix: the disk is full, read-only or not ours.
+DISK_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -36,6 +41,20 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
                         "(e.g. auto or 10.0.0.1:6379) instead of a local one")
 
 
+def _check_count(value: int, flag: str, limit: int) -> None:
+    if not 0 < value <= limit:
+        raise ConfigError(flag, f"must be in [1, {limit}], got {value}")
+
+
+def _check_outputs(out: str, where: str, address: str | None) -> None:
+    """Before anything is written: the output root is writable and the cluster, if any, answers."""
+    check_writable_dir(out, where)
+    if address:
+        from multinav.ray_session import check_address
+
+        check_address(address)
+
+
 def _experiment_from_args(args):
     from multinav.hierarchy import load_experiment
 
@@ -45,6 +64,8 @@ def _experiment_from_args(args):
             raise ConfigError("--runs", f"must be > 0, got {args.runs}")
         overrides.append(f"runs={args.runs}")
     if args.seed is not None:
+        if not 0 <= args.seed < INT64_LIMIT:
+            raise ConfigError("--seed", f"must be in [0, 2**63), got {args.seed}")
         overrides.append(f"seed={args.seed}")
     if args.runs is not None or args.seed is not None:
         # --runs/--seed replace explicit seeds; --seed alone keeps their number (a run.yaml holds one seed).
@@ -62,6 +83,7 @@ def cmd_train(args) -> int:
 
     exp = _experiment_from_args(args)
     check_levels(exp)
+    _check_outputs(exp.out, "--out" if args.out is not None else "out", args.address)
     results = run_experiment(exp, address=args.address)
     print(summary_table(exp))
     failed = len(exp.run_seeds) - len(results)
@@ -74,30 +96,37 @@ def cmd_train(args) -> int:
 def cmd_test(args) -> int:
     from multinav.testing import test_level
 
-    if args.episodes is not None and args.episodes <= 0:
-        raise ConfigError("--episodes", f"must be > 0, got {args.episodes}")
+    if args.episodes is not None:
+        _check_count(args.episodes, "--episodes", MAX_EVALUATION_EPISODES)
     return test_level(args.params, args.load, args.episodes, args.render, args.level)
 
 
 def cmd_plot(args) -> int:
     from multinav.plots import plot_command
 
+    if args.out is not None:
+        check_writable_dir(args.out, "--out")
     return plot_command(args.targets, args.out, args.ci, args.tolerance, args.outputs, args.together)
 
 
 def cmd_tune(args) -> int:
     from multinav.tuning import tune_command
 
-    return tune_command(args.params, args.address)
+    return tune_command(args.params, args.address, args.out, args.overrides)
 
 
 def cmd_reproduce(args) -> int:
     from multinav.reproduce import reproduce
 
+    _check_outputs(args.out, "--out", args.address)
+    if args.figures is not None:
+        check_writable_dir(args.figures, "--figures")
     return reproduce(args.figure, args.out, args.figures, args.address)
 
 
 def cmd_bench(args) -> int:
+    if args.steps is not None:
+        _check_count(args.steps, "--steps", INT64_LIMIT - 1)
     if args.what == "tabular":
         from multinav.tabular.bench import bench_tabular
 
@@ -168,6 +197,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     tune = sub.add_parser("tune", help="grid search over config keys × seeds through Ray Tune, ranked")
     tune.add_argument("--params", required=True, metavar="FILE", help="a tune config (see tune_configs/)")
+    tune.add_argument("--out", metavar="DIR", help="output root (default: the tune config's out, else the "
+                      "experiment's); Tune's own files go to <out>/.tune/<tune name>")
+    tune.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                      help="override a value of the base experiment at every grid point (repeatable)")
     tune.add_argument("--address", metavar="ADDR", help="an existing Ray cluster to run on")
     tune.set_defaults(func=cmd_tune)
 
@@ -212,4 +245,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    except OSError as err:
+        if err.errno not in DISK_ERRORS:
+            raise
+        # A full or read-only disk, met while writing: our writes are atomic, so nothing half-written is left.
+        print(f"error: {err.filename or 'output'}: {err.strerror}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("interrupted: finished runs are kept; the same command resumes the others", file=sys.stderr)
+        return EXIT_INTERRUPTED
     sys.exit(main())

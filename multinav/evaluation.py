@@ -34,8 +34,10 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             os.fsync(f.fileno())
         os.chmod(tmp, 0o644)  # mkstemp makes 0600; outputs are ordinary files
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(err, OSError) and err.filename is None:  # e.g. a full disk met by write or fsync: say where
+            raise OSError(err.errno, err.strerror, str(path)) from err
         raise
 
 
@@ -77,11 +79,11 @@ class EvaluationLog:
 
 
 def read_csv(path: Path, columns: tuple[str, ...] | list[str] = ()) -> list[dict]:
-    """Rows of a CSV written by :class:`EvaluationLog`, numbers parsed; ``columns`` must be there, numeric.
+    """Rows of a CSV written by :class:`EvaluationLog` (every value a number), parsed; ``columns`` must be there.
 
-    A file without a header or rows, with a row of the wrong width or a required column missing or not a number is
-    a :class:`~multinav.config.ConfigError` naming the file (our writes are atomic, so such a file was damaged from
-    outside: nothing below should index into it)."""
+    A file without a header or rows, with a row of the wrong width, a value that is not a number or a required
+    column missing is a :class:`~multinav.config.ConfigError` naming the file (our writes are atomic, so such a
+    file was damaged from outside: nothing below should index into it)."""
     where = str(path)
     try:
         with open(path, newline="") as f:
@@ -99,7 +101,7 @@ def read_csv(path: Path, columns: tuple[str, ...] | list[str] = ()) -> list[dict
         check(len(line) == len(header), where, f"damaged log: line {number} has {len(line)} fields, "
               f"the header {len(header)}")
         row = {k: _number(v) for k, v in zip(header, line)}
-        bad = [c for c in columns if isinstance(row[c], str)]
+        bad = [c for c, v in row.items() if isinstance(v, str)]
         check(not bad, where, f"damaged log: line {number} has no number in {', '.join(bad)}")
         rows.append(row)
     return rows

@@ -244,16 +244,28 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
             tune.with_resources(tune.with_parameters(_trial, plan=plan), {"cpu": 1}),
             # Each trial's config exactly as given; Tune resolves a preset config against the space's keys.
             param_space={key: None for key in configs[0]},
-            tune_config=tune.TuneConfig(search_alg=BasicVariantGenerator(points_to_evaluate=configs),
-                                        num_samples=len(configs), max_concurrent_trials=concurrent,
-                                        trial_name_creator=trial_name, trial_dirname_creator=trial_name),
+            tune_config=tune.TuneConfig(search_alg=BasicVariantGenerator(points_to_evaluate=configs,
+                                                                         max_concurrent=concurrent),
+                                        num_samples=len(configs), trial_name_creator=trial_name,
+                                        trial_dirname_creator=trial_name),
             run_config=tune.RunConfig(storage_path=str(Path(first.out) / ".tune"),
                                       name=session or (first.name if len({e.name for e, _ in pending}) == 1
                                                        else "multi"),
-                                      verbose=0, callbacks=[_progress_callback(len(pending), log)],
+                                      verbose=0, callbacks=[_progress_callback(len(pending), log), _json_logger()],
                                       failure_config=tune.FailureConfig(max_failures=0)),
         )
         tuner.fit()
+
+
+def _json_logger():
+    """Tune's result.json without the config Tune adds to every report (it is in the trial's params.json once)."""
+    from ray.tune.logger import JsonLoggerCallback
+
+    class MetricsJson(JsonLoggerCallback):
+        def log_trial_result(self, iteration, trial, result):
+            super().log_trial_result(iteration, trial, {k: v for k, v in result.items() if k != "config"})
+
+    return MetricsJson()
 
 
 def _trial_name(group: list[tuple[ExperimentConfig, int]]) -> str:

@@ -92,4 +92,4 @@ def test_tune_runs_the_grid_through_ray_and_ranks_it(tmp_path, capsys, ray_local
     ranking = (tmp_path / "out" / "grid-ranking.csv").read_text().splitlines()
     assert len(ranking) == 3
     # 20000 steps converge on 4-rooms, 300 cannot: the longer budget ranks first.
-    assert ranking[1].split(",")[1] == "20000" and "grid-p1" in ranking[1]
+    assert ranking[1].split(",")[1] == "20000" and ranking[1].startswith("grid-total_steps=20000,")
