@@ -252,7 +252,7 @@ class TaskConfig:
     reference formulas (facts §2.1) as ``ldlf`` tasks, so a run written either way is the same run.
     """
 
-    kind: typing.Literal["ltlf", "ldlf", "reach", "office"] = "reach"  # a formula's logic, or an alias of the paper's formulas
+    kind: typing.Literal["ltlf", "ldlf", "reach", "office"] = "reach"  # a formula's logic, or a paper task's alias
     goal: str | None = None  # reach only: the room letter to reach
     formula: str | None = None  # ltlf/ldlf: the formula (multinav.envs.logic gives the syntax)
     fluents: typing.Literal["rooms", "office"] | None = None  # ltlf/ldlf: what the atoms mean (rooms: colour names)
@@ -260,7 +260,6 @@ class TaskConfig:
 
     def validate(self, where: str) -> None:
         from multinav.envs.logic import FormulaError, parse
-        from multinav.envs.tasks import OFFICE_FORMULA, reach_formula
 
         if self.kind == "reach":
             check(isinstance(self.goal, str) and len(self.goal) == 1, f"{where}.goal", "reach needs one room letter")
@@ -270,10 +269,10 @@ class TaskConfig:
         if self.kind in ("reach", "office"):
             for name in ("formula", "fluents"):
                 check(getattr(self, name) is None, f"{where}.{name}", f"an alias ({self.kind}) has no {name}")
-            self.formula = reach_formula(self.goal) if self.kind == "reach" else OFFICE_FORMULA
-            self.kind, self.goal, self.fluents = "ldlf", None, "rooms" if self.kind == "reach" else "office"
+            self.kind, self.formula, self.fluents = self.formula_form()
+            self.goal = None
             return
-        check(isinstance(self.formula, str), f"{where}.formula", f"a {self.kind} task needs a formula")
+        check(isinstance(self.formula, str), f"{where}.formula", f"an {self.kind} task needs a formula")
         check(self.fluents is not None, f"{where}.fluents", "a formula needs its fluent set: rooms or office")
         check(self.fluents == "office" or not self.params, f"{where}.params", "rooms fluents take no params")
         try:

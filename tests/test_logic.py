@@ -314,7 +314,7 @@ def test_small_automata(logic, text, states, accepting, sink):
     assert (dfa.n_states, len(dfa.accepting), dfa.sink is not None) == (states, accepting, sink)
 
 
-# ====================================================================================================== automaton command
+# ====================================================================================================== automaton CLI
 def run_cli(tmp_path, *args):
     return subprocess.run([sys.executable, "-m", "multinav", "automaton", *args], cwd=tmp_path,
                           capture_output=True, text=True)

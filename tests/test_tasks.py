@@ -210,7 +210,7 @@ def test_product_box_observation():
     assert (obs["automaton"], reward, terminated) == (1, 1.0, True)
 
 
-# ====================================================================================================== tasks as formulas
+# ====================================================================================================== formulas
 OFFICE_GRID = {"kind": "grid_rooms", "map": "office", "start": [9, 1], "fail_p": 0.04, "time_limit": 70}
 OFFICE_ABSTRACT = {"kind": "abstract_rooms", "map": "office", "start": "G", "fail_p": 0.1, "time_limit": 30}
 ROOMS8_GRID = {"kind": "grid_rooms", "map": "rooms8", "start": [2, 3], "fail_p": 0.04, "time_limit": 70}
@@ -286,7 +286,7 @@ def test_formula_task_config_errors():
             make_env(EnvConfig(**ROOMS8_GRID), from_dict(TaskConfig, section, "lvl.task"), "lvl")
         return str(err.value)
 
-    assert error({"kind": "ltlf", "fluents": "rooms"}) == "lvl.task.formula: a ltlf task needs a formula"
+    assert error({"kind": "ltlf", "fluents": "rooms"}) == "lvl.task.formula: an ltlf task needs a formula"
     assert error({"kind": "ltlf", "formula": "F gray"}).startswith("lvl.task.fluents: a formula needs")
     assert error({"kind": "ltlf", "formula": "F (gray", "fluents": "rooms"}) == (
         "lvl.task.formula: position 8: expected ')', got the end of the formula")
@@ -339,3 +339,17 @@ def test_hidden_variable_read_twice_is_caught():
         make_env(EnvConfig(**OFFICE_GRID), from_dict(TaskConfig, again, "lvl.task"), "lvl")
     once = {"kind": "ltlf", "formula": "!out1 U (out1 & closed)", "fluents": "office"}  # the first visit decides
     assert make_env(EnvConfig(**OFFICE_GRID), from_dict(TaskConfig, once, "lvl.task"), "lvl").model.n_states > 0
+
+
+def test_rooms8_sequence_reaches_its_optimum_through_the_hierarchy(tmp_path):
+    """The bundled LTLf task of three stages: the shaped grid's passive policy ends within 5% of the exact optimum."""
+    from multinav.evaluation import read_csv
+    from multinav.hierarchy import load_experiment
+    from multinav.runs import run_one
+
+    exp = load_experiment("experiments/tasks/rooms8-sequence.yaml", [f"out={tmp_path}"])
+    assert exp.levels[1].task.formula == "F(blue & F(orange & F gray)) & (!pink U blue)"
+    run_one(exp, 0)
+    last = read_csv(exp.run_dir(0) / "logs/grid/evaluation.csv")[-1]
+    assert last["optimal_length"] == pytest.approx(39.6667, abs=1e-4)
+    assert last["exact_length"] <= 1.05 * last["optimal_length"]

@@ -36,11 +36,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Literal
-
 from multinav.envs.tasks import DFA
 
-Logic = Literal["ltlf", "ldlf"]
 LOGICS = ("ltlf", "ldlf")
 #: The automaton reads all 2^n interpretations of its n atoms: beyond this many atoms the table is too large.
 MAX_ATOMS = 12
@@ -74,100 +71,86 @@ class Const(Node):
     value: bool
 
 
-@dataclass(frozen=True)
 class TT(Node):
     """LDLf ``tt``: holds on every trace, empty or not."""
 
 
-@dataclass(frozen=True)
 class FF(Node):
     """LDLf ``ff``."""
 
 
-@dataclass(frozen=True)
 class End(Node):
     """LDLf ``end`` = ``[true]ff``: the trace has ended."""
 
 
 @dataclass(frozen=True)
-class Not(Node):
+class Unary(Node):
     arg: Node
 
 
 @dataclass(frozen=True)
-class And(Node):
+class Binary(Node):
     left: Node
     right: Node
 
 
 @dataclass(frozen=True)
-class Or(Node):
-    left: Node
-    right: Node
+class Modal(Node):
+    regex: Node
+    body: Node
 
 
-@dataclass(frozen=True)
-class Implies(Node):
-    left: Node
-    right: Node
+# Operators: subclasses share their parent's fields; equality also compares the class.
+class Not(Unary):
+    """``!φ``."""
 
 
-@dataclass(frozen=True)
-class Equiv(Node):
-    left: Node
-    right: Node
+class And(Binary):
+    """``φ & ψ``."""
 
 
-@dataclass(frozen=True)
-class Next(Node):
+class Or(Binary):
+    """``φ | ψ``."""
+
+
+class Implies(Binary):
+    """``φ -> ψ`` (right associative)."""
+
+
+class Equiv(Binary):
+    """``φ <-> ψ``."""
+
+
+class Next(Unary):
     """LTLf ``X φ``: there is a next step and φ holds there."""
 
-    arg: Node
 
-
-@dataclass(frozen=True)
-class WeakNext(Node):
+class WeakNext(Unary):
     """LTLf ``WX φ``: if there is a next step, φ holds there."""
 
-    arg: Node
+
+class Eventually(Unary):
+    """LTLf ``F φ``."""
 
 
-@dataclass(frozen=True)
-class Eventually(Node):
-    arg: Node
+class Always(Unary):
+    """LTLf ``G φ``."""
 
 
-@dataclass(frozen=True)
-class Always(Node):
-    arg: Node
+class Until(Binary):
+    """LTLf ``φ U ψ``."""
 
 
-@dataclass(frozen=True)
-class Until(Node):
-    left: Node
-    right: Node
+class Release(Binary):
+    """LTLf ``φ R ψ``."""
 
 
-@dataclass(frozen=True)
-class Release(Node):
-    left: Node
-    right: Node
-
-
-@dataclass(frozen=True)
-class Diamond(Node):
+class Diamond(Modal):
     """LDLf ``<ρ>φ``: some prefix of the rest matches ρ and φ holds after it."""
 
-    regex: Node
-    body: Node
 
-
-@dataclass(frozen=True)
-class Box(Node):
+class Box(Modal):
     """LDLf ``[ρ]φ``: after every prefix of the rest that matches ρ, φ holds."""
-
-    regex: Node
-    body: Node
 
 
 @dataclass(frozen=True)
@@ -177,21 +160,16 @@ class Test(Node):
     formula: Node
 
 
-@dataclass(frozen=True)
-class Union(Node):
-    left: Node
-    right: Node
+class Union(Binary):
+    """Regex ``ρ + σ``."""
 
 
-@dataclass(frozen=True)
-class Sequence(Node):
-    left: Node
-    right: Node
+class Sequence(Binary):
+    """Regex ``ρ; σ``."""
 
 
-@dataclass(frozen=True)
-class Star(Node):
-    arg: Node
+class Star(Unary):
+    """Regex ``ρ*``."""
 
 
 BOOLEAN = (Not, And, Or, Implies, Equiv)
@@ -579,7 +557,7 @@ class _Translator:
         return ("star", ("seq", ("test", self.ltlf(hold, neg)), self.true))
 
     def until(self, hold: Node | None, goal: Node, neg: bool) -> tuple:
-        """φ U ψ = <(φ?; true)*>(ψ ∧ ¬end), with φ, ψ negated if ``neg`` (¬φ R ¬ψ = ¬(φ U ψ) needs both)."""
+        """φ U ψ = <(φ?; true)*>(ψ ∧ ¬end), with φ and ψ negated if ``neg`` (¬φ U ¬ψ = ¬(φ R ψ))."""
         return ("dia", self._loop(hold, neg), _and(self.ltlf(goal, neg), self.not_end))
 
     def release(self, hold: Node | None, goal: Node, neg: bool) -> tuple:
