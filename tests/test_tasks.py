@@ -15,7 +15,7 @@ from multinav.envs.registration import make_env, make_from_sections
 from multinav.envs.tasks import (
     DFA, OFFICE_FORMULA, Guard, OfficeHidden, OfficeTask, ReachTask, Task, TaskProduct, reach_formula,
 )
-from multinav.tabular.value_iteration import value_iteration
+from multinav.tabular.value_iteration import expected_length, value_iteration
 
 PROPOSITIONS = ("out1", "in1", "out2", "in2", "closed", "person", "bip")
 ALL_INTERPRETATIONS = [frozenset(c) for n in range(8) for c in itertools.combinations(PROPOSITIONS, n)]
@@ -244,6 +244,20 @@ def test_paper_tasks_unchanged_as_formulas(env, tasks, digest):
         product = make_from_sections(env, task)
         assert type(product.task) in (OfficeTask, ReachTask)  # recognised: the hand-coded numbering
         assert observation_digest(product) == digest
+
+
+@pytest.mark.parametrize("env, formula, length", [
+    ({"kind": "grid_rooms", "map": "rooms4", "start": [1, 9], "fail_p": 0.04, "time_limit": 50},
+     "<(!yellow)*; yellow>end", 11.4805),
+    (ROOMS8_GRID, "<(!gray)*; gray>end", 27.2055),
+    ({**OFFICE_GRID, "fail_p": 0.0}, OFFICE_FORMULA, 24.75),
+])
+def test_exact_optima_of_the_formulas(env, formula, length):
+    """The paper's optima (facts §1.6; the office's deterministic mean over doors and persons) from the formulas."""
+    product = make_from_sections(env, {"kind": "ldlf", "formula": formula,
+                                       "fluents": "office" if formula == OFFICE_FORMULA else "rooms"})
+    policy = value_iteration(product.model, 0.98)[1].argmax(axis=1)
+    assert expected_length(product.model, policy) == pytest.approx(length, abs=5e-5)
 
 
 def test_aliases_load_canonical():
