@@ -149,6 +149,10 @@ class Fluents(abc.ABC):
     def fluents(self, letter: str, interacted: bool, hidden: Any) -> frozenset[str]:
         """Fluents true after a step that ends in room ``letter`` (``interacted``: the chosen action was interact)."""
 
+    def rooms_read(self, atoms: tuple[str, ...]) -> tuple[str, ...]:
+        """The room letters that an automaton over ``atoms`` refers to."""
+        return self.rooms
+
 
 class RoomFluents(Fluents):
     """``rooms``: after each step, exactly the colour name of the room the agent is in (no hidden variables)."""
@@ -171,6 +175,9 @@ class RoomFluents(Fluents):
 
     def letter_of(self, proposition: str) -> str:
         return self.rooms[self.propositions.index(proposition)]
+
+    def rooms_read(self, atoms: tuple[str, ...]) -> tuple[str, ...]:
+        return tuple(self.letter_of(a) for a in atoms if a in self.propositions)
 
 
 class OfficeHidden(NamedTuple):
@@ -239,10 +246,7 @@ class Task:
 
     def __init__(self, dfa: DFA, fluent_set: Fluents):
         self.dfa, self.fluent_set = dfa, fluent_set
-        if isinstance(fluent_set, RoomFluents):  # the rooms the automaton reads
-            self.rooms = tuple(fluent_set.letter_of(a) for a in dfa.atoms if a in fluent_set.propositions)
-        else:
-            self.rooms = fluent_set.rooms
+        self.rooms = fluent_set.rooms_read(dfa.atoms)  # room letters the task refers to (they must exist in the map)
 
     def sample_hidden(self, rng: np.random.Generator) -> Any:
         return self.fluent_set.sample_hidden(rng)
