@@ -1,0 +1,223 @@
+"""Figure and table of a deep-level (Fig. 6) figure from its finished runs: ``reproduce fig6|fig6-reference|...``.
+
+Three panels against ``total_step`` (the shaped arm's curve is shifted by its upper levels' steps, as the paper's),
+mean ± std over seeds clipped to the possible lengths [1, time limit]:
+
+(a) the greedy evaluation length of the **acting** member (``active_length_mean``): for "DQN + our RS" the shaped
+    learner's own greedy policy ρ̂^{b*}_0, the curve the paper plots; for plain DQN its one network;
+(b) the greedy evaluation length of the **output** member (``length_mean``): the passive learner of Algorithm 1 for
+    the shaped arm (our method's output), the one network again for plain DQN;
+(c) the length of the training episodes (the paper's caption says "training episode lengths"), averaged per
+    evaluation interval.
+
+The table has one row per experiment and member: the first ``total_step`` at which the greedy success rate, averaged
+over seeds, is ≥ 95% (and per seed, on that seed's own evaluations), the final success rate from ``final.csv`` (the
+final evaluation's ``final_episodes`` greedy episodes per seed and member: the curves' 2 episodes per evaluation are
+too few for a final number), and how many training episodes reached the goal or the automaton's failure sink.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from multinav.config import ConfigError, check
+from multinav.evaluation import atomic_write_text, read_csv
+from multinav.plots import SUCCESS_CRITERION, band
+
+#: Members as logged: (name in the table, prefix of the evaluation.csv columns, member of final.csv).
+MEMBERS = {"shaped": [("active", "active_", "active"), ("passive", "", "passive")],
+           "plain": [("single", "", "single")]}
+#: Experiments whose runs a figure also draws, for comparison (the ablations are read against their base).
+COMPARED = {"fig6-ablations": "fig6-reference"}
+
+
+@dataclass
+class DeepRun:
+    """The logs of one seed's deep (bottom) level."""
+
+    seed: int
+    evaluation: list[dict]
+    episodes: list[dict]
+    final: list[dict]
+    offset: int  # total_step − step: the upper levels' steps
+
+
+@dataclass
+class Arm:
+    """One experiment of the figure: its runs and what they are."""
+
+    name: str
+    label: str
+    shaped: bool
+    time_limit: int
+    episodes: int  # greedy episodes per evaluation
+    runs: list[DeepRun]
+
+
+def read_final(path: Path) -> list[dict]:
+    """final.csv: one row per member (its name, then numbers)."""
+    with open(path, newline="") as f:
+        return [{k: v if k == "member" else float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def load_arm(exp) -> Arm:
+    """The finished runs of a deep experiment; a missing one is an error naming the command that trains it."""
+    level = exp.levels[-1]
+    runs = []
+    for seed in exp.run_seeds:
+        logs = exp.run_dir(seed) / "logs" / level.name
+        check((exp.run_dir(seed) / "finished.json").is_file(), str(exp.run_dir(seed)),
+              "not finished: run `python -m multinav reproduce <figure>` (it resumes what is missing)")
+        evaluation = read_csv(logs / "evaluation.csv")
+        final = read_final(logs / "final.csv") if (logs / "final.csv").exists() else []
+        runs.append(DeepRun(seed, evaluation, read_csv(logs / "episodes.csv"), final,
+                            int(evaluation[0]["total_step"] - evaluation[0]["step"])))
+    shaped = level.shaping is not None and getattr(level.algorithm, "passive", False)
+    label = ("DQN + our RS" if shaped else "Dueling DQN") + f" ({exp.name}, {len(runs)} seeds)"
+    return Arm(exp.name, label, shaped, level.env.time_limit, level.evaluation.episodes, runs)
+
+
+def _stack(arm: Arm, column: str) -> tuple[np.ndarray, np.ndarray]:
+    """(total_step [T], values [seeds, T]) of an evaluation column, on the evaluations every seed has."""
+    common = min(len(run.evaluation) for run in arm.runs)
+    steps = np.array([row["total_step"] for row in arm.runs[0].evaluation[:common]], dtype=float)
+    return steps, np.array([[row[column] for row in run.evaluation[:common]] for run in arm.runs], dtype=float)
+
+
+def training_lengths(arm: Arm) -> tuple[np.ndarray, np.ndarray]:
+    """Mean training-episode length per evaluation interval (episodes ending in it), [seeds, T]."""
+    steps, _ = _stack(arm, "length_mean")
+    edges = np.concatenate([[-np.inf], steps[1:]]) if len(steps) > 1 else np.array([-np.inf])
+    rows = []
+    for run in arm.runs:
+        ends = np.array([e["step"] + run.offset for e in run.episodes], dtype=float)
+        lengths = np.array([e["length"] for e in run.episodes], dtype=float)
+        bins = np.searchsorted(edges, ends, side="left") - 1  # window (edges[i], edges[i+1]] → i
+        means = np.full(len(steps), np.nan)
+        for i in range(1, len(steps)):
+            inside = bins == i
+            means[i] = lengths[inside].mean() if inside.any() else np.nan
+        rows.append(means)
+    return steps[1:], np.array(rows)[:, 1:]
+
+
+def first_reaching(steps: np.ndarray, success: np.ndarray) -> int | None:
+    hit = np.flatnonzero(success >= SUCCESS_CRITERION)
+    return int(steps[hit[0]]) if len(hit) else None
+
+
+def table_rows(arms: list[Arm]) -> list[dict]:
+    rows = []
+    for arm in arms:
+        for member, prefix, final_member in MEMBERS["shaped" if arm.shaped else "plain"]:
+            steps, success = _stack(arm, f"{prefix}success_rate")
+            finals = [next((r["success_rate"] for r in run.final if r["member"] == final_member), None)
+                      for run in arm.runs]
+            episodes = [len(run.episodes) for run in arm.runs]
+            goals = [sum(int(e["success"]) for e in run.episodes) for run in arm.runs]
+            sinks = [sum(int(e["sink"]) for e in run.episodes) for run in arm.runs]
+            rows.append({
+                "experiment": arm.name, "member": member, "seeds": len(arm.runs),
+                "first_mean_success_95": first_reaching(steps, success.mean(axis=0)),
+                "first_success_95_per_seed": " ".join(str(first_reaching(steps, s)) for s in success),
+                "final_success_mean": float(np.mean(finals)) if None not in finals else None,
+                "final_success_per_seed": " ".join("-" if f is None else f"{f:.2f}" for f in finals),
+                "final_episodes": next((int(r["episodes"]) for r in arm.runs[0].final), None),
+                "training_goal_episodes": f"{sum(goals)}/{sum(episodes)}",
+                "training_goal_per_seed": " ".join(map(str, goals)),
+                "training_sink_share": sum(sinks) / max(sum(episodes), 1),
+            })
+    return rows
+
+
+def table_markdown(rows: list[dict]) -> str:
+    head = ("| experiment | member | seeds | first mean success ≥ 95% (total_step) | per seed | final success "
+            "(mean) | per seed | training episodes reaching the goal | per seed | training episodes in the sink |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in rows:
+        final = "-" if r["final_success_mean"] is None else f"{r['final_success_mean']:.2f}"
+        lines.append(f"| {r['experiment']} | {r['member']} | {r['seeds']} | {r['first_mean_success_95'] or 'never'} "
+                     f"| {r['first_success_95_per_seed']} | {final} | {r['final_success_per_seed']} "
+                     f"| {r['training_goal_episodes']} | {r['training_goal_per_seed']} "
+                     f"| {100 * r['training_sink_share']:.1f}% |")
+    finals = {r["final_episodes"] for r in rows if r["final_episodes"]}
+    lines.append("")
+    lines.append(f"Success criterion: greedy success rate ≥ {SUCCESS_CRITERION:.0%} (per evaluation: the config's "
+                 f"episodes); final success: {', '.join(map(str, sorted(finals))) or 'no'} greedy episodes per seed "
+                 "and member after training. Members: active = the shaped learner that acts (the paper's plotted "
+                 "ρ̂^{b*}_0), passive = Algorithm 1's output, single = plain DQN.")
+    return "\n".join(lines) + "\n"
+
+
+def table_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
+def draw(name: str, arms: list[Arm], out: Path) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8.0, 12.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(3, 1)
+    panels = [("active_length_mean", "(a) acting member's greedy evaluation (the paper's curve)"),
+              ("length_mean", "(b) output member's greedy evaluation (passive: Algorithm 1's output)")]
+    for ax, (column, title) in zip(axes[:2], panels):
+        for arm in arms:
+            steps, values = _stack(arm, column)
+            mean, low, high = band(values, "std", (1.0, float(arm.time_limit)))
+            line, = ax.plot(steps, mean, label=arm.label)
+            ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+        ax.set(title=title, xlabel="environment steps (shaped arm: shifted by its upper levels' steps)",
+               ylabel=f"greedy episode length (mean of {'/'.join(sorted({str(a.episodes) for a in arms}))} "
+                      "episodes per evaluation)")
+        ax.legend(fontsize="small")
+    ax = axes[2]
+    for arm in arms:
+        steps, values = training_lengths(arm)
+        with warnings.catch_warnings():  # an interval in which no seed ended an episode stays a gap (NaN)
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean, std = np.nanmean(values, axis=0), np.nanstd(values, axis=0)
+        line, = ax.plot(steps, mean, label=arm.label)
+        ax.fill_between(steps, np.maximum(mean - std, 1.0), np.minimum(mean + std, arm.time_limit),
+                        color=line.get_color(), alpha=0.2, linewidth=0)
+    ax.set(title="(c) training episode length (ε-greedy acting member), mean per evaluation interval",
+           xlabel="environment steps", ylabel="training episode length")
+    ax.legend(fontsize="small")
+    fig.suptitle(f"{name}: mean ± std over seeds, clipped to [1, time limit]")
+    out.mkdir(parents=True, exist_ok=True)
+    for suffix in ("png", "pdf"):
+        fig.savefig(out / f"{name}.{suffix}", dpi=120, metadata={"CreationDate": None} if suffix == "pdf" else None)
+
+
+def plot_deep_figure(figure: str, experiments: list, destination: Path) -> int:
+    """Figure and table of a deep figure's experiments (plus, for ablations, their base figure's) into
+    ``destination``; everything is read before anything is written."""
+    from multinav.hierarchy import load_experiment
+    from multinav.plots import experiments_dir
+
+    experiments = list(experiments)
+    if figure in COMPARED:
+        out = experiments[0].out
+        experiments = [load_experiment(str(p), [f"out={out}"])
+                       for p in sorted(experiments_dir(COMPARED[figure]).glob("*.yaml"))] + experiments
+    try:
+        arms = [load_arm(exp) for exp in experiments]
+    except ConfigError as err:
+        print(f"error: {err}")
+        return 2
+    rows = table_rows(arms)
+    draw(figure, arms, Path(destination))
+    atomic_write_text(Path(destination) / f"{figure}-table.md", table_markdown(rows))
+    atomic_write_text(Path(destination) / f"{figure}-table.csv", table_csv(rows))
+    return 0

@@ -1,0 +1,63 @@
+"""`reproduce` of a deep-level figure on a tiny profile: both arms trained through Tune from a temporary working
+directory with relative paths, then the figure (active, passive and training-length panels) and the table (per arm
+and member: first total_step with mean greedy success ≥ 95%, final success from final.csv); a second call trains
+nothing. And `analyze potential` against the exact V* of the upper level."""
+
+import yaml
+
+from multinav.__main__ import main
+
+CORRIDOR = "#####\n#bbb#\n#aaa#\n#aaa#\n#aaa#\n#####"
+CONTINUOUS = {"name": "continuous",
+              "env": {"kind": "continuous_rooms", "map": CORRIDOR, "start": [2, 4], "fail_p": 0.0, "time_limit": 30},
+              "task": {"kind": "reach", "goal": "b"},
+              "algorithm": {"kind": "dqn", "total_steps": 1500, "gamma": 0.9, "learning_rate": 0.001,
+                            "learning_starts": 100, "buffer_size": 5000, "update_on": "episodes",
+                            "updates_per_episode": 16, "target_update_interval": 100, "checkpoint_interval": 1500},
+              "evaluation": {"interval": 500, "episodes": 2, "final_episodes": 4}}
+GRID = {"name": "grid", "env": {"kind": "grid_rooms", "map": CORRIDOR, "start": [2, 4], "time_limit": 30},
+        "task": {"kind": "reach", "goal": "b"},
+        "algorithm": {"kind": "q_learning", "total_steps": 3000, "gamma": 0.9},
+        "evaluation": {"interval": 1000, "episodes": 2}}
+
+
+def write_figure(root):
+    folder = root / "experiments" / "fig6-reference"
+    folder.mkdir(parents=True)
+    plain = {"name": "tiny-dqn", "runs": 2, "levels": [CONTINUOUS]}
+    shaped = {"name": "tiny-dqn-shaped", "runs": 2,
+              "levels": [GRID, {**CONTINUOUS, "shaping": {"from": "grid"}}]}
+    for exp in (plain, shaped):
+        (folder / f"{exp['name']}.yaml").write_text(yaml.safe_dump(exp, sort_keys=False))
+
+
+def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatch, capsys):
+    write_figure(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    assert main(["reproduce", "fig6-reference", "--out", "runs"]) == 0
+    out = capsys.readouterr().out
+    assert "4 runs" in out and "done [4/4 runs]" in out
+    assert "env steps/s, ETA" in out  # the progress line of a deep run
+    figures = tmp_path / "runs" / "figures"
+    assert (figures / "fig6-reference.png").is_file() and (figures / "fig6-reference.pdf").is_file()
+    table = (figures / "fig6-reference-table.csv").read_text().splitlines()
+    assert table[0].startswith("experiment,member,seeds,first_mean_success_95")
+    rows = [line.split(",") for line in table[1:]]
+    assert [(r[0], r[1]) for r in rows] == [("tiny-dqn-shaped", "active"), ("tiny-dqn-shaped", "passive"),
+                                            ("tiny-dqn", "single")]
+    run = tmp_path / "runs" / "tiny-dqn-shaped" / "seed0"
+    final = (run / "logs/continuous/final.csv").read_text().splitlines()
+    assert final[0].startswith("member,") and [line.split(",")[0] for line in final[1:]] == ["passive", "active"]
+    assert all(line.split(",")[3] == "4" for line in final[1:])  # final_episodes greedy episodes per member
+    evaluation = (run / "logs/continuous/evaluation.csv").read_text().splitlines()[0].split(",")
+    assert evaluation[-3:] == ["active_length_mean", "active_success_rate", "active_return_mean"]
+
+    assert main(["reproduce", "fig6-reference", "--out", "runs"]) == 0
+    assert capsys.readouterr().out.count("finished earlier, skipped") == 4
+
+    assert main(["analyze", "potential", "runs/tiny-dqn-shaped/seed0", "runs/tiny-dqn-shaped/seed1"]) == 0
+    report = capsys.readouterr().out.splitlines()
+    assert report[0].startswith("| run | V̂*(start) | V*(start)") and len(report) == 5  # 2 seeds and their mean
+    v_hat, v_star = (float(v) for v in report[2].split("|")[2:4])
+    assert v_star == round(0.9 ** 2, 3)  # 3 cells up to the goal row, no failures: reward on the 3rd step
+    assert 0 < v_hat <= v_star + 1e-9
