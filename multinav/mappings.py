@@ -51,7 +51,7 @@ def make_mapping(lower_kind: str, lower_env: Any, upper_kind: str, upper_env: An
             return np.array([x, y, int(obs["automaton"])], dtype=np.int64)
         return continuous_to_grid
 
-    raise ConfigError(where, f"no mapping from a {lower_kind} level to a {upper_kind} level")
+    raise ConfigError(where, f"no mapping from {lower_kind} to {upper_kind}")
 
 
 def make_potential(mapping: Callable[[Any], Any], upper_env: Any, upper_value: np.ndarray) -> Callable[[Any], float]:

@@ -40,6 +40,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from multinav.envs import rendering
 from multinav.envs.common import check_env_arguments, load_map
 from multinav.envs.maps import RoomsMap
 from multinav.envs.model import TabularModel
@@ -48,7 +49,7 @@ from multinav.envs.model import TabularModel
 class AbstractRoomsEnv(gym.Env):
     """Rooms and doors of a map (see the module docstring for the full specification)."""
 
-    metadata = {"render_modes": ["ansi"], "render_fps": 4}
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
 
     def __init__(
         self,
@@ -95,11 +96,19 @@ class AbstractRoomsEnv(gym.Env):
         self._steps += 1
         return self._room, 0.0, False, self._steps >= self.time_limit, {}
 
-    def render(self) -> str | None:
+    def render(self) -> str | np.ndarray | None:
+        """``ansi``: the map and the room's doors as text; ``rgb_array``: the map with the current room in full
+        colour and a disc on its cell nearest to the room's centre."""
         if self.render_mode is None:
-            gym.logger.warn("render() called without render_mode; use render_mode='ansi'")
+            gym.logger.warn("render() called without render_mode; use render_mode='ansi' or 'rgb_array'")
             return None
         letter = self.rooms_map.rooms[self._room]
+        if self.render_mode == "rgb_array":
+            image = rendering.map_image(self.rooms_map, highlight=letter)
+            cells = np.array([c for c in self.rooms_map.free_cells if self.rooms_map.letter(c) == letter], float)
+            x, y = cells[np.argmin(((cells - cells.mean(axis=0)) ** 2).sum(axis=1))]
+            rendering.draw_disc(image, x, y, 0.35)
+            return image
         doors = "".join(self.rooms_map.rooms[j] for j in np.flatnonzero(self.adjacent[self._room]))
         return f"{self.rooms_map.render()}\nroom {letter} (doors to {doors}), step {self._steps}/{self.time_limit}"
 

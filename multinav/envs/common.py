@@ -16,6 +16,11 @@ def check_env_arguments(fail_p: float, time_limit: int, render_mode: str | None,
         raise ValueError(f"fail_p must be in [0, 1), got {fail_p}")
     if time_limit <= 0:
         raise ValueError(f"time_limit must be > 0, got {time_limit}")
+    check_render_mode(render_mode, render_modes)
+
+
+def check_render_mode(render_mode: str | None, render_modes: list[str]) -> None:
+    """gymnasium's convention: an unknown render mode is a ValueError naming the argument."""
     if render_mode is not None and render_mode not in render_modes:
         raise ValueError(f"render_mode must be one of {render_modes}, got {render_mode!r}")
 

@@ -60,6 +60,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from multinav.envs import rendering
 from multinav.envs.common import check_env_arguments, executed_action, load_map
 from multinav.envs.maps import RoomsMap
 
@@ -76,7 +77,7 @@ def cell_of(obs: Any, width: int, height: int) -> tuple[int, int]:
 class ContinuousRoomsEnv(gym.Env):
     """Unicycle robot on a rooms map (see the module docstring for the full specification)."""
 
-    metadata = {"render_modes": ["ansi", "human"], "render_fps": 10}
+    metadata = {"render_modes": ["ansi", "human", "rgb_array"], "render_fps": 10}
     interact_action = INTERACT
 
     def __init__(
@@ -161,10 +162,18 @@ class ContinuousRoomsEnv(gym.Env):
             self.render()
         return self._obs(), 0.0, False, truncated, {"executed_action": action}
 
-    def render(self) -> str | None:
+    def render(self) -> str | np.ndarray | None:
+        """``ansi`` (``human`` prints it): the map with ``@`` on the robot's cell and its pose; ``rgb_array``: the
+        map with the robot's room in full colour, the robot as a disc at its position and a segment along θ."""
         if self.render_mode is None:
-            gym.logger.warn("render() called without render_mode; use render_mode='ansi'")
+            gym.logger.warn("render() called without render_mode; use render_mode='ansi' or 'rgb_array'")
             return None
+        if self.render_mode == "rgb_array":
+            x, y, rad = float(self._x), float(self._y), math.radians(self._theta)
+            image = rendering.map_image(self.rooms_map, highlight=self.rooms_map.letter(self.cell(self._obs())))
+            rendering.draw_disc(image, x, y, 0.3)
+            rendering.draw_segment(image, x, y, x + 0.7 * math.cos(rad), y - 0.7 * math.sin(rad), 0.12)
+            return image
         text = self.rooms_map.render(agent=self.cell(self._obs()))
         text = f"{text}\nx={float(self._x):.2f} y={float(self._y):.2f} θ={self._theta:.0f}° v={self._v:.2f}\n"
         if self.render_mode == "human":

@@ -49,6 +49,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from multinav.envs import rendering
 from multinav.envs.common import check_env_arguments, executed_action, load_map
 from multinav.envs.maps import RoomsMap
 from multinav.envs.model import TabularModel
@@ -62,7 +63,7 @@ MOVES = np.array([(-1, 0), (0, -1), (1, 0), (0, 1), (0, 0), (0, 0)], dtype=np.in
 class GridRoomsEnv(gym.Env):
     """Cells of a rooms map (see the module docstring for the full specification)."""
 
-    metadata = {"render_modes": ["ansi"], "render_fps": 4}
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
     interact_action = INTERACT
 
     def __init__(
@@ -97,11 +98,18 @@ class GridRoomsEnv(gym.Env):
         self._steps += 1
         return self._cell.copy(), 0.0, False, self._steps >= self.time_limit, {"executed_action": action}
 
-    def render(self) -> str | None:
+    def render(self) -> str | np.ndarray | None:
+        """``ansi``: the map with ``@`` on the agent's cell; ``rgb_array``: the map with the agent's room in full
+        colour and a disc on its cell."""
         if self.render_mode is None:
-            gym.logger.warn("render() called without render_mode; use render_mode='ansi'")
+            gym.logger.warn("render() called without render_mode; use render_mode='ansi' or 'rgb_array'")
             return None
-        return self.rooms_map.render(agent=(int(self._cell[0]), int(self._cell[1])))
+        cell = (int(self._cell[0]), int(self._cell[1]))
+        if self.render_mode == "rgb_array":
+            image = rendering.map_image(self.rooms_map, highlight=self.rooms_map.letter(cell))
+            rendering.draw_disc(image, *cell, 0.35)
+            return image
+        return self.rooms_map.render(agent=cell)
 
     # ----------------------------------------------------------------------------------------------- rooms API
     def room_letter(self, obs) -> str:

@@ -10,11 +10,15 @@ Registered ids (with gymnasium by importing :mod:`multinav.envs`, and with Ray T
 * the paper's levels, dynamics × task: ``multinav/Rooms4Abstract-v0``, ``multinav/Rooms4Grid-v0``,
   ``multinav/Rooms8Abstract-v0``, ``multinav/Rooms8Grid-v0``, ``multinav/OfficeAbstract-v0``,
   ``multinav/OfficeGrid-v0`` (``gymnasium.make`` takes ``env=`` and ``task=`` sections, each replacing the default
-  section whole);
+  section whole, and a ``shaping=`` section);
 * if :mod:`multinav.envs.continuous_rooms` imports: ``multinav/ContinuousRooms-v0``, ``multinav/OfficeContinuous-v0``.
 
-With Ray every id takes an ``env_config`` with the keys ``env`` and ``task``, like the YAML sections of a level; a
-section given replaces the id's default section whole (the bare ids only fix the env ``kind``).
+With Ray every id takes an ``env_config`` with the keys ``env``, ``task`` and ``shaping``, like the YAML sections of
+a level; a section given replaces the id's default section whole (the bare ids only fix the env ``kind``).
+
+The ``shaping`` section (:class:`multinav.shaping.EnvShapingConfig`: ``from`` a finished run's directory, ``level``,
+``return_invariant``, ``gamma``, ``reward``) wraps the level in :class:`multinav.shaping.ShapedReward` with
+Φ = V̂* ∘ φ of that run's level, built as the hierarchy builds it; by default ``step`` returns the shaped reward.
 """
 
 from __future__ import annotations
@@ -27,9 +31,10 @@ import gymnasium as gym
 
 from multinav.config import ConfigError, EnvConfig, TaskConfig, check, from_dict
 from multinav.envs.abstract_rooms import AbstractRoomsEnv
+from multinav.envs.common import check_render_mode
 from multinav.envs.grid_rooms import GridRoomsEnv
 from multinav.envs.maps import MapError, RoomsMap
-from multinav.envs.tasks import Task, TaskProduct, make_fluents, make_task
+from multinav.envs.tasks import OfficeTask, ReachTask, Task, TaskProduct, make_fluents, make_task
 
 #: env kind → entry point of its dynamics.
 ENTRY_POINTS = {
@@ -74,6 +79,8 @@ def make_env(env: EnvConfig, task: TaskConfig, where: str = "", render_mode: str
         else:
             from multinav.envs.continuous_rooms import ContinuousRoomsEnv
             cls = ContinuousRoomsEnv
+    # A gymnasium argument, not a config field: its error names it (and stays a plain ValueError).
+    check_render_mode(render_mode, cls.metadata["render_modes"])
     try:
         inner = cls(rooms_map, start, env.fail_p, env.time_limit, render_mode=render_mode, **kwargs, **env.params)
     except (TypeError, ValueError) as err:
@@ -108,9 +115,34 @@ def _make_task(task: TaskConfig, rooms_map: RoomsMap, where: str, exact: bool) -
     return the_task
 
 
-def make_from_sections(env: dict, task: dict, render_mode: str | None = None) -> TaskProduct:
-    """:func:`make_env` from plain YAML-like sections (the entry point of the composed ids)."""
-    return make_env(from_dict(EnvConfig, env, "env"), from_dict(TaskConfig, task, "task"), render_mode=render_mode)
+def make_from_sections(env: dict, task: dict, render_mode: str | None = None,
+                       shaping: dict | None = None) -> gym.Env:
+    """:func:`make_env` from plain YAML-like sections (the entry point of the composed ids), shaped by a finished
+    run's level if ``shaping`` is given (:func:`multinav.shaping.shape_from_run`)."""
+    product = make_env(from_dict(EnvConfig, env, "env"), from_dict(TaskConfig, task, "task"), render_mode=render_mode)
+    if shaping is None:
+        return product
+    from multinav.shaping import shape_from_run
+
+    return shape_from_run(product, shaping, "shaping")
+
+
+def env_kind(product: TaskProduct) -> str:
+    """The env kind (``abstract_rooms``, ...) of a product env's dynamics."""
+    cls = type(product.env.unwrapped)
+    return next(kind for kind, target in ENTRY_POINTS.items() if target == f"{cls.__module__}:{cls.__name__}")
+
+
+def describe(kind: str, product: TaskProduct) -> str:
+    """A level in one phrase for error messages: kind, map and task."""
+    task = product.task
+    if isinstance(task, ReachTask):
+        what = f"reach {task.goal}"
+    elif isinstance(task, OfficeTask):
+        what = "office"
+    else:
+        what = f"a formula of {task.dfa.n_states} automaton states"
+    return f"{kind}, map {product.rooms_map.name}, task {what}"
 
 
 # ====================================================================================================== ids
@@ -163,13 +195,22 @@ def registered_envs() -> list[RegisteredEnv]:
     return TABULAR_ENVS + CONTINUOUS_ENVS
 
 
-def ray_env_creator(entry: RegisteredEnv) -> Callable[[dict], TaskProduct]:
-    """The Ray env creator of an id: ``env_config`` sections ``env``/``task`` replace the id's defaults whole."""
-    def create(env_config: dict) -> TaskProduct:
+#: The keys of a Ray ``env_config``.
+ENV_CONFIG_KEYS = ("env", "task", "shaping")
+
+
+def ray_env_creator(entry: RegisteredEnv) -> Callable[[dict], gym.Env]:
+    """The Ray env creator of an id: ``env_config`` sections ``env``/``task`` replace the id's defaults whole;
+    ``shaping`` shapes it (a run directory given to Ray should be absolute: env runners have their own cwd)."""
+    def create(env_config: dict) -> gym.Env:
+        unknown = sorted(set(env_config) - set(ENV_CONFIG_KEYS))
+        check(not unknown, f"env_config.{unknown[0]}" if unknown else "env_config",
+              f"unknown key (known: {', '.join(ENV_CONFIG_KEYS)})")
         sections = entry.sections
         env = dict(env_config.get("env", sections["env"]))
         env.setdefault("kind", entry.kind)
-        return make_from_sections(env, dict(env_config.get("task", sections["task"])))
+        return make_from_sections(env, dict(env_config.get("task", sections["task"])),
+                                  shaping=env_config.get("shaping"))
     return create
 
 

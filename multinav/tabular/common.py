@@ -14,7 +14,7 @@ import numpy as np
 
 from multinav.evaluation import TABULAR_COLUMNS, EvaluationLog, atomic_write_text, save_arrays
 from multinav.levels import LevelContext, LevelResult
-from multinav.shaping import tabulate_potential
+from multinav.shaping import shape_level
 from multinav.tabular.q_learning import sample_outcome
 from multinav.tabular.value_iteration import exact_episode, greedy_policy, value_iteration
 
@@ -51,11 +51,12 @@ def run_tabular_level(ctx: LevelContext, learner_class) -> LevelResult:
     env = ctx.make_env()
     model = env.model
     learn_seed, eval_seed = ctx.seed.spawn(2)
-    potential = None if ctx.potential is None else tabulate_potential(ctx.potential, env)
-    shaping = level.shaping
-    shaping_gamma = cfg.gamma if shaping is None or shaping.gamma is None else shaping.gamma
-    learner = learner_class(cfg, model, potential, shaping_gamma, shaping is not None and shaping.return_invariant,
-                            np.random.default_rng(learn_seed))
+    rng = np.random.default_rng(learn_seed)
+    if ctx.potential is None:
+        learner = learner_class(cfg, model, None, cfg.gamma, False, rng)
+    else:  # the shaped level as the registry builds it; the kernel reads Φ by state id, γ and the flag off it
+        shaped = shape_level(env, ctx.potential, level.shaping, cfg.gamma)
+        learner = learner_class(cfg, model, shaped.potential_table(), shaped.gamma, shaped.return_invariant, rng)
 
     # The optimum of the level, against which every evaluation is measured.
     _, q_star = value_iteration(model, cfg.gamma)
