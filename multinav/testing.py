@@ -29,7 +29,8 @@ def load_table(load: Path) -> np.ndarray:
     return table
 
 
-def test_level(params: str, load: str, episodes: int | None, render: bool, level_name: str | None) -> int:
+def test_level(params: str, load: str, episodes: int | None, render: bool, level_name: str | None,
+               member: str = "output") -> int:
     from multinav.envs.registration import make_env
     from multinav.hierarchy import load_experiment
 
@@ -51,8 +52,10 @@ def test_level(params: str, load: str, episodes: int | None, render: bool, level
         check(path.is_dir() and ((path / "meta.json").is_file() or bool(list_checkpoints(path))), "--load",
               f"level {name!r} is a deep level: --load takes one of its checkpoints ({CHECKPOINT_PREFIX}<step>/) "
               f"or its models directory, got {load}")
-        outcomes = test_episodes(level, path, episodes, seed, render)
+        outcomes = test_episodes(level, path, episodes, seed, render, member)
     else:
+        check(member == "output", "--member", "only a deep level has members to choose from; for a table, "
+              "--load its active.npy or passive.npy")
         env = make_env(level.env, level.task, f"levels.{name}", render_mode="ansi" if render else None)
         table = load_table(path)
         check(table.shape == (env.model.n_states, env.model.n_actions), "--load",

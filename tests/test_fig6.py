@@ -55,6 +55,19 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     assert main(["reproduce", "fig6-reference", "--out", "runs"]) == 0
     assert capsys.readouterr().out.count("finished earlier, skipped") == 4
 
+    # `test --member`: each member's greedy policy from the final checkpoint reproduces its logged evaluation.
+    from multinav.evaluation import read_csv
+
+    last = read_csv(run / "logs/continuous/evaluation.csv")[-1]
+    models = "runs/tiny-dqn-shaped/seed0/models/continuous"
+    for member, column in (("active", "active_length_mean"), ("passive", "length_mean"), ("output", "length_mean")):
+        assert main(["test", "--params", str(run / "run.yaml"), "--load", models, "--member", member,
+                     "--episodes", "2"]) == 0
+        assert f"length mean {last[column]:.2f}" in capsys.readouterr().out, member
+    assert main(["test", "--params", "runs/tiny-dqn/seed0/run.yaml", "--load", "runs/tiny-dqn/seed0/models/continuous",
+                 "--member", "passive"]) == 2
+    assert "--member: this checkpoint has one member" in capsys.readouterr().err
+
     assert main(["analyze", "potential", "runs/tiny-dqn-shaped/seed0", "runs/tiny-dqn-shaped/seed1"]) == 0
     report = capsys.readouterr().out.splitlines()
     assert report[0].startswith("| run | V̂*(start) | V*(start)") and len(report) == 5  # 2 seeds and their mean

@@ -453,8 +453,9 @@ def run_level(ctx: LevelContext) -> LevelResult:
 
 
 def latest_checkpoint(path: str | Path) -> Path:
-    """``path`` itself if it is a checkpoint, else the latest checkpoint under it (a models dir)."""
-    path = Path(path)
+    """``path`` itself if it is a checkpoint, else the latest checkpoint under it (a models dir); absolute (RLlib's
+    pyarrow filesystem refuses relative paths)."""
+    path = Path(path).resolve()
     if (path / "meta.json").exists():
         return path
     found = list_checkpoints(path)
@@ -489,14 +490,20 @@ def load_module(checkpoint_dir: str | Path):
     return module
 
 
-def load_policy(checkpoint_dir: str | Path) -> Callable[[Any], int]:
-    """Greedy policy of the output (passive) member of a checkpoint: ``policy(obs) -> action`` (no Ray)."""
+def load_policy(checkpoint_dir: str | Path, member: str = "output") -> Callable[[Any], int]:
+    """Greedy policy of a checkpoint's member (``output``: passive with shaping, the single one without;
+    ``active``: the shaped learner that acted): ``policy(obs) -> action`` (no Ray)."""
+    from multinav.config import ConfigError
+
     _torch_threads()
     module = load_module(checkpoint_dir)
+    if member == "passive" and module.members == 1:
+        raise ConfigError("--member", "this checkpoint has one member (no shaping): there is no passive learner")
+    forward = module.forward_exploration if member == "active" else module.forward_inference
 
     def policy(obs: Any) -> int:
         with torch.no_grad():
-            return int(module.forward_inference(obs_batch(obs))["actions"][0])
+            return int(forward(obs_batch(obs))["actions"][0])
 
     policy.module = module
     return policy
@@ -504,8 +511,9 @@ def load_policy(checkpoint_dir: str | Path) -> Callable[[Any], int]:
 
 def test_episodes(run_level_cfg: LevelConfig, checkpoint: str | Path, episodes: int | None = None,
                   seed: int | np.random.SeedSequence | None = None,
-                  render: bool = False) -> list[tuple[int, float, bool]]:
-    """Greedy episodes of a checkpoint's output policy on the level's unshaped env: (length, return, success).
+                  render: bool = False, member: str = "output") -> list[tuple[int, float, bool]]:
+    """Greedy episodes of a checkpoint's ``member`` (see :func:`load_policy`) on the level's unshaped env:
+    (length, return, success).
 
     The episodes are those of the evaluation stream at the checkpoint's step (see the module docstring), so they
     reproduce the evaluation logged at that step: ``seed=None`` takes the stream stored in the checkpoint; an
@@ -531,6 +539,6 @@ def test_episodes(run_level_cfg: LevelConfig, checkpoint: str | Path, episodes: 
         eval_seed = np.random.SeedSequence(int(seed), spawn_key=stored_key)
     env = make_env(run_level_cfg.env, run_level_cfg.task, f"levels.{run_level_cfg.name}",
                    render_mode="ansi" if render else None)
-    policy = load_policy(ckpt)
+    policy = load_policy(ckpt, member)
     gamma = float(meta["algorithm"]["gamma"])
     return run_episodes(env, policy, evaluation_seeds(eval_seed, step, episodes), gamma, render=render)
