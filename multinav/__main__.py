@@ -98,7 +98,7 @@ def cmd_test(args) -> int:
 
     if args.episodes is not None:
         _check_count(args.episodes, "--episodes", MAX_EVALUATION_EPISODES)
-    return test_level(args.params, args.load, args.episodes, args.render, args.level)
+    return test_level(args.params, args.load, args.episodes, args.render, args.level, args.member)
 
 
 def cmd_plot(args) -> int:
@@ -122,6 +122,12 @@ def cmd_reproduce(args) -> int:
     if args.figures is not None:
         check_writable_dir(args.figures, "--figures")
     return reproduce(args.figure, args.out, args.figures, args.address)
+
+
+def cmd_analyze(args) -> int:
+    from multinav.analysis import analyze_command
+
+    return analyze_command(args.what, args.runs)
 
 
 def cmd_bench(args) -> int:
@@ -187,6 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
     test.add_argument("--episodes", type=int, default=None, metavar="N",
                       help="greedy episodes (default 10; 1 with --render on a deep level, whose episodes are long)")
     test.add_argument("--render", action="store_true", help="print the map with the agent at every step")
+    test.add_argument("--member", choices=["output", "active", "passive"], default="output",
+                      help="deep level: whose greedy policy (output = passive with shaping, the one net without; "
+                      "active = the shaped learner, the paper's plotted policy)")
     test.set_defaults(func=cmd_test)
 
     plot = sub.add_parser("plot", help="figures (PNG, PDF) and convergence tables from run outputs")
@@ -205,7 +214,10 @@ def build_parser() -> argparse.ArgumentParser:
     tune.set_defaults(func=cmd_tune)
 
     reproduce = sub.add_parser("reproduce", help="train what is missing for a paper figure, then plot it")
-    reproduce.add_argument("figure", choices=[*FIGURES, "tabular"], help="a figure, or tabular for all four")
+    from multinav.reproduce import DEEP
+
+    reproduce.add_argument("figure", choices=[*FIGURES, "tabular", *DEEP],
+                           help="a figure, tabular for the four tabular ones, or a deep-level (Fig. 6) figure")
     reproduce.add_argument("--out", default="outputs", metavar="DIR", help="run outputs root (default outputs)")
     reproduce.add_argument("--figures", default=None, metavar="DIR",
                            help="where figures and tables go (default: <out>/figures; the committed ones, shown by "
@@ -226,6 +238,12 @@ def build_parser() -> argparse.ArgumentParser:
     output.add_argument("--dot", action="store_true", help="Graphviz source")
     automaton.set_defaults(func=cmd_automaton)
 
+    analyze = sub.add_parser("analyze", help="measurements on finished runs (potential: learned vs exact V*)")
+    analyze.add_argument("what", choices=["potential"], help="potential: how informative the upper level's V̂* "
+                         "was as the potential of the bottom level (against the exact V* of its model)")
+    analyze.add_argument("runs", nargs="+", metavar="RUN_DIR", help="finished run directories (<out>/<exp>/seed<S>)")
+    analyze.set_defaults(func=cmd_analyze)
+
     bench = sub.add_parser("bench", help="throughput against a baseline measured in the same run")
     bench.add_argument("what", choices=["tabular", "dqn"], help="which learner")
     bench.add_argument("--steps", type=int, default=None, help="env steps to measure")
@@ -242,9 +260,6 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, MapError) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-
-
-if __name__ == "__main__":
     except OSError as err:
         if err.errno not in DISK_ERRORS:
             raise
@@ -254,4 +269,7 @@ if __name__ == "__main__":
     except KeyboardInterrupt:
         print("interrupted: finished runs are kept; the same command resumes the others", file=sys.stderr)
         return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
     sys.exit(main())
