@@ -125,7 +125,7 @@ def table_rows(arms: list[Arm]) -> list[dict]:
             rows.append({
                 "experiment": arm.name, "member": member, "seeds": len(arm.runs),
                 "first_mean_success_95": first_reaching(steps, success.mean(axis=0)),
-                "first_success_95_per_seed": " ".join(str(first_reaching(steps, s)) for s in success),
+                "first_success_95_per_seed": " ".join(str(first_reaching(steps, s) or "never") for s in success),
                 "final_success_mean": float(np.mean(finals)) if None not in finals else None,
                 "final_success_per_seed": " ".join("-" if f is None else f"{f:.2f}" for f in finals),
                 "final_episodes": next((int(r["episodes"]) for r in arm.runs[0].final), None),
@@ -179,8 +179,7 @@ def draw(name: str, arms: list[Arm], out: Path) -> None:
             line, = ax.plot(steps, mean, label=arm.label)
             ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
         ax.set(title=title, xlabel="environment steps (shaped arm: shifted by its upper levels' steps)",
-               ylabel=f"greedy episode length (mean of {'/'.join(sorted({str(a.episodes) for a in arms}))} "
-                      "episodes per evaluation)")
+               ylabel=f"greedy length (mean of {'/'.join(sorted({str(a.episodes) for a in arms}))} episodes)")
         ax.legend(fontsize="small")
     ax = axes[2]
     for arm in arms:
