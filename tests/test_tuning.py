@@ -1,5 +1,7 @@
-"""Grid search: tune configs, ranking of grid points on their exact evaluations, bad input."""
+"""Grid search: tune configs, points named by their values, ranking of grid points on their exact evaluations,
+bad input, and Tune's files as a Tune user reads them."""
 
+import json
 import math
 from pathlib import Path
 
@@ -35,6 +37,31 @@ def test_grid_points_carry_their_values(tmp_path):
     values = [(exp.levels[0].algorithm.learning_rate, exp.levels[0].algorithm.epsilon_end) for _, exp in points]
     assert values == [(0.1, 0.0), (0.1, 0.2), (0.5, 0.0), (0.5, 0.2)]
     assert all(exp.run_seeds == [0, 1] for _, exp in points)
+
+
+def test_grid_points_are_named_by_their_values(tmp_path):
+    grid = {"levels.grid.algorithm.learning_rate": [0.1, 0.5], "levels.abstract.algorithm.epsilon": [1.0],
+            "levels.grid.algorithm.epsilon": [0.5]}
+    body = {"experiment": str(ROOT / "experiments/fig2a/rooms4-shaped.yaml"), "grid": grid, "seeds": [0]}
+    path = tmp_path / "grid.yaml"
+    path.write_text(yaml.safe_dump(body, sort_keys=False))
+    names = [exp.name for _, exp in load_tune(str(path))[2]]
+    # Keys shortened to their shortest unique suffix: the two epsilons keep their level.
+    assert names == ["grid-learning_rate=0.1,abstract.algorithm.epsilon=1.0,grid.algorithm.epsilon=0.5",
+                     "grid-learning_rate=0.5,abstract.algorithm.epsilon=1.0,grid.algorithm.epsilon=0.5"]
+    # A value inserted into the grid renames no other point (position-named points were all shifted).
+    grid["levels.grid.algorithm.learning_rate"] = [0.05, 0.1, 0.5]
+    path.write_text(yaml.safe_dump(body, sort_keys=False))
+    assert [exp.name for _, exp in load_tune(str(path))[2]][1:] == names
+    # A value that cannot be part of a directory name: the point is named by a hash of its values.
+    map_path = tmp_path / "maps" / "rooms4.txt"
+    map_path.parent.mkdir()
+    map_path.write_text((ROOT / "multinav/envs/maps/rooms4.txt").read_text())
+    body["grid"] = {"levels.grid.env.map": [str(map_path), "rooms4"], "levels.abstract.env.map": ["rooms4"]}
+    path.write_text(yaml.safe_dump(body, sort_keys=False))
+    hashed, plain = [exp.name for _, exp in load_tune(str(path))[2]]
+    assert plain == "grid-grid.env.map=rooms4,abstract.env.map=rooms4"
+    assert hashed.startswith("grid-") and len(hashed) == len("grid-") + 12 and "/" not in hashed
 
 
 def _fake_runs(exp, hits: list[int | None], steps=(0, 1000, 2000, 3000)):
@@ -86,10 +113,28 @@ def test_bad_tune_and_plot_input_on_the_command_line(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
-def test_tune_runs_the_grid_through_ray_and_ranks_it(tmp_path, capsys, ray_local):
-    path = write_tune(tmp_path, grid={"levels.grid.algorithm.total_steps": [300, 20000]}, metric="final_gap")
-    assert main(["tune", "--params", path]) == 0
-    ranking = (tmp_path / "out" / "grid-ranking.csv").read_text().splitlines()
+def test_tune_runs_the_grid_through_ray_and_ranks_it(tmp_path, monkeypatch, capsys, ray_local):
+    """From a working directory with relative paths, --out and --set: the ranking, and Tune's files as a Tune user
+    reads them (a trial per run, its config the swept keys and the seed, every evaluation reported)."""
+    monkeypatch.chdir(tmp_path)
+    write_tune(tmp_path, grid={"levels.grid.algorithm.total_steps": [300, 20000]}, metric="final_gap", out=None)
+    assert main(["tune", "--params", "grid.yaml", "--out", "runs", "--set", "levels.grid.evaluation.interval=500"]) == 0
+    stdout = capsys.readouterr().out
+    tune_dir = tmp_path / "runs" / ".tune" / "grid"
+    assert f"Tune's files (results, TensorBoard): {tune_dir}" in stdout
+    ranking = (tmp_path / "runs" / "grid-ranking.csv").read_text().splitlines()
     assert len(ranking) == 3
     # 20000 steps converge on 4-rooms, 300 cannot: the longer budget ranks first.
     assert ranking[1].split(",")[1] == "20000" and ranking[1].startswith("grid-total_steps=20000,")
+
+    trials = sorted(p.parent for p in tune_dir.glob("*/params.json"))
+    configs = sorted((json.loads((t / "params.json").read_text()) for t in trials), key=lambda c: sorted(c.items()))
+    assert configs == [{"levels.grid.algorithm.total_steps": steps, "seed": seed}
+                       for steps in (300, 20000) for seed in (0, 1)]
+    for trial in trials:
+        steps = json.loads((trial / "params.json").read_text())["levels.grid.algorithm.total_steps"]
+        reports = [json.loads(line) for line in (trial / "result.json").read_text().splitlines()]
+        assert all("config" not in r for r in reports)
+        evaluations = [r for r in reports if r["event"] == "evaluation"]
+        assert [r["step"] for r in evaluations] == list(range(0, steps, 500)) + [steps]  # every one, --set's interval
+        assert reports[-1]["event"] == "finished"

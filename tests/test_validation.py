@@ -15,10 +15,10 @@ import pytest
 import yaml
 
 from multinav.__main__ import main
+from multinav.config import EnvConfig, TaskConfig
+from multinav.envs.registration import make_env
 from multinav.tabular import q_learning
 from multinav.tabular.q_learning import EPISODE_LOG_START, QLearning, QLearningConfig
-from multinav.envs.registration import make_env
-from multinav.config import EnvConfig, TaskConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 ROOMS4 = str(ROOT / "experiments/fig2a/rooms4-q.yaml")
