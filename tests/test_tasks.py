@@ -285,13 +285,17 @@ def test_bundled_experiments_same_runs_as_with_aliases():
     root = Path(__file__).resolve().parent.parent
     aliases = {OFFICE_FORMULA: {"kind": "office"}, reach_formula("G"): {"kind": "reach", "goal": "G"},
                reach_formula("y"): {"kind": "reach", "goal": "y"}}
-    files = sorted(root.glob("experiments/fig[0-9]/*.yaml")) + [root / "multinav" / "default.yaml"]
-    for path in files:
-        config = yaml.safe_load(path.read_text())
-        old = yaml.safe_load(path.read_text())
+    checked = []
+    for path in sorted(root.glob("experiments/*/*.yaml")) + [root / "multinav" / "default.yaml"]:
+        config, old = yaml.safe_load(path.read_text()), yaml.safe_load(path.read_text())
+        tasks = [level["task"] for level in old.get("levels", [])]  # derived experiments (base + set) have none
+        if not any(task.get("formula") in aliases for task in tasks):
+            continue
         for level in old["levels"]:
-            level["task"] = aliases[level["task"]["formula"]]  # every bundled task is one of the paper's
+            level["task"] = aliases[level["task"]["formula"]]
         assert run_identity(config) == run_identity(old), path
+        checked.append(path.parent.name)
+    assert {"fig2a", "fig2b", "fig3", "fig4", "fig6", "multinav"} <= set(checked) and len(checked) >= 16
 
 
 def test_formula_task_config_errors():
