@@ -15,9 +15,22 @@ EXPERIMENTS = sorted((ROOT / "experiments").rglob("*.yaml"))
 @pytest.mark.parametrize("path", EXPERIMENTS, ids=lambda p: str(p.relative_to(ROOT / "experiments")))
 def test_every_bundled_experiment_loads_and_round_trips(path):
     exp = load_experiment(str(path))
-    assert exp.levels and exp.name == path.stem
+    assert exp.levels
     again = load_experiment(str(path))
     assert to_dict(again) == to_dict(exp)
+
+
+def test_bundled_experiments_sharing_a_name_are_the_same_experiment():
+    """Outputs go to <out>/<name>: two files may share a name (Fig. 3's "ours" is Fig. 2b's) only if they are the
+    same experiment, or their runs would be refused as "made by a different config"."""
+    from multinav.runs import run_identity
+
+    by_name = {}
+    for path in EXPERIMENTS:
+        exp = load_experiment(str(path))
+        by_name.setdefault(exp.name, []).append(run_identity(to_dict(exp.for_seed(exp.run_seeds[0]))))
+    for name, identities in by_name.items():
+        assert all(identity == identities[0] for identity in identities), name
 
 
 def test_default_is_the_8_rooms_hierarchy_with_one_seed():
