@@ -66,18 +66,23 @@ def read_final(path: Path) -> list[dict]:
         return [{k: v if k == "member" else float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
-def load_arm(exp) -> Arm:
-    """The finished runs of a deep experiment; a missing one is an error naming the command that trains it."""
+def load_arm(exp, require_all: bool = True) -> Arm | None:
+    """The finished runs of a deep experiment; a missing one is an error naming the command that trains it
+    (``require_all=False``: the finished ones only, None if there is none)."""
     level = exp.levels[-1]
     runs = []
     for seed in exp.run_seeds:
         logs = exp.run_dir(seed) / "logs" / level.name
+        if not require_all and not (exp.run_dir(seed) / "finished.json").is_file():
+            continue
         check((exp.run_dir(seed) / "finished.json").is_file(), str(exp.run_dir(seed)),
               "not finished: run `python -m multinav reproduce <figure>` (it resumes what is missing)")
         evaluation = read_csv(logs / "evaluation.csv")
         final = read_final(logs / "final.csv") if (logs / "final.csv").exists() else []
         runs.append(DeepRun(seed, evaluation, read_csv(logs / "episodes.csv"), final,
                             int(evaluation[0]["total_step"] - evaluation[0]["step"])))
+    if not runs:
+        return None
     shaped = level.shaping is not None and getattr(level.algorithm, "passive", False)
     label = ("DQN + our RS" if shaped else "Dueling DQN") + f" ({exp.name}, {len(runs)} seeds)"
     return Arm(exp.name, label, shaped, level.env.time_limit, level.evaluation.episodes, runs)
@@ -199,9 +204,10 @@ def draw(name: str, arms: list[Arm], out: Path) -> None:
         fig.savefig(out / f"{name}.{suffix}", dpi=120, metadata={"CreationDate": None} if suffix == "pdf" else None)
 
 
-def plot_deep_figure(figure: str, experiments: list, destination: Path) -> int:
+def plot_deep_figure(figure: str, experiments: list, destination: Path, require_all: bool = True) -> int:
     """Figure and table of a deep figure's experiments (plus, for ablations, their base figure's) into
-    ``destination``; everything is read before anything is written."""
+    ``destination``; everything is read before anything is written. ``require_all=False`` draws the finished seeds
+    of each experiment only (the legend and table give how many)."""
     from multinav.hierarchy import load_experiment
     from multinav.plots import experiments_dir
 
@@ -211,7 +217,7 @@ def plot_deep_figure(figure: str, experiments: list, destination: Path) -> int:
         experiments = [load_experiment(str(p), [f"out={out}"])
                        for p in sorted(experiments_dir(COMPARED[figure]).glob("*.yaml"))] + experiments
     try:
-        arms = [load_arm(exp) for exp in experiments]
+        arms = [arm for arm in (load_arm(exp, require_all) for exp in experiments) if arm is not None]
     except ConfigError as err:
         print(f"error: {err}")
         return 2
