@@ -24,3 +24,23 @@ def experiment_dir(out, name: str) -> Path:
     found = [p for p in Path(out).iterdir() if p.name == name or p.name.startswith(f"{name}+")]
     assert len(found) == 1, found
     return found[0]
+
+
+def finished_run(out, experiment: str, *overrides: str) -> Path:
+    """The run directory of seed 0 of ``experiments/<experiment>``, trained in this process (no Ray)."""
+    from multinav.hierarchy import load_experiment
+    from multinav.runs import provenance, run_one, write_run_record
+
+    exp = load_experiment(str(Path(__file__).resolve().parent.parent / "experiments" / experiment),
+                          [f"out={out}", "runs=1", *overrides])
+    write_run_record(exp, 0, provenance())
+    run_one(exp, 0)
+    return exp.run_dir(0)
+
+
+@pytest.fixture(scope="session")
+def rooms8_run(tmp_path_factory):
+    """A finished 8-rooms run as the README's Train section makes it: the abstract level of Fig. 2b (its V̂* shapes
+    the grid) and a short grid level."""
+    return finished_run(tmp_path_factory.mktemp("outputs"), "fig2b/rooms8-shaped.yaml",
+                        "levels.grid.algorithm.total_steps=2000")

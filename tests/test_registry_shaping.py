@@ -1,8 +1,6 @@
 """Registered ids carry the shaping wrapper: Φ from a finished run's level, the reward and info identities, the same
 shaping as the compiled kernel, and one-line errors for a run that does not fit."""
 
-from pathlib import Path
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -10,32 +8,18 @@ import pytest
 import multinav
 from multinav.config import ConfigError
 from multinav.envs.registration import ray_env_creator, registered_envs
-from multinav.hierarchy import load_experiment
-from multinav.runs import provenance, run_one, write_run_record
 from multinav.shaping import ShapedReward, find_wrapper, potential_from_run, product_of
 from multinav.tabular.q_learning import QLearning, QLearningConfig, sample_outcome
 
-ROOT = Path(__file__).resolve().parent.parent
 GRID = "multinav/Rooms8Grid-v0"
 
 
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
-    """A finished rooms8 run (abstract level as in Fig. 2b, a short grid level)."""
-    exp = load_experiment(str(ROOT / "experiments/fig2b/rooms8-shaped.yaml"),
-                          [f"out={tmp_path_factory.mktemp('outputs')}", "runs=1",
-                           "levels.grid.algorithm.total_steps=2000"])
-    write_run_record(exp, 0, provenance())
-    run_one(exp, 0)
-    return exp.run_dir(0)
-
-
-def test_potential_is_the_abstract_value_of_the_cell_room(run_dir):
+def test_potential_is_the_abstract_value_of_the_cell_room(rooms8_run):
     """Φ(x, y, q) = V̂*_abstract(room of (x, y), q), read from models/abstract/value.npy, on every grid state."""
-    value = np.load(run_dir / "models/abstract/value.npy")
-    env = gym.make(GRID, shaping={"from": str(run_dir), "level": "abstract"})
+    value = np.load(rooms8_run / "models/abstract/value.npy")
+    env = gym.make(GRID, shaping={"from": str(rooms8_run), "level": "abstract"})
     wrapper, product = find_wrapper(env, ShapedReward), product_of(env)
-    upper = potential_from_run(run_dir, "abstract").env
+    upper = potential_from_run(rooms8_run, "abstract").env
     n_q = product.task.dfa.n_states
     phis = []
     for s in range(product.model.n_states):
@@ -48,13 +32,12 @@ def test_potential_is_the_abstract_value_of_the_cell_room(run_dir):
 
 
 @pytest.mark.parametrize("return_invariant", [False, True])
-def test_reward_is_true_reward_plus_shaping_from_info(run_dir, return_invariant):
+def test_reward_is_true_reward_plus_shaping_from_info(rooms8_run, return_invariant):
     """reward = r + γΦ(s') − Φ(s) with every term from info; reward="true" returns r with the same info."""
-    section = {"from": str(run_dir), "level": "abstract", "return_invariant": return_invariant, "gamma": 0.95}
-    shaped = gym.make(GRID, env={"kind": "grid_rooms", "map": "rooms8", "start": [19, 7], "fail_p": 0.04, "time_limit": 30},
-                      shaping=section)
-    true = gym.make(GRID, env={"kind": "grid_rooms", "map": "rooms8", "start": [19, 7], "fail_p": 0.04, "time_limit": 30},
-                    shaping={**section, "reward": "true"})
+    section = {"from": str(rooms8_run), "level": "abstract", "return_invariant": return_invariant, "gamma": 0.95}
+    near_goal = {"kind": "grid_rooms", "map": "rooms8", "start": [19, 7], "fail_p": 0.04, "time_limit": 30}
+    shaped = gym.make(GRID, env=near_goal, shaping=section)
+    true = gym.make(GRID, env=near_goal, shaping={**section, "reward": "true"})
     rng = np.random.default_rng(0)
     ends = {"terminated": 0, "truncated": 0}
     for episode in range(30):
@@ -77,11 +60,11 @@ def test_reward_is_true_reward_plus_shaping_from_info(run_dir, return_invariant)
 
 
 @pytest.mark.parametrize("return_invariant", [False, True])
-def test_kernel_shapes_like_the_registered_env(run_dir, return_invariant):
+def test_kernel_shapes_like_the_registered_env(rooms8_run, return_invariant):
     """The compiled kernel, fed the potential table of the registered env's wrapper, gives the same shaped returns
     as the registered env on the same transitions (the kernel's own random draws, replayed on the env)."""
     sections = {"env": {"kind": "grid_rooms", "map": "rooms8", "start": [19, 7], "fail_p": 0.0, "time_limit": 30},
-                "shaping": {"from": str(run_dir), "level": "abstract", "return_invariant": return_invariant}}
+                "shaping": {"from": str(rooms8_run), "level": "abstract", "return_invariant": return_invariant}}
     env = gym.make(GRID, **sections)
     wrapper, product = find_wrapper(env, ShapedReward), product_of(env)
     model = product.model
@@ -116,10 +99,10 @@ def test_kernel_shapes_like_the_registered_env(run_dir, return_invariant):
     np.testing.assert_allclose(log["return_active"], returns, atol=1e-12)
 
 
-def test_ray_env_config_takes_the_same_shaping_section(run_dir):
+def test_ray_env_config_takes_the_same_shaping_section(rooms8_run):
     entry = next(e for e in registered_envs() if e.id == GRID)
-    env = ray_env_creator(entry)({"shaping": {"from": str(run_dir), "level": "abstract"}})
-    reference = gym.make(GRID, shaping={"from": str(run_dir), "level": "abstract"})
+    env = ray_env_creator(entry)({"shaping": {"from": str(rooms8_run), "level": "abstract"}})
+    reference = gym.make(GRID, shaping={"from": str(rooms8_run), "level": "abstract"})
     (_, info), (_, ref_info) = env.reset(seed=1), reference.reset(seed=1)
     assert info["potential"] == ref_info["potential"]
     for action in [2, 2, 3, 3, 2, 2, 2]:
@@ -128,11 +111,11 @@ def test_ray_env_config_takes_the_same_shaping_section(run_dir):
         ray_env_creator(entry)({"shapping": {}})
 
 
-def test_potential_from_run_shapes_any_wrapper(run_dir):
+def test_potential_from_run_shapes_any_wrapper(rooms8_run):
     """multinav.potential_from_run is the same Φ, composed with the env's mapping by ShapedReward itself."""
-    phi = multinav.potential_from_run(str(run_dir), level="abstract")
+    phi = multinav.potential_from_run(str(rooms8_run), level="abstract")
     mine = ShapedReward(gym.make(GRID), phi, gamma=0.98, reward="shaped")
-    registered = gym.make(GRID, shaping={"from": str(run_dir), "level": "abstract"})
+    registered = gym.make(GRID, shaping={"from": str(rooms8_run), "level": "abstract"})
     (_, a), (_, b) = mine.reset(seed=3), registered.reset(seed=3)
     assert a["potential"] == b["potential"] == phi.on(gym.make(GRID))(np.array([2, 3, 0]))
     for action in [1, 2, 2, 3, 5, 0]:
@@ -141,7 +124,8 @@ def test_potential_from_run_shapes_any_wrapper(run_dir):
 
 @pytest.mark.parametrize("kwargs, message", [
     ({"shaping": {"from": "/no/such/run"}}, "shaping.from: /no/such/run has no run.yaml: not a run directory"),
-    ({"shaping": {"from": "{run}", "level": "nope"}}, "shaping.from: {run} has no level 'nope' (levels: abstract, grid)"),
+    ({"shaping": {"from": "{run}", "level": "nope"}},
+     "shaping.from: {run} has no level 'nope' (levels: abstract, grid)"),
     ({"shaping": {"from": "{run}", "reward": "both"}}, "shaping.reward: must be one of ['shaped', 'true'], got 'both'"),
     ({"shaping": {"from": "{run}", "level": "abstract", "source": 1}}, "shaping.source: unknown key"),
     ({"shaping": {"from": "{run}"}},
@@ -155,16 +139,16 @@ def test_potential_from_run_shapes_any_wrapper(run_dir):
      "shaping.from: level 'abstract' of {run} (abstract_rooms, map rooms8, task reach G) does not fit this env "
      "(grid_rooms, map rooms8, task reach y): different task automata"),
 ])
-def test_a_run_that_does_not_fit_is_one_config_error(run_dir, kwargs, message):
+def test_a_run_that_does_not_fit_is_one_config_error(rooms8_run, kwargs, message):
     def fill(value):
         return {k: fill(v) for k, v in value.items()} if isinstance(value, dict) else \
-            value.format(run=run_dir) if isinstance(value, str) else value
+            value.format(run=rooms8_run) if isinstance(value, str) else value
     with pytest.raises(ConfigError) as err:
         gym.make(GRID, **fill(kwargs))
     assert str(err.value).startswith(fill({"m": message})["m"]) and "\n" not in str(err.value)
 
 
-def test_abstract_env_cannot_be_shaped_by_an_abstract_level(run_dir):
+def test_abstract_env_cannot_be_shaped_by_an_abstract_level(rooms8_run):
     with pytest.raises(ConfigError, match="does not fit this env .abstract_rooms, map rooms8, task reach G.: "
                                           "no mapping from abstract_rooms to abstract_rooms$"):
-        gym.make("multinav/Rooms8Abstract-v0", shaping={"from": str(run_dir), "level": "abstract"})
+        gym.make("multinav/Rooms8Abstract-v0", shaping={"from": str(rooms8_run), "level": "abstract"})

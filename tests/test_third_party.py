@@ -14,12 +14,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from conftest import finished_run
 
 import multinav
 from multinav.envs import rendering
 from multinav.envs.registration import registered_envs
-from multinav.hierarchy import load_experiment
-from multinav.runs import provenance, run_one, write_run_record
 from multinav.shaping import ShapedReward, find_wrapper, product_of
 from multinav.tabular.value_iteration import exact_episode, greedy_policy, value_iteration
 
@@ -31,23 +30,8 @@ LEVELS = [e.id for e in registered_envs() if e.task is not None]
 @pytest.fixture(scope="module")
 def rooms4_run(tmp_path_factory):
     """A finished rooms4 run: the abstract level of Fig. 2a (its V̂* shapes the grid) and a token grid level."""
-    exp = load_experiment(str(ROOT / "experiments/fig2a/rooms4-shaped.yaml"),
-                          [f"out={tmp_path_factory.mktemp('outputs')}", "runs=1",
-                           "levels.grid.algorithm.total_steps=1000"])
-    write_run_record(exp, 0, provenance())
-    run_one(exp, 0)
-    return exp.run_dir(0)
-
-
-@pytest.fixture(scope="module")
-def rooms8_run(tmp_path_factory):
-    """A finished rooms8 run as the README's Train section makes it (the grid level shortened)."""
-    exp = load_experiment(str(ROOT / "experiments/fig2b/rooms8-shaped.yaml"),
-                          [f"out={tmp_path_factory.mktemp('outputs')}", "runs=1",
-                           "levels.grid.algorithm.total_steps=1000"])
-    write_run_record(exp, 0, provenance())
-    run_one(exp, 0)
-    return exp.run_dir(0)
+    return finished_run(tmp_path_factory.mktemp("outputs"), "fig2a/rooms4-shaped.yaml",
+                        "levels.grid.algorithm.total_steps=1000")
 
 
 def exact_length_of(model, env) -> tuple[float, float]:
@@ -194,8 +178,9 @@ def test_rllib_ppo_iteration_on_a_shaped_registered_grid(ray_local, rooms4_run):
 
 # ====================================================================================================== README
 #: The README's budgets, made small here; each pattern must occur in the README's examples.
-SMALL = [(r"\.learn\([\d_]+\)", ".learn(300)"), (r"train_batch_size_per_learner=\d+", "train_batch_size_per_learner=200"),
-         (r"minibatch_size=\d+", "minibatch_size=100"), (r"num_env_runners=1", "num_env_runners=0")]
+SMALL = [(r"\.learn\([\d_]+\)", ".learn(300)"), (r"num_env_runners=1", "num_env_runners=0"),
+         (r"train_batch_size_per_learner=\d+", "train_batch_size_per_learner=200"),
+         (r"minibatch_size=\d+", "minibatch_size=100")]
 README_RUN = "outputs/rooms8-shaped/seed0"
 
 

@@ -3,7 +3,7 @@
 :func:`make_env` is how multinav builds every level: the dynamics of an :class:`~multinav.config.EnvConfig` composed
 with the task of a :class:`~multinav.config.TaskConfig`; every bad value becomes a :class:`ConfigError` naming its field.
 
-Registered ids (with gymnasium by importing :mod:`multinav.envs`, and with Ray Tune by :func:`register_envs`):
+Registered ids (with gymnasium by importing :mod:`multinav`, and with Ray Tune by :func:`register_envs`):
 
 * the dynamics alone: ``multinav/AbstractRooms-v0``, ``multinav/GridRooms-v0`` (``gymnasium.make`` keyword arguments
   are the env class's);
