@@ -67,10 +67,10 @@ class Curve:
     time_limit: int = 0  # episode limit of the bottom level: the longest possible greedy length
     returns: np.ndarray | None = None  # [seeds, N] training return_active of the first N episodes common to all seeds
 
-    @property
-    def label(self) -> str:
+    def label(self, over_steps: bool = True) -> str:
+        """Legend entry; against environment steps it says the shift of a curve with upper levels."""
         seeds = len(self.length)
-        shifted = f", shifted by the upper levels' {self.shift:g} steps" if self.shift else ""
+        shifted = f", shifted by the upper levels' {self.shift:g} steps" if self.shift and over_steps else ""
         return f"{self.method} — {self.name}, {seeds} seed{'s' if seeds != 1 else ''}{shifted}"
 
 
@@ -320,7 +320,12 @@ def table_markdown(rows: list[dict], tolerance: float) -> str:
 # ====================================================================================================== drawing
 def y_label(curves: list[Curve]) -> str:
     episodes = " or ".join(str(e) for e in sorted({c.episodes for c in curves}))
-    return f"episode length (greedy, mean of {episodes} episodes per evaluation)"
+    return f"episode length, greedy\n(mean of {episodes} episodes per evaluation)"
+
+
+def below(axes) -> None:
+    """The legend under the axes (and their x label): long entries never hide a curve."""
+    axes.legend(fontsize="small", loc="upper center", bbox_to_anchor=(0.5, -0.14), frameon=False)
 
 
 def draw(name: str, curves: list[Curve], ci: str, out: Path) -> None:
@@ -329,7 +334,7 @@ def draw(name: str, curves: list[Curve], ci: str, out: Path) -> None:
     from matplotlib.figure import Figure
 
     with_returns = all(c.returns is not None for c in curves)  # Fig. 3's panel, unless mixed with others
-    fig = Figure(figsize=(8.0, 9.0 if with_returns else 5.5), layout="constrained")
+    fig = Figure(figsize=(8.0, 10.0 if with_returns else 5.5), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(2 if with_returns else 1, 1, squeeze=False)[:, 0]
     band_label = "mean ± std over seeds, clipped to the possible lengths" if ci == "std" else \
@@ -337,21 +342,21 @@ def draw(name: str, curves: list[Curve], ci: str, out: Path) -> None:
     top = axes[0]
     for curve in curves:
         mean, low, high = band(curve.length, ci, length_bounds(curve))
-        line, = top.plot(curve.steps, mean, label=curve.label)
+        line, = top.plot(curve.steps, mean, label=curve.label())
         top.fill_between(curve.steps, low, high, color=line.get_color(), alpha=0.25, linewidth=0)
     for optimum in sorted({round(float(c.optimal.mean()), 6) for c in curves if c.optimal is not None}):
         top.axhline(optimum, linestyle="--", color="black", linewidth=1, label=f"exact optimum {optimum:.2f}")
     top.set(xlabel="environment steps", ylabel=y_label(curves), title=f"{name} ({band_label})")
-    top.legend(fontsize="small")
+    below(top)
     if with_returns:
         bottom = axes[1]
         for curve in curves:
             mean, low, high = band(curve.returns, ci, (curve.returns.min(axis=0), curve.returns.max(axis=0)))
             episodes = np.arange(len(mean))
-            line, = bottom.plot(episodes, mean, linewidth=0.8, label=curve.label)
+            line, = bottom.plot(episodes, mean, linewidth=0.8, label=curve.label(over_steps=False))
             bottom.fill_between(episodes, low, high, color=line.get_color(), alpha=0.25, linewidth=0)
         bottom.set(xlabel="training episode", ylabel="discounted training return observed by the agent")
-        bottom.legend(fontsize="small")
+        below(bottom)
     out.mkdir(parents=True, exist_ok=True)
     for suffix in ("png", "pdf"):
         # No creation date: the same outputs give byte-identical files.

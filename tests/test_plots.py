@@ -134,11 +134,12 @@ def test_legend_names_seeds_and_shift_only_of_shifted_curves(tmp_path):
         write_run(shaped, seed, drop_at(3000), drop_at(3000), levels=hierarchy, shift=1000)
     write_run(shaped, 2, drop_at(3000), drop_at(3000), levels=hierarchy, shift=1000)
     plain_curve, shaped_curve = curve_of(plain), curve_of(shaped)
-    assert plain_curve.label == "Q-learning — rooms8-q, 2 seeds"
-    assert shaped_curve.label == "Q-learning + RS (ours) — rooms8-shaped, 3 seeds, shifted by the upper levels' " \
+    assert plain_curve.label() == "Q-learning — rooms8-q, 2 seeds"
+    assert shaped_curve.label() == "Q-learning + RS (ours) — rooms8-shaped, 3 seeds, shifted by the upper levels' " \
         "1000 steps"
-    assert y_label([plain_curve]) == "episode length (greedy, mean of 10 episodes per evaluation)"
-    assert y_label([plain_curve, shaped_curve]) == "episode length (greedy, mean of 10 or 20 episodes per evaluation)"
+    assert shaped_curve.label(over_steps=False) == "Q-learning + RS (ours) — rooms8-shaped, 3 seeds"  # Fig. 3's panel
+    assert y_label([plain_curve]) == "episode length, greedy\n(mean of 10 episodes per evaluation)"
+    assert y_label([plain_curve, shaped_curve]) == "episode length, greedy\n(mean of 10 or 20 episodes per evaluation)"
 
 
 def test_experiment_dir_writes_figure_and_tables(three_seeds, tmp_path, capsys):
