@@ -8,10 +8,11 @@ How it works (kept simple so that README edits need no change here):
   first on PATH. A block right after a line ``<!-- readme-test: skip (<why>) -->`` (invisible on GitHub) is not run:
   say why in the marker.
 * **Budgets**: the copy's experiment files (``experiments/*/*.yaml``, ``multinav/default.yaml``, ``tune_configs/``)
-  are shrunk by :func:`shrink` (one seed, 4 evaluations per tabular level, a few hundred steps of a deep
-  level), so that the commands run verbatim and write where the README says. Values written in a command win over
-  the files; :data:`REWRITES` lists the few commands made smaller here, and each of its patterns must match the
-  README (``test_rewrites_and_markers_match_the_readme``), so the two cannot drift apart.
+  are shrunk by :func:`shrink` (one seed, 4 evaluations per tabular level, a few hundred steps of a deep level, 2
+  points of a grid search), so that the commands run verbatim and write where the README says. Values written in a
+  command win over the files; :data:`REWRITES` lists the few commands made smaller here, and each of its patterns
+  must match the README (``test_rewrites_and_markers_match_the_readme``), so the two cannot drift apart.
+* Afterwards: the committed ``experiments/results/`` are untouched, and a few outputs the README names exist.
 * ``python -m multinav`` from the copy's root imports the copy's package (the working directory comes first on
   ``sys.path``), so its shrunk ``default.yaml`` is the default experiment.
 """
@@ -88,8 +89,9 @@ def shrink(raw: dict) -> dict:
             algorithm["total_steps"] = min(algorithm["total_steps"], TABULAR_EVALUATIONS * evaluation["interval"])
             if algorithm.get("epsilon_decay_steps"):
                 algorithm["epsilon_decay_steps"] = min(algorithm["epsilon_decay_steps"], algorithm["total_steps"])
-    if "seeds" in raw and "grid" in raw:  # a tune config: one seed per grid point
-        raw["seeds"] = raw["seeds"][:1]
+    if "grid" in raw:  # a tune config: 2 grid points (the first 2 values of its first key), one seed each
+        raw["grid"] = {key: values[:2] if i == 0 else values[:1] for i, (key, values) in enumerate(raw["grid"].items())}
+        raw["seeds"] = raw.get("seeds", [0])[:1]
     return raw
 
 
@@ -137,6 +139,8 @@ def test_rewrites_and_markers_match_the_readme():
          "evaluation": {"interval": 1000, "episodes": 10}}]}) == {"runs": 1, "levels": [
         {"algorithm": {"kind": "q_learning", "total_steps": 4000, "epsilon_decay_steps": 4000},
          "evaluation": {"interval": 1000, "episodes": 10}}]}
+    assert shrink({"experiment": "e.yaml", "grid": {"a": [1, 2, 3], "b": [4, 5]}, "seeds": [0, 1, 2]}) == \
+        {"experiment": "e.yaml", "grid": {"a": [1, 2], "b": [4]}, "seeds": [0]}
 
 
 def test_the_run_counts_of_reproduce_tabular_are_the_experiment_files():
