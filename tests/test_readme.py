@@ -182,3 +182,7 @@ def test_readme_walkthrough(tmp_path):
         assert (figures / f"{figure}.png").is_file() and (figures / f"{figure}-table.md").is_file(), figure
     assert "| rooms8-shaped | Q-learning + RS (ours) |" in (figures / "fig3-table.md").read_text()
     assert all((root / "outputs" / "rooms8-shaped" / f"seed{s}" / "finished.json").is_file() for s in range(3))
+    # What the README says of `test` without --episodes: one rendered episode of a deep level (the one it trained).
+    deep = next(c for c in commands if c.startswith("python -m multinav test") and "models/continuous" in c)
+    code, output = run(re.sub(r"--episodes \d+", "--render", deep), root, env)
+    assert code == 0 and "continuous: 1 greedy episodes" in output, output[-2000:]
