@@ -35,6 +35,9 @@ class ExperimentConfig:
     seeds: list[int] | None = None  # explicit seeds (overrides runs and seed)
     out: str = "outputs"  # output root directory
     max_concurrent: int | None = None  # runs (Tune trials) at once; null = one per CPU of the machine or cluster
+    # Deep experiments: seeds trained together in one trial, one process and one stacked module (multinav.rllib.batch);
+    # scheduling, not identity. Default BATCH_SEEDS_DEFAULT, measured in multinav/rllib/bench.py.
+    batch_seeds: int = 5
     overrides: list[str] = field(default_factory=list)  # the --set assignments that made this config from its file
     provenance: dict | None = None  # written into run.yaml (commit, diff, versions, map hashes); informative only
 
@@ -54,6 +57,8 @@ class ExperimentConfig:
                   "be its first and runs its length (or give seed and runs without seeds)")
         check(self.max_concurrent is None or self.max_concurrent > 0, f"{where}max_concurrent",
               f"must be > 0 or null, got {self.max_concurrent}")
+        check(0 < self.batch_seeds <= MAX_RUNS, f"{where}batch_seeds",
+              f"must be in [1, {MAX_RUNS}], got {self.batch_seeds}")
         names = [level.name for level in self.levels]
         for i, level in enumerate(self.levels):
             check(names.count(level.name) == 1, f"{where}levels.{level.name}", "duplicate level name")
@@ -101,7 +106,7 @@ def _parse_levels(raw: dict) -> dict:
 
 #: Keys whose override does not change what a run computes (where it goes, how many, which seeds, its name), so
 #: they do not give the run a directory of its own.
-PLACEMENT_KEYS = {"out", "runs", "seed", "seeds", "max_concurrent", "name"}
+PLACEMENT_KEYS = {"out", "runs", "seed", "seeds", "max_concurrent", "batch_seeds", "name"}
 
 
 def apply_override(raw: dict, assignment: str, record: bool = True) -> None:

@@ -1,5 +1,6 @@
-"""Runs of an experiment, one per seed, through Ray Tune (at most ``max_concurrent`` trials at once, 1 CPU each): a
-deep run is a trial of its own, tabular runs (about a second each) share a few trials (see :func:`group_runs`).
+"""Runs of an experiment, one per seed, through Ray Tune (at most ``max_concurrent`` trials at once, 1 CPU each): the
+seeds of a deep experiment share trials in batches of ``batch_seeds`` (trained together), tabular runs (about a second
+each) share a few trials (see :func:`group_runs`).
 
 Layout of a run: ``<out>/<experiment>/seed<S>/`` with ``run.yaml`` (the resolved config for that seed plus
 provenance: git commit, diff of uncommitted changes, package versions; ``train --params run.yaml`` re-runs exactly
@@ -67,12 +68,12 @@ def _map_digest(spec: str) -> str:
 
 def run_identity(config: dict) -> dict:
     """What makes two runs the same run: the resolved config without where it is written (``out``), how it is
-    scheduled (``max_concurrent``) and its provenance; maps enter by content (see :func:`map_hashes`). Both sides
+    scheduled (``max_concurrent``, ``batch_seeds``) and its provenance; maps enter by content (see :func:`map_hashes`). Both sides
     go through the config classes, so fields added with defaults after a run started do not change its identity."""
     exp = from_dict(ExperimentConfig, {**config, "levels": [
         from_dict(LevelConfig, level, f"levels.{level['name']}") for level in config["levels"]]}, "")
     identity = to_dict(exp)
-    for key in ("out", "max_concurrent", "provenance"):
+    for key in ("out", "max_concurrent", "batch_seeds", "provenance"):
         identity.pop(key, None)
     for level in identity["levels"]:
         level["env"]["map"] = _map_digest(level["env"]["map"])
@@ -123,15 +124,18 @@ def is_finished(exp: ExperimentConfig, seed: int) -> bool:
 
 def _trial(config: dict, plan: dict) -> None:
     """Tune function trainable: the runs ``plan`` gives this trial's config, one after the other (a trial costs ~1.5 s
-    to start here, a tabular run ~0.5 s, so `train` groups tabular runs into a few trials). Each run writes its
-    run.yaml when it starts, so the records of many seeds cost nothing before Ray starts. A run that fails is
-    reported and the group goes on."""
+    to start here, a tabular run ~0.5 s, so `train` groups tabular runs into a few trials), or a batch of a deep
+    experiment's seeds trained together (:func:`multinav.rllib.batch.run_batch`). Each run writes its run.yaml when
+    it starts, so the records of many seeds cost nothing before Ray starts. A run that fails is reported and the
+    group goes on."""
     from ray import tune
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.chdir(plan["cwd"])  # Tune starts trials in their own directory; user code may expect the caller's
     runs = plan["trials"][trial_key(config)]
+    batched = len(runs) > 1 and _is_deep(from_dict(ExperimentConfig, plan["experiments"][runs[0][0]], ""))
     failures = []
+    jobs = []
     for name, seed in runs:
         exp = from_dict(ExperimentConfig, plan["experiments"][name], "")
         run = f"{exp.name}/seed{seed}"
@@ -139,21 +143,40 @@ def _trial(config: dict, plan: dict) -> None:
 
         def report(row: dict, run=run, last=last) -> None:
             # A Tune report costs ~5-10 ms and a tabular level evaluates hundreds of times a second: a trial of its
-            # own reports every evaluation (what Tune users read), a group of runs at most one per second.
+            # own or a batch of deep seeds reports every evaluation (what Tune users read), a group of tabular runs
+            # at most one per second per run.
             now = time.monotonic()
-            if len(runs) == 1 or now - last[0] >= 1.0:
+            if len(runs) == 1 or batched or now - last[0] >= 1.0:
                 last[0] = now
                 tune.report({"event": "evaluation", "run": run, **row})
 
-        try:
+        def job(report, exp=exp, seed=seed) -> None:
             if not (exp.run_dir(seed) / "run.yaml").exists():  # a resumed run keeps the record it started with
                 write_run_record(exp, seed, plan["provenance"])
             run_one(exp, seed, report=report)
-        except Exception as err:  # noqa: BLE001 - reported to the driver, and the trial fails at its end
+
+        jobs.append((run, job, report))
+
+    def finish(run: str, err: BaseException | None) -> None:
+        if err is None:
+            tune.report({"event": "finished", "run": run})
+        else:
             failures.append(f"{run}: {type(err).__name__}: {err}")
             tune.report({"event": "failed", "run": run, "error": f"{type(err).__name__}: {err}"})
-        else:
-            tune.report({"event": "finished", "run": run})
+
+    if batched:
+        from multinav.rllib.batch import run_batch
+
+        for (run, _, _), err in zip(jobs, run_batch([(job, report) for _, job, report in jobs])):
+            finish(run, err)
+    else:
+        for run, job, report in jobs:
+            try:
+                job(report)
+            except Exception as err:  # noqa: BLE001 - reported to the driver, and the trial fails at its end
+                finish(run, err)
+            else:
+                finish(run, None)
     if failures:
         raise RuntimeError("; ".join(failures))
 
@@ -199,12 +222,19 @@ def _is_deep(exp: ExperimentConfig) -> bool:
 
 
 def group_runs(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int) -> list[list[tuple]]:
-    """Trials: a deep run alone (hours, own checkpoints); tabular runs in groups of at least 3, at most 4 groups per
-    concurrent slot, which keeps the slots busy to the end while paying the trial start-up a handful of times."""
-    deep = [[item] for item in pending if _is_deep(item[0])]
+    """Trials: the seeds of a deep experiment in batches of its ``batch_seeds`` (hours; trained together in one
+    process and one stacked module, each seed with its own checkpoints); tabular runs in groups of at least 3, at most
+    4 groups per concurrent slot, which keeps the slots busy to the end while paying the trial start-up a handful of
+    times."""
+    deep: dict[int, list[tuple]] = {}
+    for item in pending:
+        if _is_deep(item[0]):
+            deep.setdefault(id(item[0]), []).append(item)
+    batches = [items[i:i + items[0][0].batch_seeds] for items in deep.values()
+               for i in range(0, len(items), items[0][0].batch_seeds)]
     tabular = [item for item in pending if not _is_deep(item[0])]
     n_groups = min(4 * max_concurrent, -(-len(tabular) // 3))
-    return deep + [tabular[g::n_groups] for g in range(n_groups)]
+    return batches + [tabular[g::n_groups] for g in range(n_groups)]
 
 
 def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int | None, address: str | None, log,
@@ -284,6 +314,9 @@ def _progress_callback(total: int, log):
 
         def on_trial_result(self, iteration, trials, trial, result, **info):
             run, event = result.get("run"), result.get("event")
+            if event == "notice":  # e.g. a damaged checkpoint passed over on resume
+                log(f"{run}: {result['message']}")
+                return
             if event in ("finished", "failed"):
                 self.done += 1
                 tail = "done" if event == "finished" else f"FAILED: {result['error']}"

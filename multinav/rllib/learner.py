@@ -1,11 +1,18 @@
-"""The TorchLearner that trains the active and the passive Q-nets on one replayed batch (Algorithm 1).
+"""The TorchLearner that trains the active and the passive Q-nets on one replayed batch (Algorithm 1), for one seed
+or for a batch of seeds in one stacked module.
 
-Both members of :class:`~multinav.rllib.module.ActivePassiveQModule` see the same rows; the active member's target
-uses the shaped reward (column ``shaped_reward``), the passive member's the true reward (column ``rewards``). Per
-member: double-Q target r + γ·(1 − terminated)·Q_target(s', argmax_a Q(s', a)) (timeouts are not terminal, so they
-bootstrap), importance-weighted Huber loss, global-norm gradient clipping, Adam. The members' losses are summed: they
-share no parameter, so the sum's gradient is each member's own gradient, and one (fused) Adam over stacked tensors
-is exactly two Adams (Adam is elementwise). Clipping is computed per member, as two separate optimisers would.
+Both members of a seed's group in :class:`~multinav.rllib.module.ActivePassiveQModule` see the same rows (that seed's
+replay); the active member's target uses the shaped reward (column ``shaped_rewards``), the passive member's the true
+reward (column ``rewards``). Per member: double-Q target r + γ·(1 − terminated)·Q_target(s', argmax_a Q(s', a))
+(timeouts are not terminal unless ``timeout_terminal``, so they bootstrap), importance-weighted Huber loss,
+global-norm gradient clipping, Adam. The members' losses are summed: they share no parameter, so the sum's gradient
+is each member's own gradient; clipping is computed per member, as separate optimisers would, and
+:class:`MemberAdam` is Adam per member (Adam is elementwise; each member keeps its own step count).
+
+A batch of seeds: the columns are rows-first with one column per seed ([rows, seeds, ...], so minibatches are sliced
+by row as RLlib does), and :meth:`ActivePassiveDQNLearner.update_groups` trains the members of some seeds only (a
+seed whose update is due while the others' are not: ``update_on: episodes``, or a seed catching up after a resume).
+Counters (SGD steps, skipped steps, target syncs) are per seed.
 
 The target nets are synced by the sampler (:meth:`ActivePassiveDQNLearner.sync_target_networks`) every
 ``target_update_interval`` env steps: the sampler knows the env steps, and with SGD steps once per episode a check
@@ -19,6 +26,7 @@ from __future__ import annotations
 import logging
 from typing import Any
 
+import numpy as np
 import torch
 
 from ray.rllib.core.columns import Columns
@@ -32,25 +40,27 @@ from ray.rllib.utils.metrics import (
     NUM_MODULE_STEPS_TRAINED_LIFETIME,
 )
 
+from multinav.rllib.module import legacy_block_layout
+
 logger = logging.getLogger(__name__)
 
 SHAPED_REWARDS = "shaped_rewards"
 WEIGHTS = "weights"
 TERMINATEDS = Columns.TERMINATEDS
+COUNTERS = ("num_target_updates", "num_sgd_steps", "num_skipped_steps")
 
 
 def double_q_loss(q, q_next, q_target_next, actions, rewards, terminated, weights, gamma: float, delta: float):
     """Per-member importance-weighted Huber loss of the double-Q target, and the |TD errors|.
 
     ``q`` [M, n, A] online Q of s (with gradient), ``q_next`` / ``q_target_next`` [M, n, A] online / target Q of s',
-    ``rewards`` [M, n] (each member its own reward), ``terminated``/``weights``/``actions`` [n]. Returns
+    ``rewards``, ``actions``, ``terminated``, ``weights`` [M, n] (each member its rows' values). Returns
     (loss [M], |δ| [M, n]).
     """
-    members, n = q.shape[0], q.shape[1]
     best_next = q_next.argmax(dim=-1, keepdim=True)
     q_next_value = q_target_next.gather(-1, best_next).squeeze(-1)
     target = rewards + gamma * (1.0 - terminated) * q_next_value
-    q_taken = q.gather(-1, actions.view(1, n, 1).expand(members, n, 1)).squeeze(-1)
+    q_taken = q.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
     huber = torch.nn.functional.huber_loss(q_taken, target, reduction="none", delta=delta)
     return (weights * huber).mean(dim=1), (q_taken - target).detach().abs()
 
@@ -62,6 +72,66 @@ def clip_per_member_(grads: list[torch.Tensor], max_norm: float) -> torch.Tensor
     scale = (max_norm / (norm + 1e-6)).clamp(max=1.0)
     torch._foreach_mul_(grads, [scale.view((members,) + (1,) * (g.dim() - 1)) for g in grads])
     return norm
+
+
+def _by_group(column: torch.Tensor) -> torch.Tensor:
+    """A batch column [n] (one seed) or rows-first [n, g] as [g, n]."""
+    return column.unsqueeze(0) if column.dim() == 1 else column.t()
+
+
+class MemberAdam(torch.optim.Optimizer):
+    """Adam over parameters stacked on a leading member axis, each member stepped as a tensor of its own.
+
+    Every step runs torch's Adam kernel (``torch.optim.adam.adam``, fused or not as configured) on each chosen
+    member's slices, each with its own step count: a member's update is the same floating-point computation whether
+    the member is alone, one of a batch of seeds, or stepped while the others are not (the kernel's vectorised and
+    scalar parts split a tensor by position, so a whole stacked tensor would round its members differently). State
+    per parameter: ``step`` [members] and Adam's ``exp_avg``/``exp_avg_sq``, so a member's slice is the state torch's
+    Adam has for that member trained alone (a scalar ``step``, as torch's Adam saves it, loads as every member's).
+    """
+
+    def __init__(self, params, members: int, lr: float, eps: float, fused: bool, betas=(0.9, 0.999)):
+        super().__init__(params, {"lr": lr, "betas": betas, "eps": eps, "weight_decay": 0.0, "amsgrad": False,
+                                  "maximize": False, "foreach": None, "capturable": False, "differentiable": False,
+                                  "fused": fused, "decoupled_weight_decay": False})
+        self.members = members
+
+    def _state(self, p: torch.Tensor) -> dict:
+        state = self.state[p]
+        if not state:
+            state["step"] = torch.zeros(self.members, dtype=torch.float32)
+            state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+            state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+        return state
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        super().load_state_dict(state_dict)
+        for p, state in self.state.items():
+            if "step" in state and state["step"].dim() == 0:  # torch's Adam: one count for the whole tensor
+                state["step"] = state["step"].reshape(1).expand(self.members).clone()
+            for key in ("exp_avg", "exp_avg_sq"):
+                if key in state and state[key].shape != p.shape:
+                    state[key] = legacy_block_layout(state[key], p.shape)
+
+    @torch.no_grad()
+    def step(self, closure=None, members: list[int] | None = None):
+        """One Adam step of ``members`` (default all) on the parameters that have gradients."""
+        from torch.optim.adam import adam
+
+        chosen = range(self.members) if members is None else members
+        for group in self.param_groups:
+            slices: list[list[torch.Tensor]] = [[], [], [], [], []]  # params, grads, exp_avgs, exp_avg_sqs, steps
+            for p in group["params"]:
+                if p.grad is None:
+                    continue
+                state = self._state(p)
+                for out, tensor in zip(slices, (p, p.grad, state["exp_avg"], state["exp_avg_sq"], state["step"])):
+                    views = tensor.unbind(0)  # views: the kernel updates each member's slices (and count) in place
+                    out.extend(views[m] for m in chosen)
+            if slices[0]:
+                beta1, beta2 = group["betas"]
+                adam(*slices[:4], [], slices[4], foreach=False, fused=group["fused"], amsgrad=False, beta1=beta1,
+                     beta2=beta2, lr=group["lr"], weight_decay=0.0, eps=group["eps"], maximize=False)
 
 
 class _InOrderMinibatches:
@@ -83,8 +153,7 @@ class ActivePassiveDQNLearner(TorchLearner):
     """Learner of :class:`ActivePassiveQModule`; hyper-parameters come from ``config.learner_config_dict``.
 
     ``learner_config_dict`` keys: ``gamma``, ``lr``, ``adam_eps``, ``grad_clip``, ``huber_delta``,
-    ``fused_adam``, ``reward_columns`` (per member: ``"shaped_rewards"`` or
-    ``"rewards"``).
+    ``fused_adam``, ``reward_columns`` (per member of a seed: ``"shaped_rewards"`` or ``"rewards"``).
     """
 
     def build(self) -> None:
@@ -94,33 +163,51 @@ class ActivePassiveDQNLearner(TorchLearner):
         self.grad_clip = float(hp["grad_clip"])
         self.huber_delta = float(hp["huber_delta"])
         self.reward_columns = list(hp["reward_columns"])
-        self.num_target_updates = 0
-        self.num_sgd_steps = 0
-        self.num_skipped_steps = 0
         self.td_errors: list[torch.Tensor] = []
-        self._step_ok = True
         self._rows_trained, self._env_steps_trained = {}, 0
-        for module in self.module._rl_modules.values():
-            module.unwrapped().make_target_networks()
-            if len(self.reward_columns) != module.unwrapped().members:
-                raise ValueError(f"reward_columns {self.reward_columns} do not match the module's "
-                                 f"{module.unwrapped().members} member(s)")
+        (module_id, module), = self.module._rl_modules.items()
+        self.module_id, self.qmodule = module_id, module.unwrapped()
+        self.qmodule.make_target_networks()
+        if len(self.reward_columns) != self.qmodule.members:
+            raise ValueError(f"reward_columns {self.reward_columns} do not match the module's "
+                             f"{self.qmodule.members} member(s) per seed")
+        groups = self.qmodule.groups
+        self.num_target_updates, self.num_sgd_steps, self.num_skipped_steps = ([0] * groups for _ in COUNTERS)
+        self._members_ok: list[bool] = []
 
     # --------------------------------------------------------------------------------------------- optimiser
     def configure_optimizers_for_module(self, module_id, config=None) -> None:
         hp = self.config.learner_config_dict
-        params = self.get_parameters(self._module[module_id])
-        optimizer = torch.optim.Adam(params, lr=float(hp["lr"]), eps=float(hp["adam_eps"]),
-                                     fused=bool(hp.get("fused_adam", True)))
+        module = self._module[module_id]
+        params = self.get_parameters(module)
+        optimizer = MemberAdam(params, module.unwrapped().qnet.members, lr=float(hp["lr"]), eps=float(hp["adam_eps"]),
+                               fused=bool(hp.get("fused_adam", True)))
         # Constant step size: no RLlib lr scheduler (the paper's lr is fixed).
         self.register_optimizer(module_id=module_id, optimizer=optimizer, params=params)
 
+    # --------------------------------------------------------------------------------------------- update
+    def update_groups(self, groups: list[int] | None, **update_kwargs):
+        """``Learner.update`` of the members of ``groups`` (seed indices; None: all) on a rows-first batch with one
+        column per seed of ``groups``."""
+        self.qmodule.train_groups = groups
+        try:
+            return self.update(**update_kwargs)
+        finally:
+            self.qmodule.train_groups = None
+
+    def _trained_groups(self) -> list[int]:
+        groups = self.qmodule.train_groups
+        return list(range(self.qmodule.groups)) if groups is None else list(groups)
+
     # --------------------------------------------------------------------------------------------- loss
     def compute_loss_for_module(self, *, module_id, config, batch: dict[str, Any], fwd_out: dict[str, Any]):
-        rewards = torch.stack([batch[column] for column in self.reward_columns])  # [members, n]
+        members = self.qmodule.members
+        rewards = torch.stack([_by_group(batch[column]) for column in self.reward_columns], dim=1)  # [g, members, n]
+        per_member = lambda column: _by_group(column).repeat_interleave(members, dim=0)  # noqa: E731
         loss_per_member, td_abs = double_q_loss(
-            fwd_out["q"], fwd_out["q_next"], fwd_out["q_target_next"], batch[Columns.ACTIONS].long(), rewards,
-            batch[TERMINATEDS].float(), batch[WEIGHTS], self.gamma, self.huber_delta)
+            fwd_out["q"], fwd_out["q_next"], fwd_out["q_target_next"], per_member(batch[Columns.ACTIONS].long()),
+            rewards.reshape(-1, rewards.shape[-1]), per_member(batch[TERMINATEDS].float()),
+            per_member(batch[WEIGHTS]), self.gamma, self.huber_delta)
         self.td_errors.append(td_abs)
         self._last_losses = loss_per_member.detach()
         return loss_per_member.sum()
@@ -132,19 +219,29 @@ class ActivePassiveDQNLearner(TorchLearner):
         if not grads:
             return gradients_dict
         norm = clip_per_member_(grads, self.grad_clip)
-        self._step_ok = bool(torch.isfinite(norm).all())
+        self._members_ok = torch.isfinite(norm).tolist()
         self._last_grad_norm = norm
         return gradients_dict
 
     def apply_gradients(self, gradients_dict) -> None:
-        """Step every optimiser, unless a gradient is non-finite (then skip the step and count it)."""
-        self.num_sgd_steps += 1
-        if not self._step_ok:
-            self.num_skipped_steps += 1
-            logger.warning("non-finite gradient: skipping this SGD step (%d so far)", self.num_skipped_steps)
+        """Step the members of the trained seeds, except a seed with a non-finite gradient (its step is skipped
+        and counted, as a lone seed's whole step would be)."""
+        members = self.qmodule.members
+        stepped = []
+        for g in self._trained_groups():
+            self.num_sgd_steps[g] += 1
+            if all(self._members_ok[g * members:(g + 1) * members]):
+                stepped.append(g)
+            else:
+                self.num_skipped_steps[g] += 1
+                logger.warning("non-finite gradient: skipping this SGD step of seed index %d (%d so far)", g,
+                               self.num_skipped_steps[g])
+        if not stepped:
             return
+        chosen = None if len(stepped) == self.qmodule.groups else [g * members + j for g in stepped
+                                                                      for j in range(members)]
         for optimizer in self._named_optimizers.values():
-            optimizer.step()
+            optimizer.step(members=chosen)
 
     # --------------------------------------------------------------------------------------------- batching
     def _create_iterator_if_necessary(self, *, training_data, num_total_minibatches=0, num_epochs=1,
@@ -195,12 +292,18 @@ class ActivePassiveDQNLearner(TorchLearner):
         super().after_gradient_based_update(timesteps=timesteps)
         self._flush_trained_metrics()
 
-    def sync_target_networks(self) -> None:
+    def sync_target_networks(self, groups: list[int] | None = None) -> None:
+        """Copy the online nets of ``groups`` (default all) into their target nets."""
+        members = self.qmodule.group_members(groups)
         with torch.no_grad():
-            for module in self.module._rl_modules.values():
-                for main, target in module.unwrapped().get_target_network_pairs():
+            for main, target in self.qmodule.get_target_network_pairs():
+                if members is None:
                     torch._foreach_copy_(list(target.parameters()), list(main.parameters()))
-        self.num_target_updates += 1
+                else:
+                    for t, p in zip(target.parameters(), main.parameters()):
+                        t.index_copy_(0, members, p.index_select(0, members))
+        for g in (range(self.qmodule.groups) if groups is None else groups):
+            self.num_target_updates[g] += 1
 
     def pop_td_errors(self) -> torch.Tensor:
         """|TD errors| [members, rows] of the minibatches since the last call, in row order."""
@@ -211,15 +314,60 @@ class ActivePassiveDQNLearner(TorchLearner):
     # --------------------------------------------------------------------------------------------- state
     def get_state(self, *args, **kwargs):
         state = super().get_state(*args, **kwargs)
-        state["multinav_counters"] = {
-            "num_target_updates": self.num_target_updates,
-            "num_sgd_steps": self.num_sgd_steps, "num_skipped_steps": self.num_skipped_steps}
+        state["multinav_counters"] = {name: list(getattr(self, name)) for name in COUNTERS}
         return state
 
     def set_state(self, state) -> None:
         super().set_state(state)
         counters = state.get("multinav_counters")
-        if counters:
-            self.num_target_updates = counters["num_target_updates"]
-            self.num_sgd_steps = counters["num_sgd_steps"]
-            self.num_skipped_steps = counters["num_skipped_steps"]
+        if counters:  # a list per seed (a scalar: a checkpoint of one seed before batches)
+            for name in COUNTERS:
+                value = counters[name]
+                setattr(self, name, [int(v) for v in value] if isinstance(value, (list, tuple)) else [int(value)])
+
+    def group_state(self, group: int) -> dict:
+        """The learner state of one seed of the batch, as the learner of that seed alone has it (its members'
+        slices of the module, target and Adam state; its counters): what its checkpoint holds."""
+        state = self.get_state(not_components="metrics_logger")
+        members = self.qmodule.members
+        part = slice(group * members, (group + 1) * members)
+
+        def cut(tree):
+            return {k: cut(v) if isinstance(v, dict) else v[part] for k, v in tree.items()}
+
+        state["rl_module"] = {mid: cut(module) for mid, module in state["rl_module"].items()}
+        for optimizer in state["optimizer"].values():
+            optimizer["state"]["state"] = {i: cut(s) for i, s in optimizer["state"]["state"].items()}
+        state["multinav_counters"] = {name: [values[group]] for name, values in state["multinav_counters"].items()}
+        return state
+
+    def set_group_states(self, states: dict[int, dict]) -> None:
+        """Load the states of some seeds (each as :meth:`group_state` gives it) into their slices of the batch."""
+        full = self.get_state(not_components="metrics_logger")
+        members = self.qmodule.members
+        for group, state in states.items():
+            part = slice(group * members, (group + 1) * members)
+
+            def paste(into, tree):
+                for k, v in tree.items():
+                    if isinstance(v, dict):
+                        paste(into[k], v)
+                    else:
+                        into[k][part] = legacy_block_layout(torch.as_tensor(v), into[k][part].shape).numpy() \
+                            if np.shape(v) != into[k][part].shape else v
+
+            for mid, module in state["rl_module"].items():
+                paste(full["rl_module"][mid], module)
+            for name, optimizer in state["optimizer"].items():
+                into = full["optimizer"][name]["state"]["state"]
+                for i, s in optimizer["state"]["state"].items():
+                    s = dict(s)
+                    if np.ndim(s["step"]) == 0:  # torch's Adam of a checkpoint before batches
+                        s["step"] = np.full(members, float(s["step"]), dtype=np.float32)
+                    paste(into.setdefault(i, {k: np.zeros((self.qmodule.qnet.members,) + np.shape(v)[1:],
+                                                          dtype=np.asarray(v).dtype) for k, v in s.items()}), s)
+            counters = state.get("multinav_counters") or {}
+            for name in COUNTERS:
+                value = counters.get(name, 0)
+                full["multinav_counters"][name][group] = int(value[0] if isinstance(value, (list, tuple)) else value)
+        self.set_state(full)

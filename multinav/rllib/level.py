@@ -1,12 +1,21 @@
-"""The deep level: sampling, training, evaluation and checkpoints of the active/passive DQN (Algorithm 1).
+"""The deep level: sampling, training, evaluation and checkpoints of the active/passive DQN (Algorithm 1), for one
+seed or for a batch of seeds trained together.
 
-The loop owns the env and the replay buffer and drives an RLlib ``Learner`` directly (no Algorithm, no EnvRunner, no
-Ray cluster): it is a local learner, as in an Algorithm built with ``num_env_runners=0, num_learners=0``, so
+The loop owns the envs and the replay buffers and drives an RLlib ``Learner`` directly (no Algorithm, no EnvRunner,
+no Ray cluster): it is a local learner, as in an Algorithm built with ``num_env_runners=0, num_learners=0``, so
 ``run_level`` runs unchanged in a Tune function trainable at 1 CPU and never calls ``ray.init``.
 
-Per env step t (1-based): the active member acts ε-greedily (ε linear from ``epsilon`` to ``epsilon_end`` over
-``epsilon_decay_steps``); the transition (s, a, r, r + F, s', terminated) enters the replay buffer (F from the shaping
-wrapper; r + F = r without shaping). The replay schedule (from ``learning_starts`` on):
+**Seeds trained together** (``batch_seeds`` of the experiment, see :mod:`multinav.rllib.batch`): one trainer holds
+the seeds of a batch, one stacked module (one group of members per seed, see :mod:`multinav.rllib.module`) and one
+learner. Each seed keeps its own env, evaluation env, replay buffer, random streams, counters, logs and checkpoints
+in its own run directory; the seeds step in lockstep (acting for all of them is one forward pass), and the seeds whose
+update is due train in one learner call over their members. What a seed computes does not depend on the batch: its
+random streams are children of its own level seed, each of its members' updates is that member's update alone (a
+test checks it against the seed trained alone), and a seed's checkpoint is the checkpoint of that seed alone.
+
+Per env step t (1-based) of a seed: its acting member acts ε-greedily (ε linear from ``epsilon`` to ``epsilon_end``
+over ``epsilon_decay_steps``); the transition (s, a, r, r + F, s', terminated) enters its replay buffer (F from the
+shaping wrapper; r + F = r without shaping). The replay schedule (from ``learning_starts`` on):
 
 * ``update_on: steps`` (the paper's "4 optimizations per env step"): every ``rollout_fragment_length`` steps, K =
   ``updates_per_step`` × ``rollout_fragment_length`` SGD steps;
@@ -30,14 +39,18 @@ evaluation at step s are reset with the seeds ``SeedSequence(E.entropy, spawn_ke
 depend only on the level seed and s, so a checkpoint taken at step s (which stores E) reproduces its logged
 evaluation exactly (:func:`test_episodes` with ``seed=None``), and evaluating never changes training.
 
-Checkpoints (``models_dir/checkpoint_<step>``, written to a temporary directory and renamed into place) hold the
-learner (both members, target nets, Adam state, RLlib's own layout: ``learner/rl_module/default_policy`` can be
-loaded with ``RLModule.from_checkpoint``), the replay buffer, the random streams, the running training episode
-(the pickled product env) and the logs so far; ``run_level`` on the same directories resumes from the latest one.
+Checkpoints (``models_dir/checkpoint_<step>``, per seed, written to a temporary directory and renamed into place)
+hold the learner of that seed (both members, target nets, Adam state, RLlib's own layout:
+``learner/rl_module/default_policy`` can be loaded with ``RLModule.from_checkpoint``), the replay buffer, the random
+streams, the running training episode (the pickled product env) and the logs so far, and last ``meta.json`` with the
+sha256 of every other file. ``run_level`` on the same directories resumes from the newest checkpoint whose files
+match their checksums; a damaged newer one is reported in one line naming the file (and removed, so the two kept
+are intact ones), stray temporary directories of a killed save are removed.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -45,14 +58,13 @@ import os
 import pickle
 import shutil
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 import torch
 
-from multinav.config import to_dict
+from multinav.config import ConfigError, to_dict
 from multinav.evaluation import COLUMNS, EvaluationLog
 from multinav.levels import LevelConfig, LevelContext, LevelResult
 from multinav.rllib.config import DQNConfig
@@ -63,6 +75,7 @@ logger = logging.getLogger(__name__)
 #: Children of the level's SeedSequence, one per random stream.
 SEED_INIT, SEED_ENV, SEED_EXPLORE, SEED_REPLAY, SEED_EVAL = range(5)
 CHECKPOINT_PREFIX = "checkpoint_"
+TMP_PREFIX = ".tmp_" + CHECKPOINT_PREFIX
 MODULE_SUBDIR = Path("learner") / "rl_module" / "default_policy"
 #: Training episodes; ``sink``: the automaton entered its failure sink; ``automaton``: its state at the episode's end.
 EPISODE_COLUMNS = ["episode", "step", "length", "return", "shaped_return", "success", "sink", "automaton"]
@@ -99,8 +112,9 @@ def _torch_threads() -> None:
 
 # ====================================================================================================== learner
 def build_learner(cfg: DQNConfig, observation_space, action_space, members: int, reward_columns: list[str],
-                  init_seed: int):
-    """The RLlib learner (local, torch) holding the stacked module; ``members`` 2 = active + passive."""
+                  init_seed: int | list[int]):
+    """The RLlib learner (local, torch) holding the stacked module; ``members`` per seed (2 = active + passive);
+    ``init_seed``: the seed's initialisation seed, or a list (a batch of seeds, one group of members each)."""
     from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
     from ray.rllib.core import DEFAULT_MODULE_ID
     from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
@@ -113,280 +127,439 @@ def build_learner(cfg: DQNConfig, observation_space, action_space, members: int,
     algo_config.learner_config_dict = {
         "gamma": cfg.gamma, "lr": cfg.learning_rate, "adam_eps": cfg.adam_eps, "grad_clip": cfg.grad_clip,
         "huber_delta": cfg.huber_delta, "fused_adam": cfg.fused_adam, "reward_columns": list(reward_columns)}
+    seeds = {"seeds": [int(s) for s in init_seed]} if isinstance(init_seed, list) else {"seed": int(init_seed)}
     spec = MultiRLModuleSpec(rl_module_specs={DEFAULT_MODULE_ID: RLModuleSpec(
         module_class=ActivePassiveQModule, observation_space=observation_space, action_space=action_space,
         model_config={"members": members, "hiddens": list(cfg.hiddens), "block_units": cfg.block_units,
-                      "network": cfg.network, "seed": int(init_seed)})})
+                      "network": cfg.network, **seeds})})
     learner = ActivePassiveDQNLearner(config=algo_config, module_spec=spec)
     learner.build()
     return learner
 
 
-# ====================================================================================================== trainer
-class DeepLevelTrainer:
-    """State of one deep level's training: env, learner, replay, streams, counters, logs."""
+# ====================================================================================================== checkpoints
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
 
-    def __init__(self, ctx: LevelContext):
-        _torch_threads()
-        self.ctx, self.level = ctx, ctx.level
-        self.cfg: DQNConfig = ctx.level.algorithm
-        cfg = self.cfg
-        self.shaped = ctx.potential is not None
-        self.members = 2 if self.shaped and cfg.passive else 1
-        if self.members == 2:
-            reward_columns = ["shaped_rewards", "rewards"]
-        else:
-            reward_columns = ["shaped_rewards" if self.shaped else "rewards"]
+
+def _checksums(folder: Path) -> dict[str, str]:
+    """sha256 of every file under ``folder`` but meta.json, by relative path."""
+    return {str(p.relative_to(folder)): _sha256(p) for p in sorted(folder.rglob("*"))
+            if p.is_file() and p != folder / "meta.json"}
+
+
+def checkpoint_problem(path: Path) -> str | None:
+    """What is wrong with checkpoint ``path`` (a file missing, or changed since it was written: truncated, overwritten),
+    naming the file; None if every file matches the checksum its meta.json recorded. A checkpoint written before
+    checksums were recorded has nothing to compare with: None."""
+    meta = Path(path) / "meta.json"
+    try:
+        recorded = json.loads(meta.read_text()).get("checksums")
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        return f"{meta}: unreadable ({type(err).__name__})"
+    for name, digest in (recorded or {}).items():
+        file = Path(path) / name
+        if not file.is_file():
+            return f"{file}: missing"
+        if _sha256(file) != digest:
+            return f"{file}: does not match its checksum (truncated or changed since it was written)"
+    return None
+
+
+def list_checkpoints(models_dir: Path) -> list[Path]:
+    """Complete checkpoints of a level (meta.json written), oldest first; not verified (see :func:`newest_intact`)."""
+    models_dir = Path(models_dir)
+    if not models_dir.is_dir():
+        return []
+    return sorted(p for p in models_dir.iterdir() if p.is_dir() and p.name.startswith(CHECKPOINT_PREFIX)
+                  and (p / "meta.json").exists())
+
+
+def newest_intact(models_dir: Path, notice: Callable[[str], None]) -> Path | None:
+    """For a resume: the newest checkpoint whose files match their checksums. Stray temporary directories of a save
+    that was killed are removed; each damaged newer checkpoint is reported (``notice``, one line naming the file)
+    and removed, so the two checkpoints kept from now on are intact ones."""
+    models_dir = Path(models_dir)
+    for stray in models_dir.glob(TMP_PREFIX + "*") if models_dir.is_dir() else []:
+        shutil.rmtree(stray, ignore_errors=True)
+    damaged = []
+    found = None
+    for path in reversed(list_checkpoints(models_dir)):
+        problem = checkpoint_problem(path)
+        if problem is None:
+            found = path
+            break
+        damaged.append((path, problem))
+    for path, problem in damaged:
+        target = f"resuming from {found.name}" if found is not None else "no intact checkpoint: training from step 0"
+        notice(f"damaged checkpoint {problem}; {target}")
+        shutil.rmtree(path, ignore_errors=True)
+    return found
+
+
+def latest_checkpoint(path: str | Path) -> Path:
+    """``path`` itself if it is a checkpoint, else the latest checkpoint under it (a models dir); absolute (RLlib's
+    pyarrow filesystem refuses relative paths). A damaged one is an error (``--load``) naming the file."""
+    path = Path(path).resolve()
+    if (path / "meta.json").exists():
+        ckpt = path
+    else:
+        found = list_checkpoints(path)
+        if not found:
+            raise FileNotFoundError(f"no deep-level checkpoint ({CHECKPOINT_PREFIX}*/meta.json) at {path}")
+        ckpt = found[-1]
+    problem = checkpoint_problem(ckpt)
+    if problem is not None:
+        intact = [p.name for p in list_checkpoints(ckpt.parent) if p != ckpt and checkpoint_problem(p) is None]
+        hint = f"; intact: {', '.join(intact)}" if intact else ""
+        raise ConfigError("--load", f"damaged checkpoint {problem}{hint}")
+    return ckpt
+
+
+# ====================================================================================================== one seed
+class SeedRun:
+    """One seed's part of a deep level's training: its envs, replay, random streams, counters and logs, and its
+    group (index) in the trainer's stacked module."""
+
+    def __init__(self, trainer: "DeepLevelTrainer", ctx: LevelContext, group: int):
+        cfg = trainer.cfg
+        self.ctx, self.group = ctx, group
         self.core_env = ctx.make_env()
-        self.env = self._wrap(self.core_env)
+        self.env = trainer.wrap(self.core_env, ctx)
         self.eval_env = ctx.make_env()
         self.eval_seed = child_seed(ctx.seed, SEED_EVAL)
-        space = self.core_env.observation_space
-        self.state_dim = int(space["state"].shape[0])
-        self.n_actions = int(self.core_env.action_space.n)
-        self.sink = self.core_env.task.dfa.sink
-        init_seed = int(child_seed(ctx.seed, SEED_INIT).generate_state(1)[0])
-        self.learner = build_learner(cfg, space, self.core_env.action_space, self.members, reward_columns, init_seed)
-        self.successes = 0  # training episodes that reached the goal (progress lines)
-        from ray.rllib.core import DEFAULT_MODULE_ID
-        self.module_id = DEFAULT_MODULE_ID
-        self.module = self.learner.module[DEFAULT_MODULE_ID].unwrapped()
-        self.replay = PrioritizedReplay(cfg.buffer_size, self.state_dim, cfg.priority_alpha, cfg.priority_beta,
+        self.init_seed = int(child_seed(ctx.seed, SEED_INIT).generate_state(1)[0])
+        state_dim = int(self.core_env.observation_space["state"].shape[0])
+        self.replay = PrioritizedReplay(cfg.buffer_size, state_dim, cfg.priority_alpha, cfg.priority_beta,
                                         cfg.priority_eps, cfg.prioritized_replay)
         self.explore_rng = np.random.default_rng(child_seed(ctx.seed, SEED_EXPLORE))
         self.replay_rng = np.random.default_rng(child_seed(ctx.seed, SEED_REPLAY))
         self.step = 0
         self.obs, _ = self.env.reset(seed=int(child_seed(ctx.seed, SEED_ENV).generate_state(1)[0]))
-        self._new_episode_stats()
+        self.new_episode_stats()
+        self.successes = 0  # training episodes that reached the goal (progress lines)
         self.episodes: list[dict] = []
         self.eval_rows: list[dict] = []
         self.learner_rows: list[dict] = []
-        self._last_td = None
-        self._timer = (time.perf_counter(), 0, 0)
+        self.last_td: torch.Tensor | None = None
+        self.last_losses: torch.Tensor | None = None
+        self.timer = (time.perf_counter(), 0, 0)
 
-    # ------------------------------------------------------------------------------------------------ env
-    def _wrap(self, core_env):
+    def new_episode_stats(self) -> None:
+        self.ep_len, self.ep_return, self.ep_shaped, self.ep_discount, self.ep_sink = 0, 0.0, 0.0, 1.0, False
+
+
+# ====================================================================================================== trainer
+class DeepLevelTrainer:
+    """One deep level's training for one seed or a batch of seeds (``ctxs``: their level contexts, same level):
+    the :class:`SeedRun` of each, and the learner of the stacked module of all."""
+
+    def __init__(self, ctxs: LevelContext | list[LevelContext]):
+        _torch_threads()
+        ctxs = [ctxs] if isinstance(ctxs, LevelContext) else list(ctxs)
+        self.level = ctxs[0].level
+        self.cfg: DQNConfig = self.level.algorithm
+        cfg = self.cfg
+        self.shaped = ctxs[0].potential is not None
+        for ctx in ctxs[1:]:
+            if to_dict(ctx.level) != to_dict(self.level) or (ctx.potential is not None) != self.shaped:
+                raise ValueError("the seeds of a batch must train the same level with the same shaping setting")
+        self.members = 2 if self.shaped and cfg.passive else 1
+        if self.members == 2:
+            self.reward_columns = ["shaped_rewards", "rewards"]
+        else:
+            self.reward_columns = ["shaped_rewards" if self.shaped else "rewards"]
+        self.runs = [SeedRun(self, ctx, group) for group, ctx in enumerate(ctxs)]
+        env = self.runs[0].core_env
+        self.spaces = (env.observation_space, env.action_space)
+        self.n_actions = int(env.action_space.n)
+        self.sink = env.task.dfa.sink
+        seeds = [run.init_seed for run in self.runs]
+        self.learner = build_learner(cfg, *self.spaces, self.members, self.reward_columns,
+                                     seeds if len(seeds) > 1 else seeds[0])
+        from ray.rllib.core import DEFAULT_MODULE_ID
+        self.module_id = DEFAULT_MODULE_ID
+        self.module = self.learner.module[DEFAULT_MODULE_ID].unwrapped()
+        self._solo_learners: dict[int, Any] = {}  # per seed of a batch: a learner of that seed alone, for its files
+
+    def wrap(self, core_env, ctx: LevelContext):
         if not self.shaped:
             return core_env
         from multinav.shaping import shape_level
         # The true reward is the step reward (passive member); r + F comes in info["shaped_reward"] (active one).
-        return shape_level(core_env, self.ctx.potential, self.level.shaping, self.cfg.gamma, reward="true")
-
-    def _new_episode_stats(self) -> None:
-        self.ep_len, self.ep_return, self.ep_shaped, self.ep_discount, self.ep_sink = 0, 0.0, 0.0, 1.0, False
+        return shape_level(core_env, ctx.potential, self.level.shaping, self.cfg.gamma, reward="true")
 
     # ------------------------------------------------------------------------------------------------ acting
-    def act(self, obs: dict) -> int:
-        eps = self.cfg.epsilon_at(self.step)
-        if self.explore_rng.random() < eps:
-            return int(self.explore_rng.integers(self.n_actions))
-        with torch.no_grad():
-            out = self.module.forward_exploration(obs_batch(obs))
-        return int(out["actions"][0])
+    def act(self, runs: list[SeedRun]) -> list[int]:
+        """ε-greedy actions of ``runs``: each seed draws from its own exploration stream; the greedy ones come from
+        one forward pass of every seed's acting member."""
+        actions: list[int | None] = []
+        for run in runs:
+            eps = self.cfg.epsilon_at(run.step)
+            explore = run.explore_rng.random() < eps
+            actions.append(int(run.explore_rng.integers(self.n_actions)) if explore else None)
+        if any(a is None for a in actions):
+            states = np.stack([np.asarray(run.obs["state"], dtype=np.float32) for run in self.runs])
+            obs = {"state": torch.from_numpy(states).unsqueeze(1),
+                   "automaton": torch.tensor([[int(run.obs["automaton"])] for run in self.runs])}
+            with torch.no_grad():
+                greedy = self.module.forward_exploration({"obs": obs})["actions"][:, 0]
+            actions = [int(greedy[run.group]) if a is None else a for run, a in zip(runs, actions)]
+        return actions
 
-    def greedy_output_action(self, obs: dict) -> int:
-        with torch.no_grad():
-            out = self.module.forward_inference(obs_batch(obs))
-        return int(out["actions"][0])
+    def output_action(self, run: SeedRun, obs: dict) -> int:
+        """Greedy action of ``run``'s output member (passive with shaping)."""
+        return self._greedy(run, obs, self.module.output_member)
 
-    def greedy_acting_action(self, obs: dict) -> int:
+    def acting_action(self, run: SeedRun, obs: dict) -> int:
+        """Greedy action of ``run``'s acting member (active with shaping)."""
+        return self._greedy(run, obs, self.module.acting_member)
+
+    def _greedy(self, run: SeedRun, obs: dict, member: int) -> int:
         with torch.no_grad():
-            out = self.module.forward_exploration(obs_batch(obs))
-        return int(out["actions"][0])
+            return int(self.module.q_values(obs_batch(obs)["obs"], group=run.group)[member, 0].argmax())
 
     # ------------------------------------------------------------------------------------------------ training
     def train_until(self, stop: int) -> None:
-        """Advance training to env step ``stop``."""
+        """Advance every seed that is behind ``stop`` to env step ``stop`` (in lockstep)."""
         cfg = self.cfg
-        fragment, gamma, per_episode = cfg.rollout_fragment_length, cfg.gamma, cfg.update_on == "episodes"
-        env, replay = self.env, self.replay
-        while self.step < stop:
-            obs = self.obs
-            action = self.act(obs)
-            next_obs, reward, terminated, truncated, info = env.step(action)
-            shaped = info.get("shaped_reward", reward)
-            done = terminated or truncated
-            replay.add(obs["state"], obs["automaton"], action, reward, shaped, next_obs["state"],
-                       next_obs["automaton"], float(terminated or (truncated and cfg.timeout_terminal)))
-            self.step += 1
-            self.ep_len += 1
-            self.ep_return += self.ep_discount * reward
-            self.ep_shaped += self.ep_discount * shaped
-            self.ep_discount *= gamma
-            self.ep_sink = self.ep_sink or int(next_obs["automaton"]) == self.sink
-            if done:
-                self.successes += int(bool(terminated))
-                self.episodes.append({"episode": len(self.episodes), "step": self.step, "length": self.ep_len,
-                                      "return": self.ep_return, "shaped_return": self.ep_shaped,
-                                      "success": int(bool(terminated)), "sink": int(self.ep_sink),
-                                      "automaton": int(next_obs["automaton"])})
-                self._new_episode_stats()
-                self.obs, _ = env.reset()
-            else:
-                self.obs = next_obs
-            if self.step >= cfg.learning_starts and len(replay) >= cfg.batch_size:
-                if per_episode and done:
-                    self.update(cfg.updates_per_episode)
-                elif not per_episode and self.step % fragment == 0:
-                    self.update(cfg.updates_per_step * fragment)
-            if self.step % cfg.target_update_interval == 0 and self.learner.num_sgd_steps:
-                self.learner.sync_target_networks()
+        per_episode = cfg.update_on == "episodes"
+        k = cfg.updates_per_episode if per_episode else cfg.updates_per_step * cfg.rollout_fragment_length
+        stepping = [run for run in self.runs if run.step < stop]
+        while stepping:
+            due = []
+            for run, action in zip(stepping, self.act(stepping)):
+                done = self._env_step(run, action)
+                if run.step >= cfg.learning_starts and len(run.replay) >= cfg.batch_size and (
+                        done if per_episode else run.step % cfg.rollout_fragment_length == 0):
+                    due.append(run)
+            if due:
+                self.update(due, k)
+            sync = [run.group for run in stepping
+                    if run.step % cfg.target_update_interval == 0 and self.learner.num_sgd_steps[run.group]]
+            if sync:
+                self.learner.sync_target_networks(None if len(sync) == len(self.runs) else sync)
+            stepping = [run for run in stepping if run.step < stop]
 
-    def update(self, n_minibatches: int) -> None:
+    def _env_step(self, run: SeedRun, action: int) -> bool:
+        """One env step of ``run`` into its replay buffer; True if it ended the episode."""
+        obs = run.obs
+        next_obs, reward, terminated, truncated, info = run.env.step(action)
+        shaped = info.get("shaped_reward", reward)
+        done = terminated or truncated
+        run.replay.add(obs["state"], obs["automaton"], action, reward, shaped, next_obs["state"],
+                       next_obs["automaton"], float(terminated or (truncated and self.cfg.timeout_terminal)))
+        run.step += 1
+        run.ep_len += 1
+        run.ep_return += run.ep_discount * reward
+        run.ep_shaped += run.ep_discount * shaped
+        run.ep_discount *= self.cfg.gamma
+        run.ep_sink = run.ep_sink or int(next_obs["automaton"]) == self.sink
+        if done:
+            run.successes += int(bool(terminated))
+            run.episodes.append({"episode": len(run.episodes), "step": run.step, "length": run.ep_len,
+                                 "return": run.ep_return, "shaped_return": run.ep_shaped,
+                                 "success": int(bool(terminated)), "sink": int(run.ep_sink),
+                                 "automaton": int(next_obs["automaton"])})
+            run.new_episode_stats()
+            run.obs, _ = run.env.reset()
+        else:
+            run.obs = next_obs
+        return done
+
+    def update(self, due: list[SeedRun], n_minibatches: int) -> None:
+        """``n_minibatches`` SGD steps of the members of ``due``, each seed on minibatches of its own replay."""
         from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
         from ray.rllib.utils.metrics import NUM_ENV_STEPS_SAMPLED_LIFETIME
 
-        cfg, replay = self.cfg, self.replay
-        indices, weights = replay.sample(n_minibatches, cfg.batch_size, self.replay_rng)
-        rows = replay.gather(indices)
-        t = torch.from_numpy
+        cfg = self.cfg
+        samples = [run.replay.sample(n_minibatches, cfg.batch_size, run.replay_rng) for run in due]
+        rows = [run.replay.gather(indices) for run, (indices, _) in zip(due, samples)]
+
+        def column(name: str) -> torch.Tensor:  # rows-first, one column per seed
+            return torch.from_numpy(np.stack([r[name] for r in rows], axis=1))
+
         batch = {
-            "obs": {"state": t(rows["state"]), "automaton": t(rows["automaton"])},
-            "new_obs": {"state": t(rows["next_state"]), "automaton": t(rows["next_automaton"])},
-            "actions": t(rows["action"]), "rewards": t(rows["reward"]), "shaped_rewards": t(rows["shaped_reward"]),
-            "terminateds": t(rows["terminated"]), "weights": t(weights),
+            "obs": {"state": column("state"), "automaton": column("automaton")},
+            "new_obs": {"state": column("next_state"), "automaton": column("next_automaton")},
+            "actions": column("action"), "rewards": column("reward"), "shaped_rewards": column("shaped_reward"),
+            "terminateds": column("terminated"),
+            "weights": torch.from_numpy(np.stack([weights for _, weights in samples], axis=1)),
         }
-        self.learner.update(batch=MultiAgentBatch({self.module_id: SampleBatch(batch)}, env_steps=len(indices)),
-                            minibatch_size=cfg.batch_size, num_epochs=1,
-                            timesteps={NUM_ENV_STEPS_SAMPLED_LIFETIME: self.step}, _no_metrics_reduce=True)
-        td = self.learner.pop_td_errors()  # [members, rows]
-        if self.members == 1:
-            priority = td[0]
-        elif cfg.priority_from == "active":
-            priority = td[0]
-        elif cfg.priority_from == "passive":
-            priority = td[1]
-        else:
-            priority = td.max(dim=0).values
-        replay.update_priorities(indices, priority.numpy())
-        self._last_td = td
+        groups = None if len(due) == len(self.runs) else [run.group for run in due]
+        n_rows = n_minibatches * cfg.batch_size
+        self.learner.update_groups(
+            groups, batch=MultiAgentBatch({self.module_id: SampleBatch(batch)}, env_steps=n_rows),
+            minibatch_size=cfg.batch_size, num_epochs=1,
+            timesteps={NUM_ENV_STEPS_SAMPLED_LIFETIME: max(run.step for run in due)}, _no_metrics_reduce=True)
+        td = self.learner.pop_td_errors()  # [members of due, rows]
+        losses = self.learner._last_losses
+        m = self.members
+        for i, (run, (indices, _)) in enumerate(zip(due, samples)):
+            member_td = td[i * m:(i + 1) * m]
+            if m == 1 or cfg.priority_from == "active":
+                priority = member_td[0]
+            elif cfg.priority_from == "passive":
+                priority = member_td[1]
+            else:
+                priority = member_td.max(dim=0).values
+            run.replay.update_priorities(indices, priority.numpy())
+            run.last_td, run.last_losses = member_td, losses[i * m:(i + 1) * m]
 
     # ------------------------------------------------------------------------------------------------ evaluation
-    def greedy_episodes(self, policy: Callable[[Any], int], episodes: int) -> dict:
+    def greedy_episodes(self, run: SeedRun, policy: Callable[[Any], int], episodes: int) -> dict:
         """Mean length (and std), success rate and discounted true return of a greedy policy on the evaluation
-        episodes of the current step."""
-        rows = run_episodes(self.eval_env, policy, evaluation_seeds(self.eval_seed, self.step, episodes),
-                            self.cfg.gamma)
-        lengths, returns, successes = (np.array(column, dtype=float) for column in zip(*rows))
+        episodes of ``run``'s current step."""
+        outcomes = run_episodes(run.eval_env, policy, evaluation_seeds(run.eval_seed, run.step, episodes),
+                                self.cfg.gamma)
+        lengths, returns, successes = (np.array(column, dtype=float) for column in zip(*outcomes))
         return {"length_mean": float(lengths.mean()), "length_std": float(lengths.std()),
                 "success_rate": float(successes.mean()), "return_mean": float(returns.mean())}
 
-    def evaluate(self) -> dict:
+    def _policies(self, run: SeedRun) -> list[tuple[str, Callable[[Any], int]]]:
+        output = ("passive" if self.members == 2 else "single", lambda obs: self.output_action(run, obs))
+        return [output, ("active", lambda obs: self.acting_action(run, obs))] if self.members == 2 else [output]
+
+    def evaluate(self, run: SeedRun) -> dict:
         episodes = self.level.evaluation.episodes
-        output = self.greedy_episodes(self.greedy_output_action, episodes)
-        acting = self.greedy_episodes(self.greedy_acting_action, episodes) if self.members == 2 else output
-        row = {"step": self.step, "total_step": self.step + self.ctx.step_offset, **output,
+        policies = self._policies(run)
+        output = self.greedy_episodes(run, policies[0][1], episodes)
+        acting = self.greedy_episodes(run, policies[1][1], episodes) if self.members == 2 else output
+        row = {"step": run.step, "total_step": run.step + run.ctx.step_offset, **output,
                **{f"active_{key}": acting[key] for key in ("length_mean", "success_rate", "return_mean")}}
-        self.eval_rows.append(row)
-        self._log_learner()
+        run.eval_rows.append(row)
+        self._log_learner(run)
         return row
 
-    def final_evaluation(self, episodes: int) -> list[dict]:
+    def final_evaluation(self, run: SeedRun, episodes: int) -> list[dict]:
         """``episodes`` greedy episodes per member at the end (the first ones are the last evaluation's)."""
-        members = [("passive", self.greedy_output_action), ("active", self.greedy_acting_action)] \
-            if self.members == 2 else [("single", self.greedy_output_action)]
-        return [{"member": name, "step": self.step, "total_step": self.step + self.ctx.step_offset,
-                 "episodes": episodes, **self.greedy_episodes(policy, episodes)} for name, policy in members]
+        return [{"member": name, "step": run.step, "total_step": run.step + run.ctx.step_offset,
+                 "episodes": episodes, **self.greedy_episodes(run, policy, episodes)}
+                for name, policy in self._policies(run)]
 
-    def progress(self) -> dict:
+    def progress(self, run: SeedRun) -> dict:
         """What a progress line shows besides the evaluation: training successes, throughput, time left."""
-        rate = self.learner_rows[-1]["env_steps_per_s"] if self.learner_rows and self.step else 0.0
-        left = (self.cfg.total_steps - self.step) / rate if rate > 0 else math.nan
-        return {"train_successes": self.successes, "train_episodes": len(self.episodes),
+        rate = run.learner_rows[-1]["env_steps_per_s"] if run.learner_rows and run.step else 0.0
+        left = (self.cfg.total_steps - run.step) / rate if rate > 0 else math.nan
+        return {"train_successes": run.successes, "train_episodes": len(run.episodes),
                 "env_steps_per_s": round(rate, 1), "eta_s": left}
 
-    def _log_learner(self) -> None:
-        now, steps0, sgd0 = self._timer
+    def _log_learner(self, run: SeedRun) -> None:
+        now, steps0, sgd0 = run.timer
         elapsed = max(time.perf_counter() - now, 1e-9)
-        sgd = self.learner.num_sgd_steps
-        losses = getattr(self.learner, "_last_losses", None)
-        losses = [float(v) for v in losses] if losses is not None else [math.nan]
-        self.learner_rows.append({
-            "step": self.step, "epsilon": self.cfg.epsilon_at(self.step), "loss_active": losses[0],
+        sgd = self.learner.num_sgd_steps[run.group]
+        losses = [float(v) for v in run.last_losses] if run.last_losses is not None else [math.nan]
+        run.learner_rows.append({
+            "step": run.step, "epsilon": self.cfg.epsilon_at(run.step), "loss_active": losses[0],
             "loss_passive": losses[-1] if self.members == 2 else math.nan,
-            "td_abs_mean": float(self._last_td.mean()) if self._last_td is not None else math.nan,
-            "sgd_steps": sgd, "target_updates": self.learner.num_target_updates,
-            "env_steps_per_s": (self.step - steps0) / elapsed, "updates_per_s": (sgd - sgd0) / elapsed})
-        self._timer = (time.perf_counter(), self.step, sgd)
+            "td_abs_mean": float(run.last_td.mean()) if run.last_td is not None else math.nan,
+            "sgd_steps": sgd, "target_updates": self.learner.num_target_updates[run.group],
+            "env_steps_per_s": (run.step - steps0) / elapsed, "updates_per_s": (sgd - sgd0) / elapsed})
+        run.timer = (time.perf_counter(), run.step, sgd)
         self.learner.metrics.reduce()  # keep RLlib's metric buffers bounded
 
-    def write_logs(self) -> None:
-        for name, columns, rows in (("evaluation.csv", DEEP_COLUMNS, self.eval_rows),
-                                    ("episodes.csv", EPISODE_COLUMNS, self.episodes),
-                                    ("learner.csv", LEARNER_COLUMNS, self.learner_rows)):
-            log = EvaluationLog(self.ctx.logs_dir / name, columns)
+    def write_logs(self, run: SeedRun) -> None:
+        for name, columns, rows in (("evaluation.csv", DEEP_COLUMNS, run.eval_rows),
+                                    ("episodes.csv", EPISODE_COLUMNS, run.episodes),
+                                    ("learner.csv", LEARNER_COLUMNS, run.learner_rows)):
+            log = EvaluationLog(run.ctx.logs_dir / name, columns)
             log.rows = [dict(r) for r in rows]
             log.write()
 
     # ------------------------------------------------------------------------------------------------ checkpoints
-    def save_checkpoint(self, keep: int = 2) -> Path:
-        models = Path(self.ctx.models_dir)
+    def _solo_learner(self, run: SeedRun):
+        """The learner of ``run``'s seed alone (its module's ctor args, its files): a batch's seed is saved and
+        restored through it, so its checkpoint is exactly a lone seed's."""
+        if run.group not in self._solo_learners:
+            self._solo_learners[run.group] = build_learner(self.cfg, *self.spaces, self.members, self.reward_columns,
+                                                           run.init_seed)
+        return self._solo_learners[run.group]
+
+    def save_checkpoint(self, run: SeedRun, keep: int = 2) -> Path:
+        models = Path(run.ctx.models_dir)
         models.mkdir(parents=True, exist_ok=True)
-        final = models / f"{CHECKPOINT_PREFIX}{self.step:09d}"
-        tmp = models / f".tmp_{final.name}_{os.getpid()}"
+        final = models / f"{CHECKPOINT_PREFIX}{run.step:09d}"
+        tmp = models / f"{TMP_PREFIX}{run.step:09d}_{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
-        self.learner.save_to_path(tmp / "learner")
-        np.savez(tmp / "replay.npz", **self.replay.get_state())
+        if len(self.runs) == 1:
+            self.learner.save_to_path(tmp / "learner")
+        else:
+            solo = self._solo_learner(run)
+            solo.set_state(self.learner.group_state(run.group))
+            solo.save_to_path(tmp / "learner")
+        np.savez(tmp / "replay.npz", **run.replay.get_state())
         state = {
-            "step": self.step, "members": self.members, "shaped": self.shaped,
-            "obs": self.obs, "env": pickle.dumps(self.core_env),
-            "episode": (self.ep_len, self.ep_return, self.ep_shaped, self.ep_discount, self.ep_sink),
-            "explore_rng": self.explore_rng.bit_generator.state, "replay_rng": self.replay_rng.bit_generator.state,
-            "eval_seed": {"entropy": self.eval_seed.entropy, "spawn_key": tuple(self.eval_seed.spawn_key)},
-            "eval_rows": self.eval_rows, "episodes": self.episodes, "learner_rows": self.learner_rows,
-            "last_td": None if self._last_td is None else self._last_td.numpy(),
+            "step": run.step, "members": self.members, "shaped": self.shaped,
+            "obs": run.obs, "env": pickle.dumps(run.core_env),
+            "episode": (run.ep_len, run.ep_return, run.ep_shaped, run.ep_discount, run.ep_sink),
+            "explore_rng": run.explore_rng.bit_generator.state, "replay_rng": run.replay_rng.bit_generator.state,
+            "eval_seed": {"entropy": run.eval_seed.entropy, "spawn_key": tuple(run.eval_seed.spawn_key)},
+            "eval_rows": run.eval_rows, "episodes": run.episodes, "learner_rows": run.learner_rows,
+            "last_td": None if run.last_td is None else run.last_td.numpy(),
+            "last_losses": None if run.last_losses is None else run.last_losses.numpy(),
             "torch_rng": torch.get_rng_state(),
         }
         with open(tmp / "trainer.pkl", "wb") as f:
             pickle.dump(state, f)
-        meta = {"step": self.step, "total_step": self.step + self.ctx.step_offset, "level": self.level.name,
-                "members": self.members, "output_member": "passive" if self.members == 2 else "single",
-                "algorithm": to_dict(self.cfg), "evaluation": to_dict(self.level.evaluation),
-                "eval_seed": state["eval_seed"], "module": str(MODULE_SUBDIR)}
-        (tmp / "meta.json").write_text(json.dumps(meta, indent=1, default=str))
         for path in tmp.rglob("*"):
             if path.is_file():
                 with open(path, "rb") as f:
                     os.fsync(f.fileno())
+        # meta.json last: the checksums of every file above (a checkpoint is complete when it has a meta.json).
+        meta = {"step": run.step, "total_step": run.step + run.ctx.step_offset, "level": self.level.name,
+                "members": self.members, "output_member": "passive" if self.members == 2 else "single",
+                "algorithm": to_dict(self.cfg), "evaluation": to_dict(self.level.evaluation),
+                "eval_seed": state["eval_seed"], "module": str(MODULE_SUBDIR), "checksums": _checksums(tmp)}
+        with open(tmp / "meta.json", "w") as f:
+            f.write(json.dumps(meta, indent=1, default=str))
+            f.flush()
+            os.fsync(f.fileno())
         shutil.rmtree(final, ignore_errors=True)
         os.replace(tmp, final)
         for old in list_checkpoints(models)[:-keep]:
             shutil.rmtree(old, ignore_errors=True)
         return final
 
-    def restore_checkpoint(self, path: Path) -> None:
-        with open(path / "trainer.pkl", "rb") as f:
-            state = pickle.load(f)
-        if state["members"] != self.members:
-            raise ValueError(f"checkpoint {path} has {state['members']} learner(s), this level has {self.members}: "
-                             "was it trained with a different shaping setting?")
-        self.learner.restore_from_path(path / "learner")
-        with np.load(path / "replay.npz") as data:
-            self.replay.set_state(dict(data))
-        self.step = state["step"]
-        self.core_env = pickle.loads(state["env"])
-        self.env = self._wrap(self.core_env)
-        self.obs = state["obs"]
-        if self.shaped:  # the wrapper's Φ(s) of the running episode, recomputed from its observation
-            self.env.resume(self.obs)
-        self.ep_len, self.ep_return, self.ep_shaped, self.ep_discount, self.ep_sink = state["episode"]
-        self.explore_rng.bit_generator.state = state["explore_rng"]
-        self.replay_rng.bit_generator.state = state["replay_rng"]
-        self.eval_rows, self.episodes = list(state["eval_rows"]), list(state["episodes"])
-        self.successes = sum(int(e["success"]) for e in self.episodes)
-        self.learner_rows = list(state["learner_rows"])
-        self._last_td = None if state["last_td"] is None else torch.from_numpy(state["last_td"])
-        torch.set_rng_state(state["torch_rng"])
-
-
-def list_checkpoints(models_dir: Path) -> list[Path]:
-    """Complete checkpoints of a level, oldest first."""
-    models_dir = Path(models_dir)
-    if not models_dir.is_dir():
-        return []
-    return sorted(p for p in models_dir.iterdir() if p.is_dir() and p.name.startswith(CHECKPOINT_PREFIX)
-                  and (p / "meta.json").exists())
+    def restore_checkpoints(self, checkpoints: dict[int, Path]) -> None:
+        """Restore seeds (by group) from their checkpoints, all learner slices in one load."""
+        states = {}
+        for group, path in checkpoints.items():
+            run = self.runs[group]
+            with open(path / "trainer.pkl", "rb") as f:
+                state = pickle.load(f)
+            if state["members"] != self.members:
+                raise ValueError(f"checkpoint {path} has {state['members']} learner(s), this level has "
+                                 f"{self.members}: was it trained with a different shaping setting?")
+            if len(self.runs) == 1:
+                self.learner.restore_from_path(path.resolve() / "learner")
+            else:
+                solo = self._solo_learner(run)
+                solo.restore_from_path(path.resolve() / "learner")
+                states[group] = solo.get_state(not_components="metrics_logger")
+            with np.load(path / "replay.npz") as data:
+                run.replay.set_state(dict(data))
+            run.step = state["step"]
+            run.core_env = pickle.loads(state["env"])
+            run.env = self.wrap(run.core_env, run.ctx)
+            run.obs = state["obs"]
+            if self.shaped:  # the wrapper's Φ(s) of the running episode, recomputed from its observation
+                run.env.resume(run.obs)
+            run.ep_len, run.ep_return, run.ep_shaped, run.ep_discount, run.ep_sink = state["episode"]
+            run.explore_rng.bit_generator.state = state["explore_rng"]
+            run.replay_rng.bit_generator.state = state["replay_rng"]
+            run.eval_rows, run.episodes = list(state["eval_rows"]), list(state["episodes"])
+            run.successes = sum(int(e["success"]) for e in run.episodes)
+            run.learner_rows = list(state["learner_rows"])
+            run.last_td = None if state["last_td"] is None else torch.from_numpy(state["last_td"])
+            run.last_losses = None if state.get("last_losses") is None else torch.from_numpy(state["last_losses"])
+            torch.set_rng_state(state["torch_rng"])
+        if states:
+            self.learner.set_group_states(states)
 
 
 def run_episodes(env, policy: Callable[[Any], int], seeds: list[int], gamma: float,
@@ -413,55 +586,75 @@ def run_episodes(env, policy: Callable[[Any], int], seeds: list[int], gamma: flo
 
 # ====================================================================================================== entry points
 def run_level(ctx: LevelContext) -> LevelResult:
-    """Train (or resume) the deep level of ``ctx``; evaluations go to ``ctx.report`` and ``logs_dir``."""
-    trainer = DeepLevelTrainer(ctx)
-    cfg, evaluation = trainer.cfg, ctx.level.evaluation
-    checkpoints = list_checkpoints(ctx.models_dir)
-    if checkpoints:
-        logger.info("resuming level %s from %s", ctx.level.name, checkpoints[-1])
-        trainer.restore_checkpoint(checkpoints[-1])
-    else:
-        row = trainer.evaluate()
-        ctx.report({"level": ctx.level.name, **row, **trainer.progress()})
-    total = cfg.total_steps
-    while trainer.step < total:
-        next_eval = (trainer.step // evaluation.interval + 1) * evaluation.interval
-        next_ckpt = (trainer.step // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
-        stop = min(next_eval, next_ckpt, total)
-        trainer.train_until(stop)
-        if trainer.step % evaluation.interval == 0 or trainer.step == total:
-            row = trainer.evaluate()
-            ctx.report({"level": ctx.level.name, **row, **trainer.progress()})
-        if trainer.step % cfg.checkpoint_interval == 0 or trainer.step == total:
-            trainer.write_logs()
-            trainer.save_checkpoint()
-    trainer.write_logs()
-    if not list_checkpoints(ctx.models_dir) or list_checkpoints(ctx.models_dir)[-1].name != \
-            f"{CHECKPOINT_PREFIX}{trainer.step:09d}":
-        trainer.save_checkpoint()
-    if evaluation.final_episodes:
-        log = EvaluationLog(ctx.logs_dir / "final.csv", FINAL_COLUMNS)
-        log.rows = trainer.final_evaluation(evaluation.final_episodes)
-        log.write()
-    module = trainer.module
+    """Train (or resume) the deep level of ``ctx``; evaluations go to ``ctx.report`` and ``logs_dir``. Inside a batch
+    of seeds (:mod:`multinav.rllib.batch`) the level trains with the other seeds of the batch."""
+    from multinav.rllib.batch import current_batch
 
+    batch = current_batch()
+    if batch is not None:
+        return batch.train(ctx)
+    return train_levels([ctx])[0]
+
+
+def train_levels(ctxs: list[LevelContext]) -> list[LevelResult]:
+    """Train (or resume) the deep level of one or several seeds (one trainer, one stacked module); their results in
+    the order of ``ctxs``. Each seed resumes from its own newest intact checkpoint; seeds that resumed behind the
+    others train alone (in lockstep among themselves) until they catch up."""
+    trainer = DeepLevelTrainer(ctxs)
+    cfg, evaluation = trainer.cfg, trainer.level.evaluation
+    name = trainer.level.name
+    found = {}
+    for run in trainer.runs:
+        def notice(message: str, run=run) -> None:
+            logger.warning("%s", message)
+            run.ctx.report({"event": "notice", "level": name, "step": run.step, "message": message})
+
+        path = newest_intact(run.ctx.models_dir, notice)
+        if path is not None:
+            logger.info("resuming level %s from %s", name, path)
+            found[run.group] = path
+    trainer.restore_checkpoints(found)
+    for run in trainer.runs:
+        if run.group not in found:
+            row = trainer.evaluate(run)
+            run.ctx.report({"level": name, **row, **trainer.progress(run)})
+    total = cfg.total_steps
+    while True:
+        behind = [run for run in trainer.runs if run.step < total]
+        if not behind:
+            break
+        low = min(run.step for run in behind)
+        stop = min((low // evaluation.interval + 1) * evaluation.interval,
+                   (low // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval, total)
+        moving = [run for run in behind if run.step < stop]
+        trainer.train_until(stop)
+        for run in moving:
+            if run.step % evaluation.interval == 0 or run.step == total:
+                row = trainer.evaluate(run)
+                run.ctx.report({"level": name, **row, **trainer.progress(run)})
+            if run.step % cfg.checkpoint_interval == 0 or run.step == total:
+                trainer.write_logs(run)
+                trainer.save_checkpoint(run)
+    results = []
+    for run in trainer.runs:
+        trainer.write_logs(run)
+        saved = list_checkpoints(run.ctx.models_dir)
+        if not saved or saved[-1].name != f"{CHECKPOINT_PREFIX}{run.step:09d}":
+            trainer.save_checkpoint(run)
+        if evaluation.final_episodes:
+            log = EvaluationLog(run.ctx.logs_dir / "final.csv", FINAL_COLUMNS)
+            log.rows = trainer.final_evaluation(run, evaluation.final_episodes)
+            log.write()
+        results.append(LevelResult(steps=run.step, value=_output_value(trainer.module, run.group)))
+    return results
+
+
+def _output_value(module, group: int) -> Callable[[Any], float]:
     def value(obs: Any) -> float:
         with torch.no_grad():
-            return float(module.q_values(obs_batch(obs)["obs"])[module.output_member].max())
+            return float(module.q_values(obs_batch(obs)["obs"], group=group)[module.output_member].max())
 
-    return LevelResult(steps=trainer.step, value=value)
-
-
-def latest_checkpoint(path: str | Path) -> Path:
-    """``path`` itself if it is a checkpoint, else the latest checkpoint under it (a models dir); absolute (RLlib's
-    pyarrow filesystem refuses relative paths)."""
-    path = Path(path).resolve()
-    if (path / "meta.json").exists():
-        return path
-    found = list_checkpoints(path)
-    if not found:
-        raise FileNotFoundError(f"no deep-level checkpoint ({CHECKPOINT_PREFIX}*/meta.json) at {path}")
-    return found[-1]
+    return value
 
 
 def load_module(checkpoint_dir: str | Path):
@@ -493,8 +686,6 @@ def load_module(checkpoint_dir: str | Path):
 def load_policy(checkpoint_dir: str | Path, member: str = "output") -> Callable[[Any], int]:
     """Greedy policy of a checkpoint's member (``output``: passive with shaping, the single one without;
     ``active``: the shaped learner that acted): ``policy(obs) -> action`` (no Ray)."""
-    from multinav.config import ConfigError
-
     _torch_threads()
     module = load_module(checkpoint_dir)
     if member == "passive" and module.members == 1:

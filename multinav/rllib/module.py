@@ -1,21 +1,32 @@
-"""The Q-network RLModule of the deep level: one or two Dueling Q-nets stacked as an ensemble.
+"""The Q-network RLModule of the deep level: Dueling Q-nets stacked as an ensemble, one or two per seed.
 
 Architecture of each member (the paper's "[64, 64, 64·|D|]" network with per-automaton-state blocks, appendix):
 
 * dense layers ``hiddens`` (ReLU) on the 6-d robot state, shared by all automaton states;
-* one ``block_units``-unit dense block per automaton state q (ReLU), selected by q: computed for all blocks with a
-  single batched matmul and then gathered, not looped in Python;
+* one ``block_units``-unit dense block per automaton state q (ReLU), selected by q;
 * linear dueling heads on the selected block: Q(s, a) = V(s) + A(s, a) − mean_a A(s, a).
+
+Only the selected block of each row is computed (:class:`Routing`): the rows of every member are sorted by automaton
+state and a per-state layer is one grouped matmul over the (member, state) groups (``torch.nn.functional.grouped_mm``,
+a loop of matmuls in C++ on CPU). Computing all |D| blocks with one batched matmul and keeping one threw away 90% of
+the FLOPs of a pass. Measured here (1 thread, CPU time of the process, one double-Q update of 10 stacked members,
+batch 64, fused Adam, 3 automaton states in the batch): all blocks then gather 1.00, grouped by state 0.74; with all
+10 states present ... (see multinav/rllib/bench.py for the whole loop). Grouped is exact (the same products, summed
+in the same order per row as a matmul of that block alone) but not bitwise equal to the all-blocks matmul, whose
+kernel blocks the 640-wide product differently: runs change at float rounding level from the commit that made it.
 
 No BatchNorm: the reference's Keras BN was (most likely) never in training mode, so it was a learnable per-channel
 affine map after ReLU, which the next linear layer can absorb; and BN in an RL module brings the train/eval-mode
 pitfalls of RLlib #61961. Initialisation as the reference's Keras layers: Glorot-uniform kernels, zero biases.
 
-With two members (Algorithm 1), member ``ACTIVE`` is trained on the shaped reward and acts (``forward_exploration``),
-member ``PASSIVE`` on the true reward and is the output (``forward_inference``, evaluation, restored policies). The
-members share nothing but the tensors' leading axis: every layer is one ``baddbmm`` over the member axis, so a step
-of both costs barely more than a step of one (rllib-notes: ≈1.8× faster than two modules). With one member (no
-shaping: plain DQN) the same member acts and is the output.
+**Members** sit on the leading axis of every parameter, in *groups*: a group is one seed's members, ``ACTIVE`` (trained
+on the shaped reward, acts: ``forward_exploration``) and ``PASSIVE`` (true reward, the output: ``forward_inference``,
+evaluation, restored policies) with shaping (Algorithm 1), or a single one that acts and is the output without
+(plain DQN). The members share nothing but the tensors' leading axis: every layer is one batched matmul over it, so a
+step of many costs far less than many steps of one. A module for a batch of seeds (``model_config["seeds"]``) holds
+one group per seed, each initialised from that seed's own generator exactly as the module of that seed alone
+(``model_config["seed"]``), so group g is, weight for weight, the solo module of seed g; the rows of a group are that
+seed's (an input with a leading group axis), or shared by all (no group axis).
 """
 
 from __future__ import annotations
@@ -27,6 +38,7 @@ from typing import Any
 import gymnasium as gym
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.apis import TargetNetworkAPI
@@ -35,117 +47,205 @@ from ray.rllib.core.rl_module.torch.torch_rl_module import TorchRLModule
 ACTIVE, PASSIVE = 0, 1
 STATE, AUTOMATON = "state", "automaton"
 NEXT_OBS = Columns.NEXT_OBS
+#: Which members of a stacked net a pass uses: all (None), a contiguous range (views), or indices (copies).
+Members = slice | torch.Tensor | None
 
 
-def _glorot(shape: tuple[int, int, int], fan_in: int, fan_out: int, gen: torch.Generator) -> torch.Tensor:
+def _glorot(shape: tuple[int, ...], fan_in: int, fan_out: int, gen: torch.Generator) -> torch.Tensor:
     bound = math.sqrt(6.0 / (fan_in + fan_out))
     return (torch.rand(shape, generator=gen) * 2 - 1) * bound
 
 
-class StackedDuelingQNet(nn.Module):
-    """``members`` independent Dueling Q-nets with per-automaton-state blocks, stored as stacked weights."""
+def _stack_groups(seeds: list[int], draw) -> list[nn.Parameter]:
+    """Parameters of one group per seed, each drawn by ``draw(generator)`` from that seed alone, concatenated on the
+    member axis (so group g of a batch equals the net of seed g alone)."""
+    parts = [draw(torch.Generator().manual_seed(int(seed))) for seed in seeds]
+    return [nn.Parameter(torch.cat(tensors)) for tensors in zip(*parts)]
+
+
+def legacy_block_layout(tensor: torch.Tensor, shape: torch.Size) -> torch.Tensor:
+    """A per-state kernel saved before the grouped layout ([members, in, |D|·units], blocks side by side) in today's
+    [members, |D|, in, units]."""
+    members, states, fan_in, units = shape
+    return tensor.reshape(members, fan_in, states, units).permute(0, 2, 1, 3).contiguous()
+
+
+class Routing:
+    """The rows of every member sorted by automaton state, so a layer with one kernel per automaton state is one
+    grouped matmul over the (member, state) groups, computing only the kernel each row selects.
+
+    ``automaton`` [m, B]; inputs are sorted once (:meth:`sort`), the layers run on sorted rows, outputs are put back in
+    input order (:meth:`unsort`)."""
+
+    def __init__(self, automaton: torch.Tensor, n_automaton: int):
+        m, b = automaton.shape
+        q = automaton.long()
+        self.shape, self.order = (m, b), q.argsort(dim=1, stable=True)
+        self.key = (torch.arange(m).view(m, 1) * n_automaton + q.gather(1, self.order)).view(-1)
+        self.offsets = torch.bincount(self.key, minlength=m * n_automaton).cumsum(0).to(torch.int32)
+
+    def sort(self, x: torch.Tensor) -> torch.Tensor:
+        return x.gather(1, self.order.unsqueeze(-1).expand(*self.shape, x.shape[-1]))
+
+    def unsort(self, x: torch.Tensor) -> torch.Tensor:
+        inverse = self.order.argsort(dim=1)
+        return x.gather(1, inverse.unsqueeze(-1).expand(*self.shape, x.shape[-1]))
+
+    def per_state(self, x: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
+        """Sorted rows [m, B, in] times their state's kernel ([m, |D|, in, out]) → [m, B, out]."""
+        m, b = self.shape
+        return F.grouped_mm(x.reshape(m * b, x.shape[-1]), kernel.reshape(-1, *kernel.shape[2:]),
+                            offs=self.offsets).view(m, b, kernel.shape[-1])
+
+    def per_state_rows(self, table: torch.Tensor) -> torch.Tensor:
+        """Each sorted row's entry of a per-state table [m, |D|, k] → [m, B, k]."""
+        return table.reshape(-1, table.shape[-1]).index_select(0, self.key).view(*self.shape, table.shape[-1])
+
+
+class _StackedNet(nn.Module):
+    """What the stacked Q-nets share: groups of ``group`` members, member selection, input rows per member."""
+
+    def _setup_groups(self, members: int, seed: int | list[int], n_automaton: int) -> list[int]:
+        seeds = [seed] if isinstance(seed, int) else [int(s) for s in seed]
+        self.group, self.groups, self.members, self.n_automaton = members, len(seeds), members * len(seeds), n_automaton
+        return seeds
+
+    def _take(self, parameter: torch.Tensor, members: Members) -> torch.Tensor:
+        if members is None:
+            return parameter
+        if isinstance(members, slice):
+            return parameter[members]
+        return parameter.index_select(0, members)
+
+    def _rows(self, state: torch.Tensor, automaton: torch.Tensor, members: Members):
+        """[m, B, d] states and [m, B] automaton states of the selected members: rows shared by all ([B, d]) or one
+        batch per group of the selected members ([g, B, d])."""
+        if members is None:
+            m = self.members
+        elif isinstance(members, slice):
+            m = len(range(*members.indices(self.members)))
+        else:
+            m = members.numel()
+        if state.dim() == 2:
+            return state.unsqueeze(0).expand(m, *state.shape), automaton.unsqueeze(0).expand(m, automaton.shape[0])
+        if state.shape[0] * self.group != m:
+            raise ValueError(f"{state.shape[0]} batches of rows for {m} members in groups of {self.group}")
+        if self.group > 1:
+            return state.repeat_interleave(self.group, dim=0), automaton.repeat_interleave(self.group, dim=0)
+        return state, automaton
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        key = prefix + "block_w"
+        if key in state_dict and len(state_dict[key].shape) == 3:  # saved before the grouped layout
+            state_dict[key] = legacy_block_layout(torch.as_tensor(state_dict[key]), self.block_w.shape)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+
+class StackedDuelingQNet(_StackedNet):
+    """Independent Dueling Q-nets with per-automaton-state blocks, stored as stacked weights: ``members`` per group,
+    one group per initialisation seed (``seed``: an int, or a list for a batch of seeds)."""
 
     def __init__(self, members: int, state_dim: int, n_automaton: int, n_actions: int, hiddens: list[int],
-                 block_units: int, seed: int):
+                 block_units: int, seed: int | list[int]):
         super().__init__()
-        gen = torch.Generator().manual_seed(seed)
-        self.members, self.n_automaton, self.n_actions, self.block_units = members, n_automaton, n_actions, block_units
-        self.weights = nn.ParameterList()
-        self.biases = nn.ParameterList()
-        fan_in = state_dim
-        for width in hiddens:
-            self.weights.append(nn.Parameter(_glorot((members, fan_in, width), fan_in, width, gen)))
-            self.biases.append(nn.Parameter(torch.zeros(members, 1, width)))
-            fan_in = width
-        # Blocks: kernel [members, in, |D|·units] so all blocks are one bmm; bias [members, |D|, units].
-        self.block_w = nn.Parameter(torch.cat(
-            [_glorot((members, fan_in, block_units), fan_in, block_units, gen) for _ in range(n_automaton)], dim=2))
-        self.block_b = nn.Parameter(torch.zeros(members, n_automaton, block_units))
-        # Dueling heads fused: column 0 is V, columns 1.. are A (both linear; Glorot per head as two Keras layers).
-        self.head_w = nn.Parameter(torch.cat([_glorot((members, block_units, 1), block_units, 1, gen),
-                                              _glorot((members, block_units, n_actions), block_units, n_actions, gen)],
-                                             dim=2))
-        self.head_b = nn.Parameter(torch.zeros(members, 1, 1 + n_actions))
+        seeds = self._setup_groups(members, seed, n_automaton)
+        self.n_actions, self.block_units = n_actions, block_units
 
-    def forward(self, state: torch.Tensor, automaton: torch.Tensor) -> torch.Tensor:
-        """Q-values [members, B, n_actions] of states [B, state_dim] in automaton states [B]."""
-        m, b = self.members, state.shape[0]
-        h = state.unsqueeze(0).expand(m, b, state.shape[1])
+        def draw(gen: torch.Generator) -> list[torch.Tensor]:
+            m, tensors, fan_in = members, [], state_dim
+            for width in hiddens:
+                tensors += [_glorot((m, fan_in, width), fan_in, width, gen), torch.zeros(m, 1, width)]
+                fan_in = width
+            # Blocks [members, |D|, in, units]; dueling heads fused: column 0 is V, columns 1.. are A (both linear,
+            # Glorot per head as two Keras layers).
+            tensors.append(torch.stack([_glorot((m, fan_in, block_units), fan_in, block_units, gen)
+                                        for _ in range(n_automaton)], dim=1))
+            tensors.append(torch.zeros(m, n_automaton, block_units))
+            tensors.append(torch.cat([_glorot((m, block_units, 1), block_units, 1, gen),
+                                      _glorot((m, block_units, n_actions), block_units, n_actions, gen)], dim=2))
+            tensors.append(torch.zeros(m, 1, 1 + n_actions))
+            return tensors
+
+        params, n = _stack_groups(seeds, draw), len(hiddens)
+        self.block_w, self.block_b, self.head_w, self.head_b = params[2 * n:]
+        self.weights = nn.ParameterList(params[0:2 * n:2])
+        self.biases = nn.ParameterList(params[1:2 * n:2])
+
+    def forward(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None) -> torch.Tensor:
+        """Q-values [m, B, n_actions] of the selected members (default all) for states [B, state_dim] (or one batch
+        per group, [g, B, state_dim]) in automaton states [B] (or [g, B])."""
+        take = lambda p: self._take(p, members)  # noqa: E731
+        x, q = self._rows(state, automaton, members)
+        route = Routing(q, self.n_automaton)
+        h = route.sort(x)
         for w, bias in zip(self.weights, self.biases):
-            h = torch.relu(torch.baddbmm(bias, h, w))
-        q = automaton.long()
-        blocks = torch.bmm(h, self.block_w).view(m, b, self.n_automaton, self.block_units)
-        index = q.view(1, b, 1, 1).expand(m, b, 1, self.block_units)
-        z = torch.relu(blocks.gather(2, index).squeeze(2) + self.block_b[:, q])
-        out = torch.baddbmm(self.head_b, z, self.head_w)
+            h = torch.relu(torch.baddbmm(take(bias), h, take(w)))
+        z = torch.relu(route.per_state(h, take(self.block_w)) + route.per_state_rows(take(self.block_b)))
+        out = torch.baddbmm(take(self.head_b), z, take(self.head_w))
         value, adv = out[..., :1], out[..., 1:]
-        return value + adv - adv.mean(dim=-1, keepdim=True)
+        return route.unsort(value + adv - adv.mean(dim=-1, keepdim=True))
 
 
-class StackedReferenceQNet(nn.Module):
-    """``members`` stacked copies of the reference's RLlib 1.13 graph (facts §3.6), for ablations.
+class StackedReferenceQNet(_StackedNet):
+    """Stacked copies of the reference's RLlib 1.13 graph (facts §3.6), for ablations; groups as
+    :class:`StackedDuelingQNet`.
 
     Per member: dense ``hiddens`` (ReLU, then a learnable per-unit affine map: the reference's Keras BatchNorm, which
     most likely never left inference mode); a ``block_units``-unit block per automaton state (ReLU, then an affine map
     with one scale and shift per automaton state: that BN normalised the block axis); a 256-unit block output layer
     per automaton state with ReLU (RLlib set ``num_outputs`` to the default ``fcnet_hiddens[-1]`` = 256); selection of
     the block of the automaton state; dueling heads with a 256-unit ReLU hidden layer each (RLlib's default
-    ``hiddens`` [256]). Only the selected block's output layer is computed (its weights gathered per row): the full
-    layer for all 10 states would be 10× the FLOPs of the rest of the net.
+    ``hiddens`` [256]). Only the selected block and block output layer of each row are computed (:class:`Routing`).
     """
 
     HEAD_UNITS = 256
 
     def __init__(self, members: int, state_dim: int, n_automaton: int, n_actions: int, hiddens: list[int],
-                 block_units: int, seed: int):
+                 block_units: int, seed: int | list[int]):
         super().__init__()
-        gen = torch.Generator().manual_seed(seed)
+        seeds = self._setup_groups(members, seed, n_automaton)
         m, d, out = members, n_automaton, self.HEAD_UNITS
-        self.members, self.n_automaton, self.block_units = members, n_automaton, block_units
+        self.block_units = block_units
 
-        def dense(fan_in: int, fan_out: int, copies: int = 1) -> tuple[nn.Parameter, nn.Parameter]:
-            w = torch.cat([_glorot((m, fan_in, fan_out), fan_in, fan_out, gen) for _ in range(copies)], dim=2)
-            return nn.Parameter(w), nn.Parameter(torch.zeros(m, 1, fan_out * copies))
+        def draw(gen: torch.Generator) -> list[torch.Tensor]:
+            def dense(fan_in: int, fan_out: int) -> list[torch.Tensor]:
+                return [_glorot((m, fan_in, fan_out), fan_in, fan_out, gen), torch.zeros(m, 1, fan_out)]
 
-        self.weights, self.biases = nn.ParameterList(), nn.ParameterList()
-        self.scales, self.shifts = nn.ParameterList(), nn.ParameterList()
-        fan_in = state_dim
-        for width in hiddens:
-            w, b = dense(fan_in, width)
-            self.weights.append(w)
-            self.biases.append(b)
-            self.scales.append(nn.Parameter(torch.ones(m, 1, width)))
-            self.shifts.append(nn.Parameter(torch.zeros(m, 1, width)))
-            fan_in = width
-        self.block_w, block_b = dense(fan_in, block_units, d)
-        self.block_b = nn.Parameter(block_b.view(m, d, block_units).detach().clone())
-        self.block_scale = nn.Parameter(torch.ones(m, d, 1))
-        self.block_shift = nn.Parameter(torch.zeros(m, d, 1))
-        # Block output layer: [members, |D|, units, 256], one Dense per automaton state.
-        self.out_w = nn.Parameter(torch.stack([_glorot((m, block_units, out), block_units, out, gen)
-                                               for _ in range(d)], dim=1))
-        self.out_b = nn.Parameter(torch.zeros(m, d, out))
-        self.value_hidden_w, self.value_hidden_b = dense(out, out)
-        self.adv_hidden_w, self.adv_hidden_b = dense(out, out)
-        self.value_w, self.value_b = dense(out, 1)
-        self.adv_w, self.adv_b = dense(out, n_actions)
+            tensors, fan_in = [], state_dim
+            for width in hiddens:
+                tensors += [*dense(fan_in, width), torch.ones(m, 1, width), torch.zeros(m, 1, width)]
+                fan_in = width
+            tensors += [torch.stack([_glorot((m, fan_in, block_units), fan_in, block_units, gen) for _ in range(d)],
+                                    dim=1),
+                        torch.zeros(m, d, block_units), torch.ones(m, d, 1), torch.zeros(m, d, 1),
+                        # Block output layer: [members, |D|, units, 256], one Dense per automaton state.
+                        torch.stack([_glorot((m, block_units, out), block_units, out, gen) for _ in range(d)], dim=1),
+                        torch.zeros(m, d, out)]
+            return tensors + dense(out, out) + dense(out, out) + dense(out, 1) + dense(out, n_actions)
 
-    def forward(self, state: torch.Tensor, automaton: torch.Tensor) -> torch.Tensor:
-        m, b = self.members, state.shape[0]
-        h = state.unsqueeze(0).expand(m, b, state.shape[1])
+        params, n = _stack_groups(seeds, draw), 4 * len(hiddens)
+        (self.block_w, self.block_b, self.block_scale, self.block_shift, self.out_w, self.out_b,
+         self.value_hidden_w, self.value_hidden_b, self.adv_hidden_w, self.adv_hidden_b,
+         self.value_w, self.value_b, self.adv_w, self.adv_b) = params[n:]
+        self.weights, self.biases = nn.ParameterList(params[0:n:4]), nn.ParameterList(params[1:n:4])
+        self.scales, self.shifts = nn.ParameterList(params[2:n:4]), nn.ParameterList(params[3:n:4])
+
+    def forward(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None) -> torch.Tensor:
+        take = lambda p: self._take(p, members)  # noqa: E731
+        x, q = self._rows(state, automaton, members)
+        route = Routing(q, self.n_automaton)
+        h = route.sort(x)
         for w, bias, scale, shift in zip(self.weights, self.biases, self.scales, self.shifts):
-            h = torch.relu(torch.baddbmm(bias, h, w)) * scale + shift
-        q = automaton.long()
-        blocks = torch.bmm(h, self.block_w).view(m, b, self.n_automaton, self.block_units)
-        index = q.view(1, b, 1, 1).expand(m, b, 1, self.block_units)
-        z = torch.relu(blocks.gather(2, index).squeeze(2) + self.block_b[:, q])
-        z = z * self.block_scale[:, q] + self.block_shift[:, q]
-        z = torch.relu(torch.einsum("mbu,mbuo->mbo", z, self.out_w[:, q]) + self.out_b[:, q])
-        value = torch.baddbmm(self.value_b, torch.relu(torch.baddbmm(self.value_hidden_b, z, self.value_hidden_w)),
-                              self.value_w)
-        adv = torch.baddbmm(self.adv_b, torch.relu(torch.baddbmm(self.adv_hidden_b, z, self.adv_hidden_w)),
-                            self.adv_w)
-        return value + adv - adv.mean(dim=-1, keepdim=True)
+            h = torch.relu(torch.baddbmm(take(bias), h, take(w))) * take(scale) + take(shift)
+        z = torch.relu(route.per_state(h, take(self.block_w)) + route.per_state_rows(take(self.block_b)))
+        z = z * route.per_state_rows(take(self.block_scale)) + route.per_state_rows(take(self.block_shift))
+        z = torch.relu(route.per_state(z, take(self.out_w)) + route.per_state_rows(take(self.out_b)))
+        value = torch.baddbmm(take(self.value_b), torch.relu(torch.baddbmm(take(self.value_hidden_b), z,
+                                                                            take(self.value_hidden_w))),
+                              take(self.value_w))
+        adv = torch.baddbmm(take(self.adv_b), torch.relu(torch.baddbmm(take(self.adv_hidden_b), z,
+                                                                        take(self.adv_hidden_w))), take(self.adv_w))
+        return route.unsort(value + adv - adv.mean(dim=-1, keepdim=True))
 
 
 #: ``model_config["network"]`` → the stacked Q-net class.
@@ -158,17 +258,29 @@ def _split_obs(obs: Any) -> tuple[torch.Tensor, torch.Tensor]:
     raise TypeError(f"expected a dict observation with {STATE!r} and {AUTOMATON!r}, got {type(obs)}")
 
 
+def _groups_first(state: torch.Tensor, automaton: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """A training batch's rows: [n, d] (one group) as they are, rows-first [n, g, d] (one column per seed, as the
+    learner's minibatches are sliced by row) as [g, n, d]."""
+    if state.dim() == 3:
+        return state.transpose(0, 1), automaton.t()
+    return state, automaton
+
+
 class ActivePassiveQModule(TorchRLModule, TargetNetworkAPI):
-    """RLModule holding the active and the passive Q-nets (or one, without shaping) and their target nets.
+    """RLModule holding the active and the passive Q-nets (or one, without shaping) of one seed or of a batch of
+    seeds, and their target nets.
 
-    ``model_config``: ``members`` (1 or 2), ``hiddens``, ``block_units``, ``network`` (``paper`` or ``reference``,
-    see :data:`NETWORKS`), ``seed`` (initialisation). The observation
-    space is the product env's ``Dict(state=Box(d), automaton=Discrete(|Q|))``.
+    ``model_config``: ``members`` (per seed: 1 or 2), ``hiddens``, ``block_units``, ``network`` (``paper`` or
+    ``reference``, see :data:`NETWORKS`), ``seed`` (initialisation; a batch of seeds: ``seeds``, one per group). The
+    observation space is the product env's ``Dict(state=Box(d), automaton=Discrete(|Q|))``.
 
-    * ``forward_exploration``: greedy actions and Q-values of the acting member (ε is applied by the sampler);
-    * ``forward_inference``: greedy actions of the output member (passive if there is one);
-    * ``forward_train``: online Q of obs (with gradient), online and target Q of next obs (without),
-      all members, for the Learner's double-Q loss.
+    * ``forward_exploration``: greedy actions and Q-values of each group's acting member (ε is applied by the
+      sampler);
+    * ``forward_inference``: greedy actions of each group's output member (passive if there is one);
+    * ``forward_train``: online Q of obs (with gradient), online and target Q of next obs (without), every member of
+      the groups in :attr:`train_groups` (None: all), for the Learner's double-Q loss.
+
+    With one group and observations without a group axis, outputs have none either (RLlib's usual shapes).
     """
 
     def setup(self):
@@ -181,13 +293,22 @@ class ActivePassiveQModule(TorchRLModule, TargetNetworkAPI):
         self.members = int(cfg.get("members", 2))
         if self.members not in (1, 2):
             raise ValueError(f"members must be 1 or 2, got {self.members}")
+        seeds = [int(s) for s in cfg["seeds"]] if cfg.get("seeds") is not None else [int(cfg.get("seed", 0))]
+        self.groups = len(seeds)
         self.acting_member = ACTIVE
         self.output_member = PASSIVE if self.members == 2 else ACTIVE
         self.qnet = NETWORKS[cfg.get("network", "paper")](
             members=self.members, state_dim=int(obs_space[STATE].shape[0]), n_automaton=int(obs_space[AUTOMATON].n),
             n_actions=int(act_space.n), hiddens=list(cfg.get("hiddens", [64, 64])),
-            block_units=int(cfg.get("block_units", 64)), seed=int(cfg.get("seed", 0)))
+            block_units=int(cfg.get("block_units", 64)), seed=seeds if cfg.get("seeds") is not None else seeds[0])
         self.target_qnet: StackedDuelingQNet | None = None
+        self.train_groups: list[int] | None = None  # set by the learner around an update of some seeds only
+
+    def group_members(self, groups: list[int] | None) -> torch.Tensor | None:
+        """Member indices of ``groups`` (None: every group, a pass over the whole stack)."""
+        if groups is None or list(groups) == list(range(self.groups)):
+            return None
+        return torch.tensor([g * self.members + j for g in groups for j in range(self.members)])
 
     # ------------------------------------------------------------------------------------------- TargetNetworkAPI
     def make_target_networks(self) -> None:
@@ -199,30 +320,37 @@ class ActivePassiveQModule(TorchRLModule, TargetNetworkAPI):
         return [(self.qnet, self.target_qnet)]
 
     def forward_target(self, batch: dict[str, Any]) -> dict[str, Any]:
-        state, automaton = _split_obs(batch[Columns.OBS])
+        state, automaton = _groups_first(*_split_obs(batch[Columns.OBS]))
         with torch.no_grad():
-            return {"q_target": self.target_qnet(state, automaton)}
+            return {"q_target": self.target_qnet(state, automaton, self.group_members(self.train_groups))}
 
     # ------------------------------------------------------------------------------------------- forwards
-    def q_values(self, obs: Any) -> torch.Tensor:
+    def q_values(self, obs: Any, group: int | None = None) -> torch.Tensor:
+        """Q-values [members, B, A] of every member (default) or of one group's members."""
         state, automaton = _split_obs(obs)
-        return self.qnet(state, automaton)
+        members = None if group is None else slice(group * self.members, (group + 1) * self.members)
+        return self.qnet(state, automaton, members)
+
+    def _greedy(self, obs: Any, member: int) -> dict[str, Any]:
+        with torch.no_grad():
+            q = self.q_values(obs)
+            q = q.view(self.groups, self.members, *q.shape[1:])[:, member]
+        if self.groups == 1 and _split_obs(obs)[0].dim() == 2:
+            q = q[0]
+        return {Columns.ACTIONS: q.argmax(dim=-1), "q_values": q}
 
     def _forward_inference(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
-        with torch.no_grad():
-            q = self.q_values(batch[Columns.OBS])[self.output_member]
-        return {Columns.ACTIONS: q.argmax(dim=-1), "q_values": q}
+        return self._greedy(batch[Columns.OBS], self.output_member)
 
     def _forward_exploration(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
-        with torch.no_grad():
-            q = self.q_values(batch[Columns.OBS])[self.acting_member]
-        return {Columns.ACTIONS: q.argmax(dim=-1), "q_values": q}
+        return self._greedy(batch[Columns.OBS], self.acting_member)
 
     def _forward_train(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
-        state, automaton = _split_obs(batch[Columns.OBS])
-        next_state, next_automaton = _split_obs(batch[NEXT_OBS])
-        q = self.qnet(state, automaton)
+        state, automaton = _groups_first(*_split_obs(batch[Columns.OBS]))
+        next_state, next_automaton = _groups_first(*_split_obs(batch[NEXT_OBS]))
+        members = self.group_members(self.train_groups)
+        q = self.qnet(state, automaton, members)
         with torch.no_grad():  # double Q: the online net picks a*, the target net values it
-            q_next = self.qnet(next_state, next_automaton)
-            q_target_next = self.target_qnet(next_state, next_automaton)
+            q_next = self.qnet(next_state, next_automaton, members)
+            q_target_next = self.target_qnet(next_state, next_automaton, members)
         return {"q": q, "q_next": q_next, "q_target_next": q_target_next}
