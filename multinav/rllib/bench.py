@@ -1,126 +1,221 @@
-"""Throughput of the deep level's learner against a plain torch floor (``python -m multinav bench dqn``).
+"""Throughput of the deep level (``python -m multinav bench dqn``): ours alone, ours with 5 seeds batched, and a
+plain-torch floor for the same maths, measured in one run, and the projected wall time of Fig. 6.
 
-**Ours**: the real training loop of :mod:`multinav.rllib.level` on the office task at level 0 with two learners
-(active on a shaped reward, passive on the true one), the paper's replay ratio (``updates_per_step`` 4) and
-prioritised replay: env stepping, ε-greedy acting, replay, RLlib ``Learner.update`` with K minibatches per call.
+**Ours**: the real training loop of :mod:`multinav.rllib.level` on the office task (10 automaton states) at level 0
+at the paper's replay ratio (16 SGD steps of 64 every 4 env steps) with prioritised replay: env stepping, ε-greedy
+acting, replay, RLlib ``Learner.update`` of the stacked module, checkpoints and evaluations excepted. Four
+configurations: shaped (active + passive members, a constant-per-state potential) and plain (one member), each for
+1 seed and for 5 seeds batched in one trainer (10 and 5 members).
 
-**Floor**: a plain torch loop doing the same SGD updates on the same two stacked networks, with nothing else: the
-same :class:`~multinav.rllib.module.StackedDuelingQNet` (two members) and target copy, the same double-Q Huber loss
-and per-member clipping (:func:`~multinav.rllib.learner.double_q_loss`, :func:`~multinav.rllib.learner.clip_per_member_`),
-the same fused Adam, minibatches of 64 pre-built tensors (no env, no replay, no RLlib).
+**Floor**: the fastest correct implementation of the same update found here, written directly in plain torch, for
+the 10 members of 5 shaped seeds: the same network maths (dense [64, 64] → the selected 64-unit automaton block →
+dueling heads), double-Q Huber loss, per-member gradient clipping and Adam, on minibatches of the trainer's replay
+prepared before timing (rows sorted by automaton state, the routing of s and s' precomputed), one grouped matmul over
+the (member, state) groups that have rows for the block layer, autograd, torch's fused Adam over the stacked tensors, no RLlib, no env, no replay. Measured
+alternatives that were not faster here: a hand-written backward (no autograd; 0.99× the time), all 10 blocks computed
+then one gathered (1.5× the time with the office task's state mix).
 
-The machine is shared and noisy (±15% run to run), so the two are interleaved in rounds and the ratio is computed
-from the totals of one run.
+Times are the CPU time of this process (``time.thread_time``): the machine is shared (the lead's runs hold both
+cores), and wall time would count the other processes' share of them; the configurations are interleaved in rounds,
+so that all see the same machine, and compared within one run.
 """
 
 from __future__ import annotations
 
-import copy
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+SEEDS = 5
+#: Fig. 6 at the paper's ratio: (label, seeds, env steps per seed, shaped).
+FIG6 = [("shaped", 5, 700_000, True), ("plain", 5, 840_000, False)]
+CORES = 2
 
-def _office_level(total_steps: int, updates_per_step: int):
+
+def _office_level(shaped: bool):
     from multinav.config import EnvConfig, EvaluationConfig, ShapingConfig, TaskConfig
     from multinav.levels import LevelConfig
     from multinav.rllib.config import DQNConfig
 
-    cfg = DQNConfig(total_steps=total_steps, updates_per_step=updates_per_step, learning_starts=1000,
+    cfg = DQNConfig(total_steps=10**9, updates_per_step=4, rollout_fragment_length=4, learning_starts=1000,
                     checkpoint_interval=10**9)
     return LevelConfig(name="continuous",
                        env=EnvConfig(kind="continuous_rooms", map="office", start=[16, 6], fail_p=0.03,
                                      time_limit=200),
                        task=TaskConfig(kind="office"), algorithm=cfg,
-                       shaping=ShapingConfig(source="grid"), evaluation=EvaluationConfig(interval=10**9, episodes=1))
+                       shaping=ShapingConfig(source="grid") if shaped else None,
+                       evaluation=EvaluationConfig(interval=10**9, episodes=1))
 
 
-def bench_dqn(env_steps: int = 1500, seed: int = 0, updates_per_step: int = 4, rounds: int = 3,
-              verbose: bool = True) -> dict:
-    """Measure env steps/s and SGD updates/s of the active+passive learner and the plain-torch floor's updates/s."""
+def _trainer(shaped: bool, seeds: int, tmp: Path):
+    from multinav.envs.registration import make_env
+    from multinav.levels import LevelContext
+    from multinav.rllib.level import DeepLevelTrainer
+
+    level = _office_level(shaped)
+    potential = (lambda obs: 0.01 * float(obs["automaton"])) if shaped else None
+    ctxs = [LevelContext(level, np.random.SeedSequence(seed), tmp / f"{seed}/logs", tmp / f"{seed}/models",
+                         lambda: make_env(level.env, level.task, "bench"), potential, 0, lambda row: None)
+            for seed in range(seeds)]
+    trainer = DeepLevelTrainer(ctxs)
+    trainer.train_until(level.algorithm.learning_starts)  # fill the replay buffers (no update yet)
+    trainer.train_until(level.algorithm.learning_starts + 40)  # warm up the update path
+    return trainer
+
+
+class Floor:
+    """The plain-torch floor (see the module docstring) for the members of ``trainer``, from its current weights."""
+
+    def __init__(self, trainer, minibatches: int = 32):
+        import torch
+
+        self.torch = torch
+        cfg = trainer.cfg
+        net = trainer.module.qnet
+        self.m, self.d, self.gamma, self.clip = net.members, net.n_automaton, cfg.gamma, cfg.grad_clip
+        names = ["weights.0", "biases.0", "weights.1", "biases.1", "block_w", "block_b", "head_w", "head_b"]
+        state = net.state_dict()
+        self.params = [state[n].clone().requires_grad_(True) for n in names]
+        self.target = [t.detach().clone() for t in self.params]
+        self.opt = torch.optim.Adam(self.params, lr=cfg.learning_rate, eps=cfg.adam_eps, fused=True)
+        self.batches = [self._prepare(trainer) for _ in range(minibatches)]
+        self.updates = 0
+
+    def _prepare(self, trainer):
+        """One minibatch of 64 rows of each seed's replay, per member, sorted by automaton state, routed."""
+        torch = self.torch
+        group = trainer.members
+        rows = [run.replay.gather(run.replay.sample(1, trainer.cfg.batch_size, run.replay_rng)[0])
+                for run in trainer.runs for _ in range(group)]
+        col = {k: torch.from_numpy(np.stack([r[k] for r in rows])) for k in rows[0]}
+        reward = torch.stack([col["shaped_reward" if trainer.reward_columns[i % group] == "shaped_rewards"
+                                  else "reward"][i] for i in range(self.m)])
+        order = col["automaton"].argsort(dim=1, stable=True)
+        take = lambda x: x.gather(1, order if x.dim() == 2 else order.unsqueeze(-1).expand_as(x))  # noqa: E731
+        s, q, s2, q2 = (take(col[k]) for k in ("state", "automaton", "next_state", "next_automaton"))
+        order2 = q2.argsort(dim=1, stable=True)
+        s2 = s2.gather(1, order2.unsqueeze(-1).expand_as(s2))
+        return (s, self._route(q), s2, self._route(q2.gather(1, order2)), order2.argsort(dim=1), take(col["action"]),
+                take(reward), take(col["terminated"]), torch.ones_like(reward))
+
+    def _route(self, q):
+        torch = self.torch
+        key = (torch.arange(self.m).view(-1, 1) * self.d + q).view(-1)
+        counts = torch.bincount(key, minlength=self.m * self.d)
+        groups = counts.nonzero().squeeze(1)  # the (member, state) groups with rows
+        return key, groups, counts.index_select(0, groups).cumsum(0).to(torch.int32)
+
+    def _q(self, p, x, route):
+        torch = self.torch
+        w1, b1, w2, b2, wb, bb, wh, bh = p
+        key, groups, offsets = route
+        m, b, _ = x.shape
+        h = torch.relu(torch.baddbmm(b2, torch.relu(torch.baddbmm(b1, x, w1)), w2))
+        kernels = wb.view(-1, *wb.shape[2:]).index_select(0, groups)
+        z = torch.nn.functional.grouped_mm(h.view(m * b, -1), kernels, offs=offsets)
+        z = torch.relu(z.view(m, b, -1) + bb.view(-1, bb.shape[-1]).index_select(0, key).view(m, b, -1))
+        out = torch.baddbmm(bh, z, wh)
+        return out[..., :1] + out[..., 1:] - out[..., 1:].mean(dim=-1, keepdim=True)
+
+    def update(self, n: int) -> None:
+        torch = self.torch
+        for _ in range(n):
+            s, route, s2, route2, back, action, reward, terminated, weights = \
+                self.batches[self.updates % len(self.batches)]
+            with torch.no_grad():
+                best = self._q(self.params, s2, route2).argmax(dim=-1, keepdim=True)
+                value = self._q(self.target, s2, route2).gather(-1, best).squeeze(-1).gather(1, back)
+                target = reward + self.gamma * (1 - terminated) * value
+            q = self._q(self.params, s, route).gather(-1, action.unsqueeze(-1)).squeeze(-1)
+            loss = (weights * torch.nn.functional.huber_loss(q, target, reduction="none")).mean(dim=1)
+            self.opt.zero_grad(set_to_none=True)
+            loss.sum().backward()
+            grads = [p.grad for p in self.params]
+            norm = torch.stack([torch.linalg.vector_norm(g.reshape(self.m, -1), dim=1) for g in grads]).norm(dim=0)
+            scale = (self.clip / (norm + 1e-6)).clamp(max=1.0)
+            if bool((scale < 1).any()):
+                torch._foreach_mul_(grads, [scale.view((self.m,) + (1,) * (g.dim() - 1)) for g in grads])
+            self.opt.step()
+            self.updates += 1
+            if self.updates % 250 == 0:  # a target sync every 1000 env steps at 4 updates per step
+                torch._foreach_copy_(self.target, [p.detach() for p in self.params])
+
+
+def _fig6_hours(rates: dict[tuple[bool, int], float], batch: int) -> float:
+    """Wall time of Fig. 6 on ``CORES`` cores from env steps/s per seed (``rates[(shaped, seeds per trial)]``): its
+    trials (batches of ``batch`` seeds per arm) placed longest first on the least loaded core."""
+    trials = []
+    for _, seeds, steps, shaped in FIG6:
+        for first in range(0, seeds, batch):
+            trials.append(steps / rates[(shaped, min(batch, seeds - first))])
+    cores = [0.0] * CORES
+    for seconds in sorted(trials, reverse=True):
+        cores[cores.index(min(cores))] += seconds
+    return max(cores) / 3600
+
+
+def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True) -> dict:
+    """Measure ours (alone and 5 seeds batched, shaped and plain) and the floor; ``env_steps`` per configuration
+    (lockstep steps for a batch), in ``rounds`` interleaved rounds. Prints as it goes; returns the figures."""
     from multinav.rllib.level import _torch_threads
 
     _torch_threads()
-    import torch
-
-    from multinav.envs.registration import make_env
-    from multinav.levels import LevelContext
-    from multinav.rllib.learner import clip_per_member_, double_q_loss
-    from multinav.rllib.level import DeepLevelTrainer
-    from multinav.rllib.module import StackedDuelingQNet
-
-    level = _office_level(10**9, updates_per_step)
-    cfg = level.algorithm
+    say = print if verbose else (lambda *a, **k: None)
     tmp = Path(tempfile.mkdtemp(prefix="multinav-bench-"))
-    ctx = LevelContext(level, np.random.SeedSequence(seed), tmp / "logs", tmp / "models",
-                       lambda: make_env(level.env, level.task, "bench"),
-                       potential=lambda obs: 0.01 * float(obs["automaton"]), step_offset=0, report=lambda row: None)
-    trainer = DeepLevelTrainer(ctx)
-    trainer.train_until(cfg.learning_starts)  # fill the buffer (no updates yet)
-    trainer.train_until(cfg.learning_starts + 200)  # warm up the update path
-
-    # The floor's networks: same class, same initial weights, same optimiser settings.
-    net = copy.deepcopy(trainer.module.qnet)
-    target = copy.deepcopy(net).requires_grad_(False)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps, fused=cfg.fused_adam)
-    params = list(net.parameters())
-    rng = np.random.default_rng(seed)
-    rows = trainer.replay.gather(rng.integers(0, len(trainer.replay), size=64 * 256))
-    t = torch.from_numpy
-    pool = {k: t(v) for k, v in rows.items()}
-    pool["weights"] = torch.ones(len(rows["action"]))
-
-    def floor(n_updates: int) -> None:
-        for i in range(n_updates):
-            sl = slice((i % 256) * 64, (i % 256 + 1) * 64)
-            s, q_ = pool["state"][sl], pool["automaton"][sl]
-            s2, q2 = pool["next_state"][sl], pool["next_automaton"][sl]
-            q = net(s, q_)
-            with torch.no_grad():
-                q_next, q_target_next = net(s2, q2), target(s2, q2)
-            rewards = torch.stack([pool["shaped_reward"][sl], pool["reward"][sl]])
-            loss, _ = double_q_loss(q, q_next, q_target_next, pool["action"][sl], rewards, pool["terminated"][sl],
-                                    pool["weights"][sl], cfg.gamma, cfg.huber_delta)
-            opt.zero_grad(set_to_none=True)
-            loss.sum().backward()
-            clip_per_member_([p.grad for p in params], cfg.grad_clip)
-            opt.step()
-            if i % 1000 == 999:
-                target.load_state_dict(net.state_dict())
-
-    ours_time = floor_time = 0.0
-    ours_steps = ours_updates = floor_updates = 0
-    per_round = max(env_steps // rounds, cfg.rollout_fragment_length)
-    for _ in range(rounds):
-        sgd0, step0 = trainer.learner.num_sgd_steps, trainer.step
+    configs = {("ours, 1 seed", True, 1): None, ("ours, 5 seeds batched", True, SEEDS): None,
+               ("ours, 1 plain seed", False, 1): None, ("ours, 5 plain seeds batched", False, SEEDS): None}
+    say("bench dqn: office task, paper's ratio (16 SGD steps of 64 every 4 env steps), CPU time of this process")
+    for key in configs:
         start = time.perf_counter()
-        trainer.train_until(trainer.step + per_round)
-        ours_time += time.perf_counter() - start
-        n_updates = trainer.learner.num_sgd_steps - sgd0
-        ours_steps += trainer.step - step0
-        ours_updates += n_updates
-        start = time.perf_counter()
-        floor(n_updates)
-        floor_time += time.perf_counter() - start
-        floor_updates += n_updates
-
-    result = {
-        "env_steps_per_s": ours_steps / ours_time,
-        "updates_per_s": ours_updates / ours_time,
-        "floor_updates_per_s": floor_updates / floor_time,
-        "ratio": (ours_updates / ours_time) / (floor_updates / floor_time),
-        "env_steps": ours_steps, "updates": ours_updates, "updates_per_step": updates_per_step,
-        "members": trainer.members, "rounds": rounds,
-    }
-    if verbose:
-        print(f"active+passive DQN (RLlib Learner, office task, {updates_per_step} updates/step): "
-              f"{result['env_steps_per_s']:.1f} env steps/s, {result['updates_per_s']:.1f} SGD updates/s")
-        print(f"plain torch floor (same two nets, same updates):        "
-              f"{result['floor_updates_per_s']:.1f} SGD updates/s")
-        print(f"ratio: {100 * result['ratio']:.0f}% of the floor")
-    return result
+        configs[key] = _trainer(key[1], key[2], tmp / f"{key[1]}-{key[2]}")
+        say(f"  built {key[0]} ({configs[key].module.qnet.members} members, replay filled) in "
+            f"{time.perf_counter() - start:.1f} s")
+    floor = Floor(configs[("ours, 5 seeds batched", True, SEEDS)])
+    totals = {key: [0.0, 0, 0] for key in [*configs, "floor"]}  # CPU seconds, env steps (per seed), member-updates
+    per_round = max(env_steps // rounds, 4)
+    for r in range(rounds):
+        for key, trainer in configs.items():
+            members = trainer.module.qnet.members
+            sgd0, step0 = trainer.learner.num_sgd_steps[0], trainer.runs[0].step
+            start = time.thread_time()
+            trainer.train_until(step0 + per_round)
+            spent = time.thread_time() - start
+            updates = (trainer.learner.num_sgd_steps[0] - sgd0) * members
+            totals[key] = [totals[key][0] + spent, totals[key][1] + per_round, totals[key][2] + updates]
+            say(f"  round {r + 1}/{rounds} {key[0]:<28} {per_round * len(trainer.runs) / spent:7.1f} env steps/s, "
+                f"{1000 * spent / updates:.3f} ms per member-update")
+        n = 4 * per_round  # the floor does the batched trainer's SGD steps of this round
+        start = time.thread_time()
+        floor.update(n)
+        spent = time.thread_time() - start
+        totals["floor"] = [totals["floor"][0] + spent, 0, totals["floor"][2] + n * floor.m]
+        say(f"  round {r + 1}/{rounds} {'floor (plain torch)':<28} {'':>22} {1000 * spent / (n * floor.m):.3f} ms "
+            f"per member-update")
+    ms = {key: 1000 * t[0] / t[2] for key, t in totals.items()}
+    rate = {key: t[1] / t[0] for key, t in totals.items() if key != "floor"}  # env steps/s per seed
+    solo, batched = ("ours, 1 seed", True, 1), ("ours, 5 seeds batched", True, SEEDS)
+    speedup = rate[batched] * SEEDS / rate[solo]
+    floor_share = ms["floor"] / ms[batched]
+    rates = {(shaped, seeds): rate[key] for key in rate for _, shaped, seeds in [key]}
+    hours_batched, hours_solo = _fig6_hours(rates, SEEDS), _fig6_hours(rates, 1)
+    say("")
+    for key in configs:
+        seeds = key[2]
+        say(f"{key[0]:<28} ({configs[key].module.qnet.members:>2} members): {rate[key] * seeds:7.1f} env steps/s"
+            f"{' (summed over seeds)' if seeds > 1 else '':<20}, {ms[key]:.3f} ms per member-update")
+    say(f"{'floor, plain torch':<28} ({floor.m:>2} members): {'':>39} {ms['floor']:.3f} ms per member-update")
+    say(f"ours batched / ours alone: {speedup:.2f}x env steps/s summed over seeds; "
+        f"{ms[solo] / ms[batched]:.2f}x less time per member-update")
+    say(f"ours batched / floor: {100 * floor_share:.0f}% of the floor's speed per member-update")
+    say(f"Fig. 6 at the paper's ratio on {CORES} cores (5 x 700k shaped with 2 members + 5 x 840k plain), projected "
+        f"from this CPU time: {hours_batched:.1f} h batched (batch_seeds {SEEDS}: one trial per arm), "
+        f"{hours_solo:.1f} h one seed per trial")
+    say(f"speedup (5 seeds batched / solo): {speedup:.2f}")
+    say(f"ms per member-update (ours, batched): {ms[batched]:.3f}")
+    return {"ms_per_member_update": ms, "env_steps_per_s_per_seed": rate, "speedup": speedup,
+            "floor_share": floor_share, "fig6_hours_batched": hours_batched, "fig6_hours_solo": hours_solo}
 
 
 if __name__ == "__main__":  # pragma: no cover

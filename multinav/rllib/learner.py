@@ -70,7 +70,8 @@ def clip_per_member_(grads: list[torch.Tensor], max_norm: float) -> torch.Tensor
     members = grads[0].shape[0]
     norm = torch.stack([torch.linalg.vector_norm(g.reshape(members, -1), dim=1) for g in grads]).norm(dim=0)
     scale = (max_norm / (norm + 1e-6)).clamp(max=1.0)
-    torch._foreach_mul_(grads, [scale.view((members,) + (1,) * (g.dim() - 1)) for g in grads])
+    if bool((scale < 1.0).any()):  # a scale of 1 leaves a gradient exactly as it is: skip the pass then
+        torch._foreach_mul_(grads, [scale.view((members,) + (1,) * (g.dim() - 1)) for g in grads])
     return norm
 
 
@@ -82,12 +83,12 @@ def _by_group(column: torch.Tensor) -> torch.Tensor:
 class MemberAdam(torch.optim.Optimizer):
     """Adam over parameters stacked on a leading member axis, each member stepped as a tensor of its own.
 
-    Every step runs torch's Adam kernel (``torch.optim.adam.adam``, fused or not as configured) on each chosen
-    member's slices, each with its own step count: a member's update is the same floating-point computation whether
-    the member is alone, one of a batch of seeds, or stepped while the others are not (the kernel's vectorised and
-    scalar parts split a tensor by position, so a whole stacked tensor would round its members differently). State
-    per parameter: ``step`` [members] and Adam's ``exp_avg``/``exp_avg_sq``, so a member's slice is the state torch's
-    Adam has for that member trained alone (a scalar ``step``, as torch's Adam saves it, loads as every member's).
+    Every step runs torch's Adam kernel on each chosen member's slices (views), each with its own step count: a
+    member's update is the same floating-point computation whether the member is alone, one of a batch of seeds, or
+    stepped while the others are not (the kernel's vectorised and scalar parts split a tensor by position, so a whole
+    stacked tensor can round its members differently). State per parameter: ``step`` [members] and Adam's
+    ``exp_avg``/``exp_avg_sq``, so a member's slice is the state torch's Adam has for that member trained alone (a
+    scalar ``step``, as torch's Adam saves it, loads as every member's).
     """
 
     def __init__(self, params, members: int, lr: float, eps: float, fused: bool, betas=(0.9, 0.999)):
@@ -95,17 +96,23 @@ class MemberAdam(torch.optim.Optimizer):
                                   "maximize": False, "foreach": None, "capturable": False, "differentiable": False,
                                   "fused": fused, "decoupled_weight_decay": False})
         self.members = members
+        self._views: dict[int, tuple] = {}  # per parameter: its members' views of (param, exp_avg, exp_avg_sq, step)
 
-    def _state(self, p: torch.Tensor) -> dict:
-        state = self.state[p]
-        if not state:
-            state["step"] = torch.zeros(self.members, dtype=torch.float32)
-            state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-            state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-        return state
+    def _member_views(self, p: torch.Tensor) -> tuple:
+        views = self._views.get(id(p))
+        if views is None:
+            state = self.state[p]
+            if not state:
+                state["step"] = torch.zeros(self.members, dtype=torch.float32)
+                state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+            views = self._views[id(p)] = tuple(t.unbind(0) for t in (p, state["exp_avg"], state["exp_avg_sq"],
+                                                                      state["step"]))
+        return views
 
     def load_state_dict(self, state_dict: dict) -> None:
         super().load_state_dict(state_dict)
+        self._views = {}
         for p, state in self.state.items():
             if "step" in state and state["step"].dim() == 0:  # torch's Adam: one count for the whole tensor
                 state["step"] = state["step"].reshape(1).expand(self.members).clone()
@@ -113,24 +120,43 @@ class MemberAdam(torch.optim.Optimizer):
                 if key in state and state[key].shape != p.shape:
                     state[key] = legacy_block_layout(state[key], p.shape)
 
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        for group in self.param_groups:
+            for p in group["params"]:
+                p.grad = None
+
     @torch.no_grad()
     def step(self, closure=None, members: list[int] | None = None):
         """One Adam step of ``members`` (default all) on the parameters that have gradients."""
-        from torch.optim.adam import adam
-
         chosen = range(self.members) if members is None else members
         for group in self.param_groups:
             slices: list[list[torch.Tensor]] = [[], [], [], [], []]  # params, grads, exp_avgs, exp_avg_sqs, steps
+            counts = []
             for p in group["params"]:
                 if p.grad is None:
                     continue
-                state = self._state(p)
-                for out, tensor in zip(slices, (p, p.grad, state["exp_avg"], state["exp_avg_sq"], state["step"])):
-                    views = tensor.unbind(0)  # views: the kernel updates each member's slices (and count) in place
-                    out.extend(views[m] for m in chosen)
-            if slices[0]:
-                beta1, beta2 = group["betas"]
-                adam(*slices[:4], [], slices[4], foreach=False, fused=group["fused"], amsgrad=False, beta1=beta1,
+                params, exp_avgs, exp_avg_sqs, steps = self._member_views(p)
+                grads = p.grad.unbind(0)
+                for out, views in zip(slices, (params, grads, exp_avgs, exp_avg_sqs, steps)):
+                    out.extend(views if members is None else [views[m] for m in chosen])
+                counts.append(self.state[p]["step"])
+            if not slices[0]:
+                continue
+            beta1, beta2 = group["betas"]
+            if group["fused"]:  # what torch.optim.adam's fused path does, without its per-call grouping by device
+                if members is None:  # the counts, one tensor per parameter rather than one per member
+                    torch._foreach_add_(counts, 1)
+                else:
+                    index = torch.tensor(list(chosen))
+                    for count in counts:
+                        count.index_add_(0, index, torch.ones(len(index)))
+                torch._fused_adam_(*slices[:4], [], slices[4], lr=group["lr"], beta1=beta1, beta2=beta2,
+                                   weight_decay=0.0, eps=group["eps"], amsgrad=False, maximize=False,
+                                   grad_scale=None, found_inf=None)
+            else:
+                from torch.optim.adam import adam
+
+                adam(*slices[:4], [], slices[4], foreach=False, fused=False, amsgrad=False, beta1=beta1,
                      beta2=beta2, lr=group["lr"], weight_decay=0.0, eps=group["eps"], maximize=False)
 
 

@@ -82,20 +82,27 @@ class Routing:
         q = automaton.long()
         self.shape, self.order = (m, b), q.argsort(dim=1, stable=True)
         self.key = (torch.arange(m).view(m, 1) * n_automaton + q.gather(1, self.order)).view(-1)
-        self.offsets = torch.bincount(self.key, minlength=m * n_automaton).cumsum(0).to(torch.int32)
+        counts = torch.bincount(self.key, minlength=m * n_automaton)
+        # Only the (member, state) groups that have rows: torch's grouped matmul pays for every group it is given,
+        # and its backward far more for empty ones (measured here, 10 members, 30 of 100 groups with rows, forward
+        # and backward: 3.7 ms with all groups, 0.83 ms with the 30, 2.2 ms for all blocks computed then gathered).
+        self.groups = counts.nonzero().squeeze(1)
+        self.offsets = counts.index_select(0, self.groups).cumsum(0).to(torch.int32)
+        self.inverse: torch.Tensor | None = None
 
     def sort(self, x: torch.Tensor) -> torch.Tensor:
         return x.gather(1, self.order.unsqueeze(-1).expand(*self.shape, x.shape[-1]))
 
     def unsort(self, x: torch.Tensor) -> torch.Tensor:
-        inverse = self.order.argsort(dim=1)
-        return x.gather(1, inverse.unsqueeze(-1).expand(*self.shape, x.shape[-1]))
+        if self.inverse is None:
+            self.inverse = self.order.argsort(dim=1)
+        return x.gather(1, self.inverse.unsqueeze(-1).expand(*self.shape, x.shape[-1]))
 
     def per_state(self, x: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
         """Sorted rows [m, B, in] times their state's kernel ([m, |D|, in, out]) → [m, B, out]."""
         m, b = self.shape
-        return F.grouped_mm(x.reshape(m * b, x.shape[-1]), kernel.reshape(-1, *kernel.shape[2:]),
-                            offs=self.offsets).view(m, b, kernel.shape[-1])
+        kernels = kernel.reshape(-1, *kernel.shape[2:]).index_select(0, self.groups)
+        return F.grouped_mm(x.reshape(m * b, x.shape[-1]), kernels, offs=self.offsets).view(m, b, kernel.shape[-1])
 
     def per_state_rows(self, table: torch.Tensor) -> torch.Tensor:
         """Each sorted row's entry of a per-state table [m, |D|, k] → [m, B, k]."""
@@ -110,12 +117,28 @@ class _StackedNet(nn.Module):
         self.group, self.groups, self.members, self.n_automaton = members, len(seeds), members * len(seeds), n_automaton
         return seeds
 
-    def _take(self, parameter: torch.Tensor, members: Members) -> torch.Tensor:
+    def forward(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None) -> torch.Tensor:
+        """Q-values [m, B, n_actions] of the selected members (default all) for states [B, state_dim] (or one batch
+        per group, [g, B, state_dim]) in automaton states [B] (or [g, B])."""
+        return self.q_sorted(*self.route(state, automaton, members), members)
+
+    def route(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None):
+        """The selected members' rows sorted by automaton state and their :class:`Routing` (what passes over the
+        same rows, e.g. the online and the target net on s', share)."""
+        x, q = self._rows(state, automaton, members)
+        route = Routing(q, self.n_automaton)
+        return route.sort(x), route
+
+    def _take(self, members: Members) -> list[torch.Tensor]:
+        """The parameters of the selected members, in the order of :meth:`_parameter_list`."""
+        params = self.__dict__.get("_parameters_in_order")
+        if params is None:  # the parameters are updated in place, never replaced: listed once
+            params = self.__dict__["_parameters_in_order"] = self._parameter_list()
         if members is None:
-            return parameter
+            return params
         if isinstance(members, slice):
-            return parameter[members]
-        return parameter.index_select(0, members)
+            return [p[members] for p in params]
+        return [p.index_select(0, members) for p in params]
 
     def _rows(self, state: torch.Tensor, automaton: torch.Tensor, members: Members):
         """[m, B, d] states and [m, B] automaton states of the selected members: rows shared by all ([B, d]) or one
@@ -171,17 +194,17 @@ class StackedDuelingQNet(_StackedNet):
         self.weights = nn.ParameterList(params[0:2 * n:2])
         self.biases = nn.ParameterList(params[1:2 * n:2])
 
-    def forward(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None) -> torch.Tensor:
-        """Q-values [m, B, n_actions] of the selected members (default all) for states [B, state_dim] (or one batch
-        per group, [g, B, state_dim]) in automaton states [B] (or [g, B])."""
-        take = lambda p: self._take(p, members)  # noqa: E731
-        x, q = self._rows(state, automaton, members)
-        route = Routing(q, self.n_automaton)
-        h = route.sort(x)
-        for w, bias in zip(self.weights, self.biases):
-            h = torch.relu(torch.baddbmm(take(bias), h, take(w)))
-        z = torch.relu(route.per_state(h, take(self.block_w)) + route.per_state_rows(take(self.block_b)))
-        out = torch.baddbmm(take(self.head_b), z, take(self.head_w))
+    def _parameter_list(self) -> list[torch.Tensor]:
+        return [self.block_w, self.block_b, self.head_w, self.head_b, *self.weights, *self.biases]
+
+    def q_sorted(self, h: torch.Tensor, route: Routing, members: Members = None) -> torch.Tensor:
+        """Q-values in input row order of rows sorted by :meth:`route`."""
+        block_w, block_b, head_w, head_b, *layers = self._take(members)
+        n = len(layers) // 2
+        for w, bias in zip(layers[:n], layers[n:]):
+            h = torch.relu(torch.baddbmm(bias, h, w))
+        z = torch.relu(route.per_state(h, block_w) + route.per_state_rows(block_b))
+        out = torch.baddbmm(head_b, z, head_w)
         value, adv = out[..., :1], out[..., 1:]
         return route.unsort(value + adv - adv.mean(dim=-1, keepdim=True))
 
@@ -230,21 +253,23 @@ class StackedReferenceQNet(_StackedNet):
         self.weights, self.biases = nn.ParameterList(params[0:n:4]), nn.ParameterList(params[1:n:4])
         self.scales, self.shifts = nn.ParameterList(params[2:n:4]), nn.ParameterList(params[3:n:4])
 
-    def forward(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None) -> torch.Tensor:
-        take = lambda p: self._take(p, members)  # noqa: E731
-        x, q = self._rows(state, automaton, members)
-        route = Routing(q, self.n_automaton)
-        h = route.sort(x)
-        for w, bias, scale, shift in zip(self.weights, self.biases, self.scales, self.shifts):
-            h = torch.relu(torch.baddbmm(take(bias), h, take(w))) * take(scale) + take(shift)
-        z = torch.relu(route.per_state(h, take(self.block_w)) + route.per_state_rows(take(self.block_b)))
-        z = z * route.per_state_rows(take(self.block_scale)) + route.per_state_rows(take(self.block_shift))
-        z = torch.relu(route.per_state(z, take(self.out_w)) + route.per_state_rows(take(self.out_b)))
-        value = torch.baddbmm(take(self.value_b), torch.relu(torch.baddbmm(take(self.value_hidden_b), z,
-                                                                            take(self.value_hidden_w))),
-                              take(self.value_w))
-        adv = torch.baddbmm(take(self.adv_b), torch.relu(torch.baddbmm(take(self.adv_hidden_b), z,
-                                                                        take(self.adv_hidden_w))), take(self.adv_w))
+    def _parameter_list(self) -> list[torch.Tensor]:
+        return [self.block_w, self.block_b, self.block_scale, self.block_shift, self.out_w, self.out_b,
+                self.value_hidden_w, self.value_hidden_b, self.adv_hidden_w, self.adv_hidden_b, self.value_w,
+                self.value_b, self.adv_w, self.adv_b, *self.weights, *self.biases, *self.scales, *self.shifts]
+
+    def q_sorted(self, h: torch.Tensor, route: Routing, members: Members = None) -> torch.Tensor:
+        """Q-values in input row order of rows sorted by :meth:`route`."""
+        (block_w, block_b, block_scale, block_shift, out_w, out_b, value_hidden_w, value_hidden_b, adv_hidden_w,
+         adv_hidden_b, value_w, value_b, adv_w, adv_b, *layers) = self._take(members)
+        n = len(layers) // 4
+        for w, bias, scale, shift in zip(layers[:n], layers[n:2 * n], layers[2 * n:3 * n], layers[3 * n:]):
+            h = torch.relu(torch.baddbmm(bias, h, w)) * scale + shift
+        z = torch.relu(route.per_state(h, block_w) + route.per_state_rows(block_b))
+        z = z * route.per_state_rows(block_scale) + route.per_state_rows(block_shift)
+        z = torch.relu(route.per_state(z, out_w) + route.per_state_rows(out_b))
+        value = torch.baddbmm(value_b, torch.relu(torch.baddbmm(value_hidden_b, z, value_hidden_w)), value_w)
+        adv = torch.baddbmm(adv_b, torch.relu(torch.baddbmm(adv_hidden_b, z, adv_hidden_w)), adv_w)
         return route.unsort(value + adv - adv.mean(dim=-1, keepdim=True))
 
 
@@ -350,7 +375,15 @@ class ActivePassiveQModule(TorchRLModule, TargetNetworkAPI):
         next_state, next_automaton = _groups_first(*_split_obs(batch[NEXT_OBS]))
         members = self.group_members(self.train_groups)
         q = self.qnet(state, automaton, members)
-        with torch.no_grad():  # double Q: the online net picks a*, the target net values it
-            q_next = self.qnet(next_state, next_automaton, members)
-            q_target_next = self.target_qnet(next_state, next_automaton, members)
+        with torch.no_grad():  # double Q: the online net picks a*, the target net values it (same rows: one routing)
+            rows, route = self.qnet.route(next_state, next_automaton, members)
+            q_next = self.qnet.q_sorted(rows, route, members)
+            q_target_next = self.target_qnet.q_sorted(rows, route, members)
         return {"q": q, "q_next": q_next, "q_target_next": q_target_next}
+
+    def train(self, mode: bool = True):
+        """RLlib sets the mode around every pass (a walk over every submodule); the module has no mode-dependent
+        layer (no BatchNorm, no dropout), so the walk is done only when the mode changes."""
+        if self.training != mode:
+            super().train(mode)
+        return self

@@ -75,8 +75,10 @@ class PrioritizedReplay:
         values = priority ** self.alpha
         self.sum_tree[nodes] = values  # fancy assignment: for duplicate nodes the last value wins
         self.min_tree[nodes] = values
+        nodes = np.unique(nodes)  # sorted: the parents of each level stay sorted, deduplicated by their neighbours
         for _ in range(self.depth):
-            nodes = np.unique(nodes >> 1)
+            nodes = nodes >> 1
+            nodes = nodes[np.concatenate(([True], nodes[1:] != nodes[:-1]))]
             self.sum_tree[nodes] = self.sum_tree[2 * nodes] + self.sum_tree[2 * nodes + 1]
             self.min_tree[nodes] = np.minimum(self.min_tree[2 * nodes], self.min_tree[2 * nodes + 1])
 
