@@ -1,5 +1,7 @@
-"""The deep level through the command line: kill -9 mid-run and resume from the last checkpoint to the same result as
-an uninterrupted run, and `multinav test --load CHECKPOINT` reproducing the logged evaluation without Ray."""
+"""The deep level through the command line: kill -9 mid-run and resume from the last intact checkpoint (a truncated
+newest one reported and passed over, stray temporary ones removed) to the same result as an uninterrupted run, and
+`multinav test --load CHECKPOINT` reproducing the logged evaluation without Ray (a damaged checkpoint: one line,
+exit 2)."""
 
 import os
 import signal
@@ -14,7 +16,8 @@ from multinav.evaluation import read_csv
 CORRIDOR = "#####\n#bbb#\n#aaa#\n#aaa#\n#aaa#\n#####"
 
 
-def write_experiment(tmp_path):
+def write_experiment(tmp_path, **top):
+    """The corridor experiment (``top``: top-level keys to add or replace, e.g. seeds)."""
     experiment = {
         "name": "corridor-dqn", "runs": 1, "out": str(tmp_path / "out"),
         "levels": [{
@@ -27,6 +30,7 @@ def write_experiment(tmp_path):
             "evaluation": {"interval": 100, "episodes": 3},
         }],
     }
+    experiment.update(top)
     path = tmp_path / "corridor.yaml"
     path.write_text(yaml.safe_dump(experiment, sort_keys=False))
     return path
@@ -50,18 +54,35 @@ def test_kill_9_resume_and_test_command(tmp_path):
     assert whole.wait(timeout=300) == 0, whole.stdout.read().decode()[-3000:]
     assert (models / "checkpoint_000000400").exists()
     assert not (tmp_path / "killed/corridor-dqn/seed0/finished.json").exists()
+    # The newest checkpoint truncated (a disk that filled up, a copy cut short) and a save that was killed.
+    newest = sorted(models.glob("checkpoint_*"))[-1]
+    truncated = newest / "trainer.pkl"
+    truncated.write_bytes(truncated.read_bytes()[:100])
+    stray = models / ".tmp_checkpoint_000000999_12345"
+    stray.mkdir()
 
     resumed = train(params, tmp_path / "killed")
     assert resumed.wait(timeout=300) == 0, resumed.stdout.read().decode()[-3000:]
+    output = resumed.stdout.read().decode()
+    notice, = [line for line in output.splitlines() if "damaged checkpoint" in line]
+    assert str(truncated) in notice and "resuming from checkpoint_" in notice
+    assert not stray.exists()
     logs = "corridor-dqn/seed0/logs/continuous/evaluation.csv"
     rows = read_csv(tmp_path / "killed" / logs)
     assert rows == read_csv(tmp_path / "whole" / logs)
     assert rows[-1]["step"] == 1000
 
     run = tmp_path / "killed/corridor-dqn/seed0"
-    result = subprocess.run([sys.executable, "-m", "multinav", "test", "--params", str(run / "run.yaml"),
-                             "--load", str(models / "checkpoint_000001000"), "--episodes", "3"],
-                            capture_output=True, text=True, timeout=120)
+    command = [sys.executable, "-m", "multinav", "test", "--params", str(run / "run.yaml"), "--episodes", "3"]
+    result = subprocess.run([*command, "--load", str(models / "checkpoint_000001000")], capture_output=True,
+                            text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert f"length mean {rows[-1]['length_mean']:.2f}" in result.stdout
     assert "Started a local Ray instance" not in result.stderr
+    replay = models / "checkpoint_000001000" / "replay.npz"
+    replay.write_bytes(replay.read_bytes()[:-10])
+    result = subprocess.run([*command, "--load", str(models / "checkpoint_000001000")], capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 2 and result.stdout == ""
+    assert result.stderr.startswith(f"error: --load: damaged checkpoint {replay}: ") and \
+        result.stderr.count("\n") == 1, result.stderr
