@@ -18,7 +18,8 @@
 #     paper's plotted ρ̂^{b*}_0) in active_length_mean/active_success_rate, on the same episodes.
 #
 # Full run: python -m multinav train --params experiments/fig6/office-dqn-shaped.yaml
-#   (the upper levels take seconds; 700k DQN steps at ≈60–100 env steps/s: ≈2.5 h per run, 2 runs at once).
+#   (the upper levels take seconds, per seed; the 5 seeds' continuous levels train together in one trial,
+#   batch_seeds 5 below: ≈40 env steps/s per seed measured, ≈4.9 h; `python -m multinav bench dqn` projects Fig. 6).
 # Short profile for this machine (≈20 min per run at level 0):
 #   python -m multinav train --params experiments/fig6/office-dqn-shaped.yaml \
 #     --set levels.continuous.algorithm.total_steps=100000
@@ -26,6 +27,9 @@
 name: office-dqn-shaped
 runs: 5
 seed: 0
+# The two arms of Fig. 6 together run fastest with each arm's 5 seeds in one trial (one per core): 4.9 h projected
+# against 6.5 h with the default 3 (multinav/hierarchy.py, measured with multinav/rllib/bench.py's configurations).
+batch_seeds: 5
 out: outputs
 levels:
   - name: abstract

@@ -22,7 +22,8 @@
 #   * evaluation every 5000 env steps exactly, with its own seeded env (not RLlib's iteration-based schedule).
 #
 # Full run: python -m multinav train --params experiments/fig6/office-dqn.yaml
-#   (840k steps at 4 updates/step: ≈60–100 env steps/s on this 2-core machine, i.e. ≈3 h per run, 2 runs at once).
+#   (the 5 seeds train together in one trial, batch_seeds 5 below: ≈60 env steps/s per seed measured, ≈3.8 h;
+#   `python -m multinav bench dqn` projects Fig. 6).
 # Short profile for this machine (≈25 min per run; ε decay scaled to 5/6 of the steps as in the paper):
 #   python -m multinav train --params experiments/fig6/office-dqn.yaml \
 #     --set levels.continuous.algorithm.total_steps=120000 \
@@ -30,6 +31,9 @@
 name: office-dqn
 runs: 5
 seed: 0
+# The two arms of Fig. 6 together run fastest with each arm's 5 seeds in one trial (one per core): 4.9 h projected
+# against 6.5 h with the default 3 (multinav/hierarchy.py, measured with multinav/rllib/bench.py's configurations).
+batch_seeds: 5
 out: outputs
 levels:
   - name: continuous

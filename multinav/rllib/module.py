@@ -7,13 +7,15 @@ Architecture of each member (the paper's "[64, 64, 64·|D|]" network with per-au
 * linear dueling heads on the selected block: Q(s, a) = V(s) + A(s, a) − mean_a A(s, a).
 
 Only the selected block of each row is computed (:class:`Routing`): the rows of every member are sorted by automaton
-state and a per-state layer is one grouped matmul over the (member, state) groups (``torch.nn.functional.grouped_mm``,
-a loop of matmuls in C++ on CPU). Computing all |D| blocks with one batched matmul and keeping one threw away 90% of
-the FLOPs of a pass. Measured here (1 thread, CPU time of the process, one double-Q update of 10 stacked members,
-batch 64, fused Adam, 3 automaton states in the batch): all blocks then gather 1.00, grouped by state 0.74; with all
-10 states present ... (see multinav/rllib/bench.py for the whole loop). Grouped is exact (the same products, summed
-in the same order per row as a matmul of that block alone) but not bitwise equal to the all-blocks matmul, whose
-kernel blocks the 640-wide product differently: runs change at float rounding level from the commit that made it.
+state and a per-state layer is one grouped matmul over the (member, state) groups that have rows
+(``torch.nn.functional.grouped_mm``, a loop of matmuls in C++ on CPU); computing all |D| blocks with one batched
+matmul and keeping one throws away 90% of the FLOPs of a pass. Measured here (1 thread, CPU time, a plain loop of
+whole double-Q updates with fused Adam, batch 64): 10 stacked members with 3 automaton states in the batch, all blocks
+then gather 0.82 ms per member-update, grouped 0.56; all 10 states equally present, 0.65 both; 2 members, 3 states,
+1.34 and 1.28. So grouped, never slower. It computes the same products, but the all-blocks kernel blocks its
+640-wide product differently: results differ from the all-blocks code (before commit 5f6a0d4) at float rounding
+level, so a run at a fixed seed is not bitwise the run that code made (the learner's maths is unchanged: one update
+of both codes from the same state agrees to 1e-7).
 
 No BatchNorm: the reference's Keras BN was (most likely) never in training mode, so it was a learnable per-channel
 affine map after ReLU, which the next linear layer can absorb; and BN in an RL module brings the train/eval-mode
