@@ -180,3 +180,7 @@ def test_seeds_batch_into_trials_and_batching_is_not_identity(tmp_path):
     alone = load_experiment(str(write_experiment(tmp_path, runs=7, batch_seeds=1)))
     assert run_identity(to_dict(alone.for_seed(4))) == run_identity(to_dict(deep_exp.for_seed(4)))
     assert alone.run_dir(4) == deep_exp.run_dir(4)
+    from multinav.config import ConfigError
+
+    with pytest.raises(ConfigError, match="batch_seeds: must be in"):
+        load_experiment(str(write_experiment(tmp_path, batch_seeds=0)))

@@ -13,7 +13,7 @@ dueling heads), double-Q Huber loss, per-member gradient clipping and Adam, on m
 prepared before timing (rows sorted by automaton state, the routing of s and s' precomputed), one grouped matmul over
 the (member, state) groups that have rows for the block layer, autograd, torch's fused Adam over the stacked tensors, no RLlib, no env, no replay. Measured
 alternatives that were not faster here: a hand-written backward (no autograd; 0.99× the time), all 10 blocks computed
-then one gathered (1.5× the time with the office task's state mix).
+then one gathered (1.5× the time with 3 automaton states in a minibatch, the same with all 10; see module.py).
 
 Times are the CPU time of this process (``time.thread_time``): the machine is shared (the lead's runs hold both
 cores), and wall time would count the other processes' share of them; the configurations are interleaved in rounds,
