@@ -35,9 +35,9 @@ def member_state(trainer, group):
     return state
 
 
-@pytest.mark.parametrize("shaped", [True, False])
-def test_one_batched_update_equals_each_seeds_update_alone(tmp_path, shaped):
-    level = corridor_level(1000, shaped=shaped, learning_starts=300, updates_per_step=2)
+@pytest.mark.parametrize("shaped, network", [(True, "paper"), (False, "paper"), (True, "reference")])
+def test_one_batched_update_equals_each_seeds_update_alone(tmp_path, shaped, network):
+    level = corridor_level(1000, shaped=shaped, learning_starts=300, updates_per_step=2, network=network)
     alone = [deep.DeepLevelTrainer(context(level, tmp_path / f"alone{s}", seed=s)) for s in SEEDS]
     batch = deep.DeepLevelTrainer([context(level, tmp_path / f"batch{s}", seed=s) for s in SEEDS])
     assert batch.module.qnet.members == len(SEEDS) * alone[0].members
