@@ -106,7 +106,8 @@ def cmd_plot(args) -> int:
 
     if args.out is not None:
         check_writable_dir(args.out, "--out")
-    return plot_command(args.targets, args.out, args.ci, args.tolerance, args.outputs, args.together)
+    return plot_command(args.targets, args.out, args.ci, args.tolerance, args.outputs, args.together,
+                        args.in_progress)
 
 
 def cmd_tune(args) -> int:
@@ -214,9 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
     tune.set_defaults(func=cmd_tune)
 
     reproduce = sub.add_parser("reproduce", help="train what is missing for a paper figure, then plot it")
-    from multinav.reproduce import DEEP
+    from multinav.deep_plots import DEEP_FIGURES
 
-    reproduce.add_argument("figure", choices=[*FIGURES, "tabular", *DEEP],
+    reproduce.add_argument("figure", choices=[*FIGURES, "tabular", *DEEP_FIGURES],
                            help="a figure, tabular for the four tabular ones, or a deep-level (Fig. 6) figure")
     reproduce.add_argument("--out", default="outputs", metavar="DIR", help="run outputs root (default outputs)")
     reproduce.add_argument("--figures", default=None, metavar="DIR",

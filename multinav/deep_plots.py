@@ -1,4 +1,6 @@
-"""Figure and table of a deep-level (Fig. 6) figure from its finished runs: ``reproduce fig6|fig6-reference|...``.
+"""Figure and table of a deep-level (Fig. 6) figure from its finished runs: ``reproduce fig6|fig6-reference|...``
+and ``plot fig6|...``; ``plot fig6 --in-progress`` draws runs still training (``<figure>-progress``), up to the
+evaluations every seed of an arm has, for watching a long run.
 
 Three panels against ``total_step`` (the shaped arm's curve is shifted by its upper levels' steps, as the paper's),
 mean ± std over seeds clipped to the possible lengths [1, time limit]:
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import csv
 import io
+import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +36,9 @@ from multinav.plots import SUCCESS_CRITERION, band
 #: Members as logged: (name in the table, prefix of the evaluation.csv columns, member of final.csv).
 MEMBERS = {"shaped": [("active", "active_", "active"), ("passive", "", "passive")],
            "plain": [("single", "", "single")]}
+#: The deep-level figures: Fig. 6 at the paper's stated replay ratio, at the reference's realised one, and the
+#: ablations of the shaped arm at the reference's ratio.
+DEEP_FIGURES = ("fig6", "fig6-reference", "fig6-ablations")
 #: Experiments whose runs a figure also draws, for comparison (the ablations are read against their base).
 COMPARED = {"fig6-ablations": "fig6-reference"}
 
@@ -66,26 +72,31 @@ def read_final(path: Path) -> list[dict]:
         return [{k: v if k == "member" else float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
-def load_arm(exp, require_all: bool = True) -> Arm | None:
-    """The finished runs of a deep experiment; a missing one is an error naming the command that trains it
-    (``require_all=False``: the finished ones only, None if there is none)."""
+def load_arm(exp, runs: str = "all") -> Arm | None:
+    """The runs of a deep experiment: ``all`` finished (a missing one is an error naming the command that trains
+    it), the ``finished`` ones only, or every ``started`` one (an evaluation logged at its deep level, finished or
+    not); None if there is none."""
+    check(runs in ("all", "finished", "started"), "runs", f"must be all, finished or started, got {runs!r}")
     level = exp.levels[-1]
-    runs = []
+    loaded = []
     for seed in exp.run_seeds:
         logs = exp.run_dir(seed) / "logs" / level.name
-        if not require_all and not (exp.run_dir(seed) / "finished.json").is_file():
+        finished = (exp.run_dir(seed) / "finished.json").is_file()
+        if runs == "all":
+            check(finished, str(exp.run_dir(seed)),
+                  "not finished: run `python -m multinav reproduce <figure>` (it resumes what is missing)")
+        elif not (finished or (runs == "started" and (logs / "evaluation.csv").is_file())):
             continue
-        check((exp.run_dir(seed) / "finished.json").is_file(), str(exp.run_dir(seed)),
-              "not finished: run `python -m multinav reproduce <figure>` (it resumes what is missing)")
         evaluation = read_csv(logs / "evaluation.csv")
+        check(bool(evaluation), str(logs / "evaluation.csv"), "has no rows")
         final = read_final(logs / "final.csv") if (logs / "final.csv").exists() else []
-        runs.append(DeepRun(seed, evaluation, read_csv(logs / "episodes.csv"), final,
-                            int(evaluation[0]["total_step"] - evaluation[0]["step"])))
-    if not runs:
+        loaded.append(DeepRun(seed, evaluation, read_csv(logs / "episodes.csv"), final,
+                              int(evaluation[0]["total_step"] - evaluation[0]["step"])))
+    if not loaded:
         return None
     shaped = level.shaping is not None and getattr(level.algorithm, "passive", False)
-    label = ("DQN + our RS" if shaped else "Dueling DQN") + f" ({exp.name}, {len(runs)} seeds)"
-    return Arm(exp.name, label, shaped, level.env.time_limit, level.evaluation.episodes, runs)
+    label = ("DQN + our RS" if shaped else "Dueling DQN") + f" ({exp.name}, {len(loaded)} seeds)"
+    return Arm(exp.name, label, shaped, level.env.time_limit, level.evaluation.episodes, loaded)
 
 
 def _stack(arm: Arm, column: str) -> tuple[np.ndarray, np.ndarray]:
@@ -129,6 +140,7 @@ def table_rows(arms: list[Arm]) -> list[dict]:
             sinks = [sum(int(e["sink"]) for e in run.episodes) for run in arm.runs]
             rows.append({
                 "experiment": arm.name, "member": member, "seeds": len(arm.runs),
+                "evaluated_to": int(steps[-1]),  # total_step of the last evaluation every seed has
                 "first_mean_success_95": first_reaching(steps, success.mean(axis=0)),
                 "first_success_95_per_seed": " ".join(str(first_reaching(steps, s) or "never") for s in success),
                 "final_success_mean": float(np.mean(finals)) if None not in finals else None,
@@ -142,12 +154,14 @@ def table_rows(arms: list[Arm]) -> list[dict]:
 
 
 def table_markdown(rows: list[dict]) -> str:
-    head = ("| experiment | member | seeds | first mean success ≥ 95% (total_step) | per seed | final success "
+    head = ("| experiment | member | seeds | evaluated to (total_step) | first mean success ≥ 95% (total_step) "
+            "| per seed | final success "
             "(mean) | per seed | training episodes reaching the goal | per seed | training episodes in the sink |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         final = "-" if r["final_success_mean"] is None else f"{r['final_success_mean']:.2f}"
-        lines.append(f"| {r['experiment']} | {r['member']} | {r['seeds']} | {r['first_mean_success_95'] or 'never'} "
+        lines.append(f"| {r['experiment']} | {r['member']} | {r['seeds']} | {r['evaluated_to']} "
+                     f"| {r['first_mean_success_95'] or 'never'} "
                      f"| {r['first_success_95_per_seed']} | {final} | {r['final_success_per_seed']} "
                      f"| {r['training_goal_episodes']} | {r['training_goal_per_seed']} "
                      f"| {100 * r['training_sink_share']:.1f}% |")
@@ -204,10 +218,11 @@ def draw(name: str, arms: list[Arm], out: Path) -> None:
         fig.savefig(out / f"{name}.{suffix}", dpi=120, metadata={"CreationDate": None} if suffix == "pdf" else None)
 
 
-def plot_deep_figure(figure: str, experiments: list, destination: Path, require_all: bool = True) -> int:
+def plot_deep_figure(figure: str, experiments: list, destination: Path, in_progress: bool = False) -> int:
     """Figure and table of a deep figure's experiments (plus, for ablations, their base figure's) into
-    ``destination``; everything is read before anything is written. ``require_all=False`` draws the finished seeds
-    of each experiment only (the legend and table give how many)."""
+    ``destination``; everything is read before anything is written. Every run must be finished, unless
+    ``in_progress``: then the runs started so far are drawn, as ``<figure>-progress`` (the table says up to which
+    total_step; its final columns are empty for runs that are not finished)."""
     from multinav.hierarchy import load_experiment
     from multinav.plots import experiments_dir
 
@@ -216,13 +231,18 @@ def plot_deep_figure(figure: str, experiments: list, destination: Path, require_
         out = experiments[0].out
         experiments = [load_experiment(str(p), [f"out={out}"])
                        for p in sorted(experiments_dir(COMPARED[figure]).glob("*.yaml"))] + experiments
+    name = f"{figure}-progress" if in_progress else figure
     try:
-        arms = [arm for arm in (load_arm(exp, require_all) for exp in experiments) if arm is not None]
+        arms = [arm for arm in (load_arm(exp, "started" if in_progress else "all") for exp in experiments)
+                if arm is not None]
+        check(bool(arms), figure, f"no run has logged an evaluation yet under {experiments[0].out}")
     except ConfigError as err:
-        print(f"error: {err}")
+        print(f"error: {err}", file=sys.stderr)
         return 2
     rows = table_rows(arms)
-    draw(figure, arms, Path(destination))
-    atomic_write_text(Path(destination) / f"{figure}-table.md", table_markdown(rows))
-    atomic_write_text(Path(destination) / f"{figure}-table.csv", table_csv(rows))
+    draw(name, arms, Path(destination))
+    markdown = table_markdown(rows)
+    atomic_write_text(Path(destination) / f"{name}-table.md", markdown)
+    atomic_write_text(Path(destination) / f"{name}-table.csv", table_csv(rows))
+    print(f"{name}: {Path(destination) / name}.png, .pdf\n{markdown}")
     return 0

@@ -365,9 +365,23 @@ def draw(name: str, curves: list[Curve], ci: str, out: Path) -> None:
 
 # ====================================================================================================== command
 def plot_command(targets: list[str], out: str | None, ci: str = "bootstrap", tolerance: float = 0.05,
-                 outputs_root: str = "outputs", together: str | None = None) -> int:
+                 outputs_root: str = "outputs", together: str | None = None, in_progress: bool = False) -> int:
     """A figure and table per figure name, one of all the directories among the targets (or one figure
-    ``together`` of everything); everything is read and checked before the first file is written."""
+    ``together`` of everything); everything is read and checked before the first file is written. A deep-level
+    figure (fig6, ...) is drawn alone, by :func:`multinav.deep_plots.plot_deep_figure` (``in_progress``: from the
+    runs still training too)."""
+    from multinav.deep_plots import DEEP_FIGURES, plot_deep_figure
+
+    deep = [t for t in targets if t in DEEP_FIGURES]
+    check(not deep or len(targets) == 1, "plot", f"a deep-level figure ({', '.join(deep)}) is plotted alone")
+    check(not in_progress or bool(deep), "--in-progress", f"only for a deep-level figure ({', '.join(DEEP_FIGURES)})")
+    if deep:
+        from multinav.hierarchy import load_experiment
+
+        experiments = [load_experiment(str(p), [f"out={outputs_root}"])
+                       for p in sorted(experiments_dir(deep[0]).glob("*.yaml"))]
+        destination = Path(out) if out is not None else Path(outputs_root) / "figures"
+        return plot_deep_figure(deep[0], experiments, destination, in_progress)
     check(ci in ("std", "bootstrap"), "--ci", f"must be std or bootstrap, got {ci!r}")
     check(tolerance >= 0.0, "--tolerance", f"must be ≥ 0, got {tolerance}")
     check(together is None or ("/" not in together and bool(together)), "--together",
@@ -401,7 +415,8 @@ def plot_command(targets: list[str], out: str | None, ci: str = "bootstrap", tol
 
 def add_plot_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("targets", nargs="+", metavar="TARGET",
-                        help=f"figure names ({', '.join(FIGURES)}: one curve per experiments/<figure>/*.yaml; every "
+                        help=f"figure names ({', '.join(FIGURES)}, or one of fig6, fig6-reference, fig6-ablations "
+                        "alone: one curve per experiments/<figure>/*.yaml; every "
                         "run of each must be finished in --outputs, else the error names the reproduce command that "
                         "trains them) or experiment output directories (e.g. outputs/rooms8-shaped outputs/rooms8-q: "
                         "overlaid in one figure)")
@@ -413,5 +428,8 @@ def add_plot_arguments(parser: argparse.ArgumentParser) -> None:
                         help="relative gap to the exact optimum counted as converged, for the table (default 0.05)")
     parser.add_argument("--together", metavar="NAME", help="draw every target's curves in one figure NAME (e.g. "
                         "fig6 from outputs/office-dqn-shaped outputs/office-dqn)")
+    parser.add_argument("--in-progress", action="store_true",
+                        help="a deep-level figure from the runs still training too, as <figure>-progress (the table "
+                        "says up to which total_step every seed has evaluations)")
     parser.add_argument("--outputs", default="outputs", metavar="DIR",
                         help="root of the run outputs, where a figure's experiments are found (default outputs)")

@@ -12,14 +12,12 @@ import sys
 import time
 from pathlib import Path
 
+from multinav.deep_plots import DEEP_FIGURES
 from multinav.hierarchy import check_levels, load_experiment
 from multinav.plots import FIGURES, experiments_dir, plot_command
 from multinav.runs import run_experiments
 
 TABULAR = FIGURES  # the four tabular figures: fig2a, fig2b, fig3, fig4
-#: Deep-level figures (RLlib): Fig. 6 at the paper's stated replay ratio, at the reference's realised one, and the
-#: ablations of the shaped arm at the reference's ratio.
-DEEP = ("fig6", "fig6-reference", "fig6-ablations")
 
 
 def reproduce(figure: str, out: str, figures_dir: str | None, address: str | None) -> int:
@@ -42,7 +40,7 @@ def reproduce(figure: str, out: str, figures_dir: str | None, address: str | Non
         return 1
     # Next to the runs by default: the committed experiments/results change only when asked for (--figures).
     destination = Path(figures_dir) if figures_dir is not None else Path(out) / "figures"
-    if figure in DEEP:
+    if figure in DEEP_FIGURES:
         from multinav.deep_plots import plot_deep_figure
 
         code = plot_deep_figure(figure, list(experiments.values()), destination)

@@ -41,7 +41,7 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     figures = tmp_path / "runs" / "figures"
     assert (figures / "fig6-reference.png").is_file() and (figures / "fig6-reference.pdf").is_file()
     table = (figures / "fig6-reference-table.csv").read_text().splitlines()
-    assert table[0].startswith("experiment,member,seeds,first_mean_success_95")
+    assert table[0].startswith("experiment,member,seeds,evaluated_to,first_mean_success_95")
     rows = [line.split(",") for line in table[1:]]
     assert [(r[0], r[1]) for r in rows] == [("tiny-dqn-shaped", "active"), ("tiny-dqn-shaped", "passive"),
                                             ("tiny-dqn", "single")]
@@ -74,3 +74,16 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     v_hat, v_star = (float(v) for v in report[2].split("|")[2:4])
     assert v_star == round(0.9 ** 2, 3)  # 3 cells up to the goal row, no failures: reward on the 3rd step
     assert 0 < v_hat <= v_star + 1e-9
+
+    # A run still training: `plot` of the figure refuses (naming the command), `plot --in-progress` draws it too.
+    (tmp_path / "runs/tiny-dqn/seed1/finished.json").unlink()
+    assert main(["plot", "fig6-reference", "--outputs", "runs"]) == 2
+    assert "not finished: run `python -m multinav reproduce <figure>`" in capsys.readouterr().err
+    assert main(["plot", "fig6-reference", "--outputs", "runs", "--in-progress"]) == 0
+    progress = (figures / "fig6-reference-progress-table.csv").read_text().splitlines()
+    assert [line.split(",")[:4] for line in progress[1:]] == [  # shaped: shifted by the grid's 3000 steps
+        ["tiny-dqn-shaped", "active", "2", "4500"], ["tiny-dqn-shaped", "passive", "2", "4500"],
+        ["tiny-dqn", "single", "2", "1500"]]
+    assert (figures / "fig6-reference-progress.png").is_file()
+    assert main(["plot", "fig2a", "--in-progress"]) == 2
+    assert "--in-progress: only for a deep-level figure" in capsys.readouterr().err
