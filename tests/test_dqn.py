@@ -172,6 +172,19 @@ def test_gradient_clipping_is_per_member():
     torch.testing.assert_close(grads[0][1], before[0][1])  # member 1 untouched (norm < 40)
 
 
+def test_the_trainer_flushes_denormal_adam_moments_to_zero(tmp_path):
+    """A moment decaying through the denormal range (x86 is ~30x slower there) becomes 0 in the training thread."""
+    torch.set_flush_denormal(False)
+    tiny = torch.tensor([1e-39])
+    assert float(tiny * 0.9) > 0.0  # a denormal product, without flushing
+    trainer = deep.DeepLevelTrainer(context(corridor_level(400, shaped=True, learning_starts=100), tmp_path))
+    assert float(tiny * 0.9) == 0.0
+    trainer.train_until(300)
+    optimizer, = trainer.learner._named_optimizers.values()
+    moments = [s[k] for s in optimizer.state.values() for k in ("exp_avg", "exp_avg_sq")]
+    assert moments and all(bool(((m == 0) | (m.abs() >= torch.finfo(torch.float32).tiny)).all()) for m in moments)
+
+
 # ================================================================================================== replay
 def test_prioritized_replay_sampling_and_weights():
     buf = PrioritizedReplay(10, 6, alpha=1.0, beta=1.0)

@@ -159,9 +159,9 @@ def _fig6_hours(rates: dict[tuple[bool, int], float], batch: int) -> float:
 def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True) -> dict:
     """Measure ours (alone and 5 seeds batched, shaped and plain) and the floor; ``env_steps`` per configuration
     (lockstep steps for a batch), in ``rounds`` interleaved rounds. Prints as it goes; returns the figures."""
-    from multinav.rllib.level import _torch_threads
+    from multinav.rllib.level import torch_setup
 
-    _torch_threads()
+    torch_setup()
     say = print if verbose else (lambda *a, **k: None)
     tmp = Path(tempfile.mkdtemp(prefix="multinav-bench-"))
     configs = {("ours, 1 seed", True, 1): None, ("ours, 5 seeds batched", True, SEEDS): None,

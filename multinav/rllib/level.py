@@ -104,10 +104,17 @@ def obs_batch(obs: dict) -> dict:
                     "automaton": torch.tensor([int(obs["automaton"])])}}
 
 
-def _torch_threads() -> None:
+def torch_setup() -> None:
+    """Torch as the deep level runs it, in the thread that trains: one thread (the nets are tiny; threads cost more
+    than they give) and denormal floats flushed to zero. Adam's moments of a unit whose gradient stays 0 (a dead
+    ReLU, an automaton block no longer replayed) decay geometrically through the denormal range (below 1.2e-38),
+    where x86 arithmetic is some 30x slower: in the Adam state of finished 700k-step office runs 17-22% of the
+    floats were denormal, and one Adam step over it took 0.82 ms against 0.08 ms flushed (2 members, measured
+    here); the benchmark's short runs never get there. A value that small is 0 for what the nets compute."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)
+    torch.set_flush_denormal(True)
 
 
 # ====================================================================================================== learner
@@ -259,7 +266,7 @@ class DeepLevelTrainer:
     the :class:`SeedRun` of each, and the learner of the stacked module of all."""
 
     def __init__(self, ctxs: LevelContext | list[LevelContext]):
-        _torch_threads()
+        torch_setup()
         ctxs = [ctxs] if isinstance(ctxs, LevelContext) else list(ctxs)
         self.level = ctxs[0].level
         self.cfg: DQNConfig = self.level.algorithm
@@ -686,7 +693,7 @@ def load_module(checkpoint_dir: str | Path):
 def load_policy(checkpoint_dir: str | Path, member: str = "output") -> Callable[[Any], int]:
     """Greedy policy of a checkpoint's member (``output``: passive with shaping, the single one without;
     ``active``: the shaped learner that acted): ``policy(obs) -> action`` (no Ray)."""
-    _torch_threads()
+    torch_setup()
     module = load_module(checkpoint_dir)
     if member == "passive" and module.members == 1:
         raise ConfigError("--member", "this checkpoint has one member (no shaping): there is no passive learner")
