@@ -13,6 +13,7 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # the nets and tables here are tiny: threads only add overhead
 
+from multinav import interrupts  # noqa: E402
 from multinav.config import (INT64_LIMIT, MAX_EVALUATION_EPISODES, ConfigError,  # noqa: E402
                              check_writable_dir)
 
@@ -255,21 +256,24 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from multinav.envs.maps import MapError
 
-    try:
-        args = build_parser().parse_args(argv)
-        return args.func(args)
-    except (ConfigError, MapError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except OSError as err:
-        if err.errno not in DISK_ERRORS:
-            raise
-        # A full or read-only disk, met while writing: our writes are atomic, so nothing half-written is left.
-        print(f"error: {err.filename or 'output'}: {err.strerror}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("interrupted: finished runs are kept; the same command resumes the others", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    with interrupts.command():
+        try:
+            args = build_parser().parse_args(argv)
+            code = args.func(args)
+            interrupts.raise_if_interrupted()  # a Ctrl-C whose KeyboardInterrupt was lost on the way still counts
+            return code
+        except (ConfigError, MapError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        except OSError as err:
+            if err.errno not in DISK_ERRORS:
+                raise
+            # A full or read-only disk, met while writing: our writes are atomic, so nothing half-written is left.
+            print(f"error: {err.filename or 'output'}: {err.strerror}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        except KeyboardInterrupt:
+            print("interrupted: finished runs are kept; the same command resumes the others", file=sys.stderr)
+            return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Iterator
 
 from multinav.config import ConfigError
+from multinav.interrupts import deferred, raise_if_interrupted
 
 #: Seconds to wait for a cluster given by --address to accept a connection.
 CONNECT_TIMEOUT = 5.0
@@ -78,35 +79,44 @@ def _bootstrap_address(address: str) -> str:
 def ray_session(address: str | None) -> Iterator[None]:
     """Ray for the duration of the block: the cluster at ``address``, or a local instance on this machine's cores
     (see the module docstring). If Ray is already initialised (a test's fixture, a user's script), that instance
-    is used and left alone."""
+    is used and left alone.
+
+    The whole session, the block included, is a :func:`multinav.interrupts.deferred` region: a Ctrl-C during
+    ``ray.init`` lets it finish and is raised right after, one inside the block waits for the block's safe points
+    (Tune's loop has one per step, see :mod:`multinav.runs`), and the end of Ray's processes is never cut short by
+    one. A KeyboardInterrupt raised at an arbitrary line of Ray's code could be lost there (see
+    :mod:`multinav.interrupts`), or leave the session directory without its clean-up."""
     import ray
 
-    if ray.is_initialized():
-        yield
-        return
-    if address:
+    with deferred():
+        if ray.is_initialized():
+            yield
+            return
+        if address:
+            try:
+                ray.init(address=address, log_to_driver=False)  # the cluster's own resources and dashboard settings
+            except ConnectionError as err:  # reachable, but no Ray cluster answered
+                raise ConfigError("--address", str(err).splitlines()[0]) from None
+            try:
+                raise_if_interrupted()
+                yield
+            finally:
+                ray.shutdown()
+            return
+        session = temp_root() / str(os.getpid())
         try:
-            ray.init(address=address, log_to_driver=False)  # the cluster's own resources and dashboard settings
-        except ConnectionError as err:  # reachable, but no Ray cluster answered
-            raise ConfigError("--address", str(err).splitlines()[0]) from None
-        try:
+            clean_stale_sessions()
+            session.mkdir(parents=True, exist_ok=True)
+            (session / "owner.json").write_text(json.dumps({"pid": os.getpid(), "started": _start_time(os.getpid())}))
+            ray.init(num_cpus=local_cpus(), include_dashboard=False, log_to_driver=False, _temp_dir=str(session))
+            raise_if_interrupted()
             yield
         finally:
-            ray.shutdown()
-        return
-    clean_stale_sessions()
-    session = temp_root() / str(os.getpid())
-    session.mkdir(parents=True, exist_ok=True)
-    (session / "owner.json").write_text(json.dumps({"pid": os.getpid(), "started": _start_time(os.getpid())}))
-    try:
-        ray.init(num_cpus=local_cpus(), include_dashboard=False, log_to_driver=False, _temp_dir=str(session))
-        yield
-    finally:
-        try:
-            if ray.is_initialized():
-                ray.shutdown()
-        finally:
-            end_session(session)
+            try:
+                if ray.is_initialized():
+                    ray.shutdown()
+            finally:
+                end_session(session)
 
 
 def end_session(session: Path) -> None:

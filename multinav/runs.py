@@ -244,8 +244,9 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
     A trial's config is small (Tune repeats it in every report): the swept keys and seed of a grid search, else the
     first run it holds and how many; the experiments themselves reach the trials once, through the object store."""
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # our progress lines replace Tune's tables
-    # Ctrl-C ends the command (KeyboardInterrupt, exit 130) instead of making fit() return as if the trials ended.
-    os.environ.setdefault("TUNE_DISABLE_SIGINT_HANDLER", "1")
+    # Ctrl-C is ours (multinav.interrupts: recorded, raised between two steps of Tune's loop, exit 130); Tune's own
+    # handler would make fit() stop the trials and return as if they had ended.
+    os.environ["TUNE_DISABLE_SIGINT_HANDLER"] = "1"
     import ray
     from ray import tune
     from ray.tune.search import BasicVariantGenerator
@@ -281,10 +282,25 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
             run_config=tune.RunConfig(storage_path=str(Path(first.out) / ".tune"),
                                       name=session or (first.name if len({e.name for e, _ in pending}) == 1
                                                        else "multi"),
-                                      verbose=0, callbacks=[_progress_callback(len(pending), log), _json_logger()],
+                                      verbose=0, callbacks=[_progress_callback(len(pending), log), _json_logger(),
+                                                            _interrupt_callback()],
                                       failure_config=tune.FailureConfig(max_failures=0)),
         )
         tuner.fit()
+
+
+def _interrupt_callback():
+    """The safe point of Tune's loop (it runs inside a deferred region, see :func:`multinav.ray_session.ray_session`):
+    a recorded Ctrl-C ends ``fit()`` between two steps, as a KeyboardInterrupt, before anything is ranked."""
+    from ray.tune import Callback
+
+    from multinav.interrupts import raise_if_interrupted
+
+    class Interrupt(Callback):
+        def on_step_begin(self, iteration, trials, **info):
+            raise_if_interrupted()
+
+    return Interrupt()
 
 
 def _json_logger():

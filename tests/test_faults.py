@@ -63,9 +63,6 @@ def write_tune(path: Path, **fields) -> None:
     path.write_text(yaml.safe_dump(body, sort_keys=False))
 
 
-@pytest.mark.xfail(strict=False, reason="known intermittent bug: a SIGINT can be swallowed (by Tune's own SIGINT "
-                   "handler inside fit(), or as a KeyboardInterrupt raised inside a finalizer, 'Exception ignored in "
-                   "_releaseLock'), and the command then finishes with exit 0; seen on a loaded machine")
 def test_sigint_into_tune_keeps_the_complete_ranking_exits_130_and_ends_ray(tmp_path, ray_root):
     write_tune(tmp_path / "grid.yaml")
     first = cli(tmp_path, "tune", "--params", "grid.yaml", "--out", "out")
@@ -89,9 +86,6 @@ def test_sigint_into_tune_keeps_the_complete_ranking_exits_130_and_ends_ray(tmp_
     assert ray_processes(ray_root) == [] and list(ray_root.iterdir()) == []
 
 
-@pytest.mark.xfail(strict=False, reason="known intermittent bug: a SIGINT can be swallowed (by Tune's own SIGINT "
-                   "handler inside fit(), or as a KeyboardInterrupt raised inside a finalizer, 'Exception ignored in "
-                   "_releaseLock'), and the command then finishes with exit 0; seen on a loaded machine")
 def test_sigint_during_ray_start_up_and_sigkill_of_the_driver_leave_no_ray_process(tmp_path, ray_root):
     argv = ("train", "--params", ROOMS4, "--runs", "2", "--out", "out", "--set", "levels.grid.algorithm.total_steps=3000")
     proc = cli(tmp_path, *argv, start_new_session=True)
@@ -112,6 +106,54 @@ def test_sigint_during_ray_start_up_and_sigkill_of_the_driver_leave_no_ray_proce
     assert again.wait(timeout=300) == 0, again.stderr.read()[-3000:]
     assert ray_session._session_processes(session) == [] and not session.exists()
     assert ray_processes(ray_root) == [] and list(ray_root.iterdir()) == []
+
+
+class _SigintInFinalizer:
+    """Sends this process a SIGINT from its ``__del__``: a KeyboardInterrupt raised there is discarded by Python
+    ("Exception ignored in ..."), as in logging's at-fork hook while ``ray.init`` forks Ray's processes."""
+
+    def __del__(self):
+        os.kill(os.getpid(), signal.SIGINT)
+
+
+def test_a_sigint_whose_keyboardinterrupt_python_discarded_still_ends_the_command_with_130(monkeypatch, capsys):
+    import multinav.__main__
+
+    went_on = []
+
+    def command(args) -> int:
+        _SigintInFinalizer()
+        went_on.append(True)  # the KeyboardInterrupt was raised inside __del__, and discarded
+        return 0
+
+    monkeypatch.setattr(multinav.__main__, "cmd_bench", command)
+    assert main(["bench", "tabular"]) == 130
+    assert went_on == [True]
+    assert capsys.readouterr().err == "interrupted: finished runs are kept; the same command resumes the others\n"
+
+
+def test_a_sigint_inside_a_deferred_region_waits_for_its_end_and_a_second_one_does_not():
+    from multinav import interrupts
+
+    reached = []
+    with interrupts.command():
+        with pytest.raises(KeyboardInterrupt):
+            with interrupts.deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                reached.append("after the first")
+        assert reached == ["after the first"]
+        with pytest.raises(KeyboardInterrupt):  # still recorded: a region entered now raises before its body
+            with interrupts.deferred():
+                reached.append("body")
+    assert reached == ["after the first"]
+    with interrupts.command():  # a new command starts with no SIGINT recorded
+        with pytest.raises(KeyboardInterrupt):
+            with interrupts.deferred():
+                reached.append("body")
+                os.kill(os.getpid(), signal.SIGINT)
+                os.kill(os.getpid(), signal.SIGINT)
+                reached.append("after the second")
+    assert reached == ["after the first", "body"]
 
 
 def test_failed_runs_give_a_partial_ranking_exit_1_and_keep_the_complete_one(tmp_path, monkeypatch, capsys,
