@@ -85,13 +85,21 @@ def read_yaml(path: str | Path) -> Any:
     file = Path(path)
     check(file.is_file(), str(path), "no such file")
     try:
-        text = file.read_bytes().decode("utf-8")
-    except UnicodeDecodeError as err:
-        raise ConfigError(str(path), f"not UTF-8 text (byte {err.object[err.start]:#04x} at offset {err.start})") \
-            from None
+        text = read_utf8(file)
+    except ValueError as err:
+        raise ConfigError(str(path), str(err)) from None
     except OSError as err:
         raise ConfigError(str(path), f"cannot read: {err.strerror}") from None
     return parse_yaml(text, str(path))
+
+
+def read_utf8(path: Path) -> str:
+    """A text file (a config, a map) as UTF-8; ValueError naming the first byte that is not (a file saved in
+    another encoding)."""
+    try:
+        return path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ValueError(f"not UTF-8 text (byte {err.object[err.start]:#04x} at offset {err.start})") from None
 
 
 def parse_yaml(text: str, where: str) -> Any:

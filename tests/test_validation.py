@@ -110,6 +110,14 @@ CASES = [
     # files
     ("YAML that is not UTF-8", ["train", "--params", "latin1.yaml"], write("latin1.yaml", b"name: caf\xe9\n"),
      "latin1.yaml", "not UTF-8"),
+    ("map file that is not UTF-8", ["train", "--params", "custom.yaml", "--out", "out"],
+     lambda tmp: (write("custom.yaml", (ROOT / "experiments/fig2a/rooms4-q.yaml").read_text().replace(
+         "map: rooms4", "map: latin1-map.txt"))(tmp),
+                  write("latin1-map.txt", (ROOT / "multinav/envs/maps/rooms4.txt").read_bytes().replace(
+                      b"#gggg#yyyy#", b"#gggg#yyy\xe9#", 1))(tmp)),
+     "levels.grid.env.map", "latin1-map.txt: not UTF-8 text (byte 0xe9 at offset 21)"),
+    ("--set env.map to a file that is not UTF-8", sets("levels.grid.env.map=latin1-map.txt"),
+     write("latin1-map.txt", b"####\n#\xff\xfe#\n####\n"), "levels.grid.env.map", "not UTF-8 text (byte 0xff"),
     ("tune config that is not UTF-8", ["tune", "--params", "latin1.yaml"], write("latin1.yaml", b"seeds: [\xff]\n"),
      "latin1.yaml", "not UTF-8"),
     ("--out under a regular file", ["train", "--params", ROOMS4, "--out", "file/out"], write("file", "x"),

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from multinav.config import read_utf8
+
 WALL = "#"
 
 #: Colour names of the room letters (the fluents of the reach tasks), as in gym-sapientino.
@@ -43,7 +45,10 @@ def read_map_text(spec: str) -> str:
         return (resources.files("multinav.envs") / "maps" / f"{spec}.txt").read_text()
     path = Path(spec)
     if path.is_file():
-        return path.read_text()
+        try:
+            return read_utf8(path)
+        except ValueError as err:
+            raise MapError(f"map file {spec}: {err}") from None
     raise MapError(f"map {spec!r} is neither a bundled map ({', '.join(bundled_maps())}) nor a file")
 
 
