@@ -23,8 +23,10 @@ from typing import Iterator
 from multinav.config import ConfigError
 from multinav.interrupts import deferred, raise_if_interrupted
 
-#: Seconds to wait for a cluster given by --address to accept a connection.
+#: Seconds a cluster given by --address has to accept a connection and answer it as a gRPC server.
 CONNECT_TIMEOUT = 5.0
+#: The client connection preface of HTTP/2 (RFC 9113 §3.4) and an empty SETTINGS frame.
+HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
 #: Seconds a process gets between SIGTERM and SIGKILL when its session ends.
 TERMINATE_GRACE = 3.0
 
@@ -43,19 +45,32 @@ def local_cpus() -> int:
 
 # ====================================================================================================== --address
 def check_address(address: str) -> None:
-    """One-line error, within :data:`CONNECT_TIMEOUT`, if no Ray cluster listens at ``address``; checked before
-    anything is written (``ray.init`` on an unreachable address retries for minutes)."""
+    """One-line error, within :data:`CONNECT_TIMEOUT`, if no Ray cluster answers at ``address``; checked before
+    anything is written. ``ray.init`` would retry for minutes, on an address where nothing listens as well as on one
+    where something else does (measured: over 200 s on a port that accepts and stays silent); Ray's GCS and Ray
+    Client server speak gRPC, so an HTTP/2 server answering our connection preface is what is asked of the
+    address."""
     host_port = _bootstrap_address(address)
     host, _, port = host_port.rpartition(":")
     if not host or not port.isdigit():
         raise ConfigError("--address", f"expected host:port, auto or ray://host:port, got {address!r}")
+    deadline = time.monotonic() + CONNECT_TIMEOUT
     try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT):
-            pass
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT) as sock:
+            sock.sendall(HTTP2_PREFACE)
+            answer = b""
+            while len(answer) < 9:  # the header of the server's first frame, which must be SETTINGS (type 4)
+                sock.settimeout(max(0.01, deadline - time.monotonic()))
+                chunk = sock.recv(9 - len(answer))
+                if not chunk:
+                    break
+                answer += chunk
     except OSError as err:
         reason = "no answer" if isinstance(err, (socket.timeout, TimeoutError)) else err.strerror or str(err)
         raise ConfigError("--address", f"no Ray cluster reachable at {host_port} within {CONNECT_TIMEOUT:g} s "
                           f"({reason})") from None
+    if len(answer) < 9 or answer[3] != 4:
+        raise ConfigError("--address", f"{host_port} answers, but not as a Ray cluster (no gRPC server there)")
 
 
 def _bootstrap_address(address: str) -> str:

@@ -7,7 +7,11 @@ made itself afterwards.
 
 import os
 import shutil
+import socket
 import subprocess
+import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +21,7 @@ import yaml
 from multinav.__main__ import main
 from multinav.config import EnvConfig, TaskConfig
 from multinav.envs.registration import make_env
+from multinav.ray_session import CONNECT_TIMEOUT
 from multinav.tabular import q_learning
 from multinav.tabular.q_learning import EPISODE_LOG_START, QLearning, QLearningConfig
 
@@ -163,6 +168,54 @@ def test_bad_value_is_one_line_exit_2_nothing_written(tmp_path, monkeypatch, cap
     assert err.startswith(f"error: {where}: ") and what in err, err
     assert err.count("\n") == 1, err
     assert sorted(tmp_path.rglob("*")) == before
+
+
+def _listener(answer: bytes | None, backlog_full: bool = False):
+    """A local TCP port that is no Ray cluster: it answers ``answer`` to every connection and closes it, or
+    (None) accepts and stays silent; with ``backlog_full``, it accepts nothing (its one-slot backlog is taken), so a
+    connection attempt gets no answer at all."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(0)
+    held = [socket.create_connection(server.getsockname())] if backlog_full else []
+
+    def serve():
+        while True:
+            conn, _ = server.accept()
+            held.append(conn)
+            if answer is not None:
+                conn.sendall(answer)
+                conn.close()
+
+    if not backlog_full:
+        threading.Thread(target=serve, daemon=True).start()
+    return server, held
+
+
+@pytest.mark.parametrize("kind, what", [
+    ("nothing listens", f"within {CONNECT_TIMEOUT:g} s (Connection refused)"),
+    ("no answer to the connection", f"within {CONNECT_TIMEOUT:g} s (no answer)"),
+    ("silent after accepting", f"within {CONNECT_TIMEOUT:g} s (no answer)"),
+    ("a web server", "answers, but not as a Ray cluster"),
+])
+def test_an_address_without_a_ray_cluster_is_one_line_within_the_timeout(tmp_path, kind, what):
+    """Before anything is written, within CONNECT_TIMEOUT after the command's start-up; ray.init itself would retry
+    for minutes on each of these."""
+    server, held = {"nothing listens": lambda: (None, []),
+                    "no answer to the connection": lambda: _listener(None, backlog_full=True),
+                    "silent after accepting": lambda: _listener(None),
+                    "a web server": lambda: _listener(b"HTTP/1.1 400 Bad Request\r\n\r\n")}[kind]()
+    address = "127.0.0.1:1" if server is None else "127.0.0.1:%d" % server.getsockname()[1]
+    start = time.monotonic()
+    result = subprocess.run([sys.executable, "-m", "multinav", "train", "--params", ROOMS4, "--out", "out",
+                             "--address", address], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    elapsed = time.monotonic() - start
+    for sock in [*held, *([server] if server else [])]:
+        sock.close()
+    assert result.returncode == 2, result.stderr[-2000:]
+    assert result.stderr.startswith("error: --address: ") and what in result.stderr, result.stderr
+    assert result.stderr.count("\n") == 1 and list(tmp_path.iterdir()) == []
+    assert elapsed < CONNECT_TIMEOUT + 30  # the interpreter's start-up on a loaded machine, and the timeout
 
 
 @pytest.fixture
