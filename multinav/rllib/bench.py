@@ -143,6 +143,34 @@ class Floor:
                 torch._foreach_copy_(self.target, [p.detach() for p in self.params])
 
 
+def adam_with_denormals(trainer, share: float = 0.2, steps: int = 20) -> dict[bool, float]:
+    """ms per Adam step of ``trainer``'s optimiser, flush-to-zero off and on, with ``share`` of its moments set to a
+    denormal value, as long runs leave them (17-22% in finished 700k office runs: moments of units whose gradient
+    stays 0 decay through the denormal range); on copies, zero gradients, the trainer's own state untouched."""
+    import torch
+
+    optimizer, = trainer.learner._named_optimizers.values()
+    params = list(optimizer.param_groups[0]["params"])
+    ms = {}
+    for flush in (False, True):
+        torch.set_flush_denormal(False)  # else writing the denormal value itself stores 0
+        gen = torch.Generator().manual_seed(0)
+        copies = [p.detach().clone() for p in params]
+        avg, avg_sq = ([optimizer.state[p][k].clone() for p in params] for k in ("exp_avg", "exp_avg_sq"))
+        for m in (*avg, *avg_sq):
+            m[torch.rand(m.shape, generator=gen) < share] = 1e-39
+        grads, counts = [torch.zeros_like(p) for p in copies], [torch.tensor(1000.0) for _ in copies]
+        torch.set_flush_denormal(flush)
+        start = time.thread_time()
+        for _ in range(steps):
+            torch._fused_adam_(copies, grads, avg, avg_sq, [], counts, lr=1e-3, beta1=0.9, beta2=0.999,
+                               weight_decay=0.0, eps=1e-8, amsgrad=False, maximize=False, grad_scale=None,
+                               found_inf=None)
+        ms[flush] = 1000 * (time.thread_time() - start) / steps
+    torch.set_flush_denormal(True)  # as torch_setup leaves it
+    return ms
+
+
 def _fig6_hours(rates: dict[tuple[bool, int], float], batch: int) -> float:
     """Wall time of Fig. 6 on ``CORES`` cores from env steps/s per seed (``rates[(shaped, seeds per trial)]``): its
     trials (batches of ``batch`` seeds per arm) placed longest first on the least loaded core."""
@@ -212,10 +240,14 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True) -> di
     say(f"Fig. 6 at the paper's ratio on {CORES} cores (5 x 700k shaped with 2 members + 5 x 840k plain), projected "
         f"from this CPU time: {hours_batched:.1f} h batched (batch_seeds {SEEDS}: one trial per arm), "
         f"{hours_solo:.1f} h one seed per trial")
+    adam = adam_with_denormals(configs[batched])
+    say(f"Adam step of the 5 seeds batched with 20% of its moments denormal (as finished 700k runs leave them): "
+        f"{adam[False]:.2f} ms without flushing denormals, {adam[True]:.2f} ms flushed (torch_setup)")
     say(f"speedup (5 seeds batched / solo): {speedup:.2f}")
     say(f"ms per member-update (ours, batched): {ms[batched]:.3f}")
     return {"ms_per_member_update": ms, "env_steps_per_s_per_seed": rate, "speedup": speedup,
-            "floor_share": floor_share, "fig6_hours_batched": hours_batched, "fig6_hours_solo": hours_solo}
+            "floor_share": floor_share, "fig6_hours_batched": hours_batched, "fig6_hours_solo": hours_solo,
+            "adam_ms_denormal": adam}
 
 
 if __name__ == "__main__":  # pragma: no cover
