@@ -167,9 +167,10 @@ def table_markdown(rows: list[dict]) -> str:
                      f"| {100 * r['training_sink_share']:.1f}% |")
     finals = {r["final_episodes"] for r in rows if r["final_episodes"]}
     lines.append("")
+    final = (f"{', '.join(map(str, sorted(finals)))} greedy episodes per seed and member after training" if finals
+             else "none yet (no run has finished)")
     lines.append(f"Success criterion: greedy success rate ≥ {SUCCESS_CRITERION:.0%} (per evaluation: the config's "
-                 f"episodes); final success: {', '.join(map(str, sorted(finals))) or 'no'} greedy episodes per seed "
-                 "and member after training. Members: active = the shaped learner that acts (the paper's plotted "
+                 f"episodes); final success: {final}. Members: active = the shaped learner that acts (the paper's plotted "
                  "ρ̂^{b*}_0), passive = Algorithm 1's output, single = plain DQN.")
     return "\n".join(lines) + "\n"
 
