@@ -255,6 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from multinav.envs.maps import MapError
+    from multinav.ray_session import RayStartError
 
     with interrupts.command():
         try:
@@ -274,6 +275,9 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt:
             print("interrupted: finished runs are kept; the same command resumes the others", file=sys.stderr)
             return EXIT_INTERRUPTED
+        except RayStartError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 1
 
 
 if __name__ == "__main__":

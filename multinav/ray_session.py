@@ -15,6 +15,7 @@ import json
 import os
 import shutil
 import socket
+import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -29,6 +30,12 @@ CONNECT_TIMEOUT = 5.0
 HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
 #: Seconds a process gets between SIGTERM and SIGKILL when its session ends.
 TERMINATE_GRACE = 3.0
+#: What ray.init raises when the raylet has not registered within Ray's own wait (30 s, fixed in ray._private.node).
+STARTUP_TIMEOUT = "timed out during startup"
+
+
+class RayStartError(RuntimeError):
+    """The local Ray instance did not start (an overloaded machine): not bad input, exit 1 with one line."""
 
 
 def temp_root() -> Path:
@@ -121,9 +128,7 @@ def ray_session(address: str | None) -> Iterator[None]:
         session = temp_root() / str(os.getpid())
         try:
             clean_stale_sessions()
-            session.mkdir(parents=True, exist_ok=True)
-            (session / "owner.json").write_text(json.dumps({"pid": os.getpid(), "started": _start_time(os.getpid())}))
-            ray.init(num_cpus=local_cpus(), include_dashboard=False, log_to_driver=False, _temp_dir=str(session))
+            _start_local(session)
             raise_if_interrupted()
             yield
         finally:
@@ -132,6 +137,31 @@ def ray_session(address: str | None) -> Iterator[None]:
                     ray.shutdown()
             finally:
                 end_session(session)
+
+
+def _start_local(session: Path) -> None:
+    """``ray.init`` of a local instance in ``session``. Ray waits a fixed 30 s for its raylet, which a machine
+    overloaded for a moment can exceed (seen at load averages of 10 on 2 cores): then the instance is ended and
+    started once more, said on stderr; a second timeout is a :class:`RayStartError`."""
+    import ray
+
+    for attempt in (1, 2):
+        session.mkdir(parents=True, exist_ok=True)
+        (session / "owner.json").write_text(json.dumps({"pid": os.getpid(), "started": _start_time(os.getpid())}))
+        try:
+            ray.init(num_cpus=local_cpus(), include_dashboard=False, log_to_driver=False, _temp_dir=str(session))
+            return
+        except Exception as err:  # Ray raises a bare Exception for it
+            if STARTUP_TIMEOUT not in str(err):
+                raise
+            if ray.is_initialized():
+                ray.shutdown()
+            end_session(session)
+        if attempt == 1:
+            print("notice: Ray's local instance did not start within Ray's 30 s (an overloaded machine?); "
+                  "starting it once more", file=sys.stderr)
+    raise RayStartError("Ray's local instance did not start, twice, within Ray's 30 s wait for its raylet: the "
+                        "machine is overloaded; run the command again when it is not")
 
 
 def end_session(session: Path) -> None:

@@ -248,3 +248,34 @@ def test_starting_many_runs_writes_no_record_before_the_trials(tmp_path, monkeyp
     runs.run_experiments([exp], log=lambda line: None)
     assert started["n"] == 100000 and started["t"] - begin < 30
     assert not any(tmp_path.iterdir())
+
+
+def test_a_ray_start_up_timeout_is_retried_once_then_one_line_exit_1(tmp_path, monkeypatch, capsys, ray_root):
+    import ray
+
+    calls = []
+
+    def init(*args, times_out: int, **kwargs):
+        calls.append(kwargs["_temp_dir"])
+        assert len(calls) <= times_out
+        # What ray._private.node raises after its fixed 30 s wait for the raylet.
+        raise Exception("The current node timed out during startup. This could happen because some of the "
+                        "raylet failed to startup or the GCS has become overloaded.")
+
+    monkeypatch.chdir(tmp_path)
+    argv = ["train", "--params", ROOMS4, "--out", "out", "--set", "levels.grid.algorithm.total_steps=2000"]
+    monkeypatch.setattr(ray, "init", lambda *a, **k: init(*a, times_out=2, **k))
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "notice: Ray's local instance did not start within Ray's 30 s" in err
+    assert err.strip().splitlines()[-1].startswith("error: Ray's local instance did not start, twice")
+    assert "Traceback" not in err and len(calls) == 2 and list(ray_root.iterdir()) == []
+
+    # One timeout, then a start (a stand-in for ray.init: a real one would time out again on a loaded machine).
+    calls.clear()
+    monkeypatch.setattr(ray, "init", lambda *a, **k: None if calls else init(*a, times_out=1, **k))
+    entered = []
+    with ray_session.ray_session(None):
+        entered.append(True)
+    assert entered and "starting it once more" in capsys.readouterr().err and len(calls) == 1
+    assert list(ray_root.iterdir()) == []
