@@ -19,7 +19,8 @@
 #
 # Full run: python -m multinav train --params experiments/fig6/office-dqn-shaped.yaml
 #   (the upper levels take seconds, per seed; the 5 seeds' continuous levels train together in one trial,
-#   batch_seeds 5 below: ≈40 env steps/s per seed measured, ≈4.9 h; `python -m multinav bench dqn` projects Fig. 6).
+#   batch_seeds 5 below: ≈33 env steps/s per seed measured in `reproduce fig6` beside the plain arm on a shared
+#   machine, ≈6 h; `python -m multinav bench dqn` projects 3.7 h on an idle one).
 # Short profile for this machine (≈20 min per run at level 0):
 #   python -m multinav train --params experiments/fig6/office-dqn-shaped.yaml \
 #     --set levels.continuous.algorithm.total_steps=100000

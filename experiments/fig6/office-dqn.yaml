@@ -22,8 +22,9 @@
 #   * evaluation every 5000 env steps exactly, with its own seeded env (not RLlib's iteration-based schedule).
 #
 # Full run: python -m multinav train --params experiments/fig6/office-dqn.yaml
-#   (the 5 seeds train together in one trial, batch_seeds 5 below: ≈60 env steps/s per seed measured, ≈3.8 h;
-#   `python -m multinav bench dqn` projects Fig. 6).
+#   (the 5 seeds train together in one trial, batch_seeds 5 below: ≈47 env steps/s per seed measured in
+#   `reproduce fig6` beside the shaped arm on a shared machine, ≈5 h; `python -m multinav bench dqn` projects 3.2 h
+#   on an idle one).
 # Short profile for this machine (≈25 min per run; ε decay scaled to 5/6 of the steps as in the paper):
 #   python -m multinav train --params experiments/fig6/office-dqn.yaml \
 #     --set levels.continuous.algorithm.total_steps=120000 \
