@@ -370,16 +370,13 @@ def plot_command(targets: list[str], out: str | None, ci: str = "bootstrap", tol
     ``together`` of everything); everything is read and checked before the first file is written. A deep-level
     figure (fig6, ...) is drawn alone, by :func:`multinav.deep_plots.plot_deep_figure` (``in_progress``: from the
     runs still training too)."""
-    from multinav.deep_plots import DEEP_FIGURES, plot_deep_figure
+    from multinav.deep_plots import DEEP_FIGURES, figure_experiments, plot_deep_figure
 
     deep = [t for t in targets if t in DEEP_FIGURES]
     check(not deep or len(targets) == 1, "plot", f"a deep-level figure ({', '.join(deep)}) is plotted alone")
     check(not in_progress or bool(deep), "--in-progress", f"only for a deep-level figure ({', '.join(DEEP_FIGURES)})")
     if deep:
-        from multinav.hierarchy import load_experiment
-
-        experiments = [load_experiment(str(p), [f"out={outputs_root}"])
-                       for p in sorted(experiments_dir(deep[0]).glob("*.yaml"))]
+        experiments = figure_experiments(deep[0], outputs_root)
         destination = Path(out) if out is not None else Path(outputs_root) / "figures"
         return plot_deep_figure(deep[0], experiments, destination, in_progress)
     check(ci in ("std", "bootstrap"), "--ci", f"must be std or bootstrap, got {ci!r}")
