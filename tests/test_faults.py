@@ -264,6 +264,9 @@ def test_a_ray_start_up_timeout_is_retried_once_then_one_line_exit_1(tmp_path, m
 
     monkeypatch.chdir(tmp_path)
     argv = ["train", "--params", ROOMS4, "--out", "out", "--set", "levels.grid.algorithm.total_steps=2000"]
+    # Another test's module-scoped instance (ray_local) may be up, and a started Ray would be used as it is: this
+    # test is about a process whose start never succeeds, so no instance is seen and none is shut down.
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
     monkeypatch.setattr(ray, "init", lambda *a, **k: init(*a, times_out=2, **k))
     assert main(argv) == 1
     err = capsys.readouterr().err
