@@ -384,7 +384,8 @@ class DeepLevelTrainer:
         from ray.rllib.utils.metrics import NUM_ENV_STEPS_SAMPLED_LIFETIME
 
         cfg = self.cfg
-        samples = [run.replay.sample(n_minibatches, cfg.batch_size, run.replay_rng) for run in due]
+        samples = [self._by_automaton_state(run.replay, *run.replay.sample(n_minibatches, cfg.batch_size,
+                                                                           run.replay_rng)) for run in due]
         rows = [run.replay.gather(indices) for run, (indices, _) in zip(due, samples)]
 
         def column(name: str) -> torch.Tensor:  # rows-first, one column per seed
@@ -416,6 +417,15 @@ class DeepLevelTrainer:
                 priority = member_td.max(dim=0).values
             run.replay.update_priorities(indices, priority.numpy())
             run.last_td, run.last_losses = member_td, losses[i * m:(i + 1) * m]
+
+    def _by_automaton_state(self, replay, indices: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each minibatch's rows sorted by the automaton state of s, so the module's per-state layers take them as
+        they come (:class:`~multinav.rllib.module.Routing`); the loss is a mean over a minibatch's rows, and the rows
+        of a minibatch and their priority updates are the same set in any order."""
+        n = self.cfg.batch_size
+        order = replay.data["automaton"][indices].reshape(-1, n).argsort(axis=1, kind="stable")
+        order += np.arange(0, len(indices), n).reshape(-1, 1)
+        return indices[order.ravel()], weights[order.ravel()]
 
     # ------------------------------------------------------------------------------------------------ evaluation
     def greedy_episodes(self, run: SeedRun, policy: Callable[[Any], int], episodes: int) -> dict:

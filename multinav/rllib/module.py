@@ -6,8 +6,8 @@ Architecture of each member (the paper's "[64, 64, 64·|D|]" network with per-au
 * one ``block_units``-unit dense block per automaton state q (ReLU), selected by q;
 * linear dueling heads on the selected block: Q(s, a) = V(s) + A(s, a) − mean_a A(s, a).
 
-Only the selected block of each row is computed (:class:`Routing`): the rows of every member are sorted by automaton
-state and a per-state layer is one grouped matmul over the (member, state) groups that have rows
+Only the selected block of each row is computed (:class:`Routing`): the rows of every member come in runs of one
+automaton state (the sampler sorts its minibatches) and a per-state layer is one grouped matmul over the runs
 (``torch.nn.functional.grouped_mm``, a loop of matmuls in C++ on CPU); computing all |D| blocks with one batched
 matmul and keeping one throws away 90% of the FLOPs of a pass. Measured here (1 thread, CPU time, a plain loop of
 whole double-Q updates with fused Adam, batch 64): 10 stacked members with 3 automaton states in the batch, all blocks
@@ -73,41 +73,63 @@ def legacy_block_layout(tensor: torch.Tensor, shape: torch.Size) -> torch.Tensor
 
 
 class Routing:
-    """The rows of every member sorted by automaton state, so a layer with one kernel per automaton state is one
-    grouped matmul over the (member, state) groups, computing only the kernel each row selects.
+    """The rows of every member in runs of one automaton state, so a layer with one kernel per automaton state is one
+    grouped matmul over the runs, computing only the kernel each row selects.
 
-    ``automaton`` [m, B]; inputs are sorted once (:meth:`sort`), the layers run on sorted rows, outputs are put back in
-    input order (:meth:`unsort`)."""
+    A member's runs are taken in the order its rows come when that gives no more of them than sorting could (|D|),
+    and its rows are sorted by automaton state otherwise. The sampler sorts each
+    minibatch by the automaton state of s (:meth:`multinav.rllib.level.DeepLevelTrainer.update`), so training
+    passes on s run in input order, and those on s' nearly so (a transition rarely moves the automaton: one or two
+    more runs per move); an acting pass has one row per member. Either way every row meets its own state's kernel.
+
+    ``automaton`` [m, B]; inputs are put in routing order (:meth:`sort`), the layers run on them, outputs are put
+    back in input order (:meth:`unsort`); both are the identity when the runs are taken as the rows come."""
 
     def __init__(self, automaton: torch.Tensor, n_automaton: int):
         m, b = automaton.shape
-        q = automaton.long()
-        self.shape, self.order = (m, b), q.argsort(dim=1, stable=True)
-        self.key = (torch.arange(m).view(m, 1) * n_automaton + q.gather(1, self.order)).view(-1)
-        counts = torch.bincount(self.key, minlength=m * n_automaton)
-        # Only the (member, state) groups that have rows: torch's grouped matmul pays for every group it is given,
+        self.shape = (m, b)
+        key = (torch.arange(m).view(m, 1) * n_automaton + automaton.long()).reshape(-1)
+        starts = self._run_starts(key)
+        self.order: torch.Tensor | None = None
+        resort = torch.bincount(starts // b, minlength=m) > n_automaton  # per member: a member's groups, and so
+        if bool(resort.any()):  # its float rounding, are the same alone or in a batch
+            order = torch.arange(b).expand(m, b)
+            self.order = torch.where(resort.view(m, 1), automaton.long().argsort(dim=1, stable=True), order)
+            key = key.view(m, b).gather(1, self.order).view(-1)
+            starts = self._run_starts(key)
+        # Only the (member, state) runs that have rows: torch's grouped matmul pays for every group it is given,
         # and its backward far more for empty ones (measured here, 10 members, 30 of 100 groups with rows, forward
         # and backward: 3.7 ms with all groups, 0.83 ms with the 30, 2.2 ms for all blocks computed then gathered).
-        self.groups = counts.nonzero().squeeze(1)
-        self.offsets = counts.index_select(0, self.groups).cumsum(0).to(torch.int32)
+        self.key, self.groups = key, key.index_select(0, starts)
+        self.offsets = torch.cat([starts[1:], torch.tensor([m * b])]).to(torch.int32)
         self.inverse: torch.Tensor | None = None
 
+    @staticmethod
+    def _run_starts(key: torch.Tensor) -> torch.Tensor:
+        change = torch.ones(key.shape, dtype=torch.bool)
+        torch.ne(key[1:], key[:-1], out=change[1:])
+        return change.nonzero().squeeze(1)
+
     def sort(self, x: torch.Tensor) -> torch.Tensor:
+        if self.order is None:
+            return x
         return x.gather(1, self.order.unsqueeze(-1).expand(*self.shape, x.shape[-1]))
 
     def unsort(self, x: torch.Tensor) -> torch.Tensor:
+        if self.order is None:
+            return x
         if self.inverse is None:
             self.inverse = self.order.argsort(dim=1)
         return x.gather(1, self.inverse.unsqueeze(-1).expand(*self.shape, x.shape[-1]))
 
     def per_state(self, x: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
-        """Sorted rows [m, B, in] times their state's kernel ([m, |D|, in, out]) → [m, B, out]."""
+        """Rows in routing order [m, B, in] times their state's kernel ([m, |D|, in, out]) → [m, B, out]."""
         m, b = self.shape
         kernels = kernel.reshape(-1, *kernel.shape[2:]).index_select(0, self.groups)
         return F.grouped_mm(x.reshape(m * b, x.shape[-1]), kernels, offs=self.offsets).view(m, b, kernel.shape[-1])
 
     def per_state_rows(self, table: torch.Tensor) -> torch.Tensor:
-        """Each sorted row's entry of a per-state table [m, |D|, k] → [m, B, k]."""
+        """Each row's entry (routing order) of a per-state table [m, |D|, k] → [m, B, k]."""
         return table.reshape(-1, table.shape[-1]).index_select(0, self.key).view(*self.shape, table.shape[-1])
 
 
@@ -122,10 +144,10 @@ class _StackedNet(nn.Module):
     def forward(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None) -> torch.Tensor:
         """Q-values [m, B, n_actions] of the selected members (default all) for states [B, state_dim] (or one batch
         per group, [g, B, state_dim]) in automaton states [B] (or [g, B])."""
-        return self.q_sorted(*self.route(state, automaton, members), members)
+        return self.q_routed(*self.route(state, automaton, members), members)
 
     def route(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None):
-        """The selected members' rows sorted by automaton state and their :class:`Routing` (what passes over the
+        """The selected members' rows in routing order and their :class:`Routing` (what passes over the
         same rows, e.g. the online and the target net on s', share)."""
         x, q = self._rows(state, automaton, members)
         route = Routing(q, self.n_automaton)
@@ -199,8 +221,8 @@ class StackedDuelingQNet(_StackedNet):
     def _parameter_list(self) -> list[torch.Tensor]:
         return [self.block_w, self.block_b, self.head_w, self.head_b, *self.weights, *self.biases]
 
-    def q_sorted(self, h: torch.Tensor, route: Routing, members: Members = None) -> torch.Tensor:
-        """Q-values in input row order of rows sorted by :meth:`route`."""
+    def q_routed(self, h: torch.Tensor, route: Routing, members: Members = None) -> torch.Tensor:
+        """Q-values in input row order of rows in the routing order of :meth:`route`."""
         block_w, block_b, head_w, head_b, *layers = self._take(members)
         n = len(layers) // 2
         for w, bias in zip(layers[:n], layers[n:]):
@@ -260,8 +282,8 @@ class StackedReferenceQNet(_StackedNet):
                 self.value_hidden_w, self.value_hidden_b, self.adv_hidden_w, self.adv_hidden_b, self.value_w,
                 self.value_b, self.adv_w, self.adv_b, *self.weights, *self.biases, *self.scales, *self.shifts]
 
-    def q_sorted(self, h: torch.Tensor, route: Routing, members: Members = None) -> torch.Tensor:
-        """Q-values in input row order of rows sorted by :meth:`route`."""
+    def q_routed(self, h: torch.Tensor, route: Routing, members: Members = None) -> torch.Tensor:
+        """Q-values in input row order of rows in the routing order of :meth:`route`."""
         (block_w, block_b, block_scale, block_shift, out_w, out_b, value_hidden_w, value_hidden_b, adv_hidden_w,
          adv_hidden_b, value_w, value_b, adv_w, adv_b, *layers) = self._take(members)
         n = len(layers) // 4
@@ -379,8 +401,8 @@ class ActivePassiveQModule(TorchRLModule, TargetNetworkAPI):
         q = self.qnet(state, automaton, members)
         with torch.no_grad():  # double Q: the online net picks a*, the target net values it (same rows: one routing)
             rows, route = self.qnet.route(next_state, next_automaton, members)
-            q_next = self.qnet.q_sorted(rows, route, members)
-            q_target_next = self.target_qnet.q_sorted(rows, route, members)
+            q_next = self.qnet.q_routed(rows, route, members)
+            q_target_next = self.target_qnet.q_routed(rows, route, members)
         return {"q": q, "q_next": q_next, "q_target_next": q_target_next}
 
     def train(self, mode: bool = True):
