@@ -11,9 +11,16 @@ configurations: shaped (active + passive members, a constant-per-state potential
 the 10 members of 5 shaped seeds: the same network maths (dense [64, 64] → the selected 64-unit automaton block →
 dueling heads), double-Q Huber loss, per-member gradient clipping and Adam, on minibatches of the trainer's replay
 prepared before timing (rows sorted by automaton state, the routing of s and s' precomputed), one grouped matmul over
-the (member, state) groups that have rows for the block layer, autograd, torch's fused Adam over the stacked tensors, no RLlib, no env, no replay. Measured
-alternatives that were not faster here: a hand-written backward (no autograd; 0.99× the time), all 10 blocks computed
-then one gathered (1.5× the time with 3 automaton states in a minibatch, the same with all 10; see module.py).
+the (member, state) groups that have rows for the block layer, autograd, the block kernels' gradient only for the
+blocks with rows (a leaf of the gathered kernels), torch's fused Adam over the stacked tensors and over the blocks
+(those without rows on a shared zero gradient), no RLlib, no env, no replay. Measured alternatives that were not
+faster here: a hand-written backward (no autograd; 0.99× the time), all 10 blocks computed then one gathered (1.5× the
+time with 3 automaton states in a minibatch, the same with all 10; see module.py), a dense gradient of the block
+kernels (1.16× the time, interleaved in one process: a zero fill of the whole 1.6 MB kernel tensor every step, out of
+cache by then). Ours keeps the dense gradient: the same sparse gradient in our loop (a custom autograd function
+returning a sparse COO gradient, clipping and :class:`~multinav.rllib.learner.MemberAdam` stepping block by block)
+measured 3% slower with 5 seeds batched and 7% slower alone, interleaved in one process: the per-block bookkeeping
+of RLlib's per-parameter gradients cost more than the fill.
 
 Times are the CPU time of this process (``time.thread_time``): the machine is shared (the lead's runs hold both
 cores), and wall time would count the other processes' share of them; the configurations are interleaved in rounds,
@@ -79,7 +86,13 @@ class Floor:
         state = net.state_dict()
         self.params = [state[n].clone().requires_grad_(True) for n in names]
         self.target = [t.detach().clone() for t in self.params]
-        self.opt = torch.optim.Adam(self.params, lr=cfg.learning_rate, eps=cfg.adam_eps, fused=True)
+        self.dense = [p for n, p in zip(names, self.params) if n != "block_w"]
+        self.opt = torch.optim.Adam(self.dense, lr=cfg.learning_rate, eps=cfg.adam_eps, fused=True)
+        block_w = self.params[4].detach()
+        self.blocks = [list(t.view(-1, *block_w.shape[2:]).unbind(0))
+                       for t in (block_w, torch.zeros_like(block_w), torch.zeros_like(block_w))]
+        self.block_steps, self.zero = torch.zeros(self.m), torch.zeros(block_w.shape[2:])
+        self.lr, self.eps = cfg.learning_rate, cfg.adam_eps
         self.batches = [self._prepare(trainer) for _ in range(minibatches)]
         self.updates = 0
 
@@ -107,13 +120,14 @@ class Floor:
         groups = counts.nonzero().squeeze(1)  # the (member, state) groups with rows
         return key, groups, counts.index_select(0, groups).cumsum(0).to(torch.int32)
 
-    def _q(self, p, x, route):
+    def _q(self, p, x, route, kernels=None):
         torch = self.torch
         w1, b1, w2, b2, wb, bb, wh, bh = p
         key, groups, offsets = route
         m, b, _ = x.shape
         h = torch.relu(torch.baddbmm(b2, torch.relu(torch.baddbmm(b1, x, w1)), w2))
-        kernels = wb.view(-1, *wb.shape[2:]).index_select(0, groups)
+        if kernels is None:
+            kernels = wb.view(-1, *wb.shape[2:]).index_select(0, groups)
         z = torch.nn.functional.grouped_mm(h.view(m * b, -1), kernels, offs=offsets)
         z = torch.relu(z.view(m, b, -1) + bb.view(-1, bb.shape[-1]).index_select(0, key).view(m, b, -1))
         out = torch.baddbmm(bh, z, wh)
@@ -128,16 +142,31 @@ class Floor:
                 best = self._q(self.params, s2, route2).argmax(dim=-1, keepdim=True)
                 value = self._q(self.target, s2, route2).gather(-1, best).squeeze(-1).gather(1, back)
                 target = reward + self.gamma * (1 - terminated) * value
-            q = self._q(self.params, s, route).gather(-1, action.unsqueeze(-1)).squeeze(-1)
+            groups = route[1]
+            block_w = self.params[4]
+            kernels = block_w.detach().view(-1, *block_w.shape[2:]).index_select(0, groups).requires_grad_(True)
+            q = self._q(self.params, s, route, kernels).gather(-1, action.unsqueeze(-1)).squeeze(-1)
             loss = (weights * torch.nn.functional.huber_loss(q, target, reduction="none")).mean(dim=1)
             self.opt.zero_grad(set_to_none=True)
             loss.sum().backward()
-            grads = [p.grad for p in self.params]
-            norm = torch.stack([torch.linalg.vector_norm(g.reshape(self.m, -1), dim=1) for g in grads]).norm(dim=0)
+            grads, member = [p.grad for p in self.dense], groups // self.d
+            norms = [torch.linalg.vector_norm(g.reshape(self.m, -1), dim=1) for g in grads]
+            block_norms = torch.linalg.vector_norm(kernels.grad.view(len(groups), -1), dim=1)
+            norms.append(torch.zeros(self.m).index_add_(0, member, block_norms.square()).sqrt())
+            norm = torch.stack(norms).norm(dim=0)
             scale = (self.clip / (norm + 1e-6)).clamp(max=1.0)
             if bool((scale < 1).any()):
                 torch._foreach_mul_(grads, [scale.view((self.m,) + (1,) * (g.dim() - 1)) for g in grads])
+                kernels.grad.mul_(scale.index_select(0, member).view(-1, 1, 1))
             self.opt.step()
+            block_grads = [self.zero] * len(self.blocks[0])
+            for i, g in enumerate(groups.tolist()):
+                block_grads[g] = kernels.grad[i]
+            self.block_steps += 1
+            steps = [self.block_steps[i // self.d] for i in range(len(block_grads))]
+            torch._fused_adam_(self.blocks[0], block_grads, self.blocks[1], self.blocks[2], [], steps, lr=self.lr,
+                               beta1=0.9, beta2=0.999, weight_decay=0.0, eps=self.eps, amsgrad=False, maximize=False,
+                               grad_scale=None, found_inf=None)
             self.updates += 1
             if self.updates % 250 == 0:  # a target sync every 1000 env steps at 4 updates per step
                 torch._foreach_copy_(self.target, [p.detach() for p in self.params])
