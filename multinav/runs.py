@@ -84,8 +84,23 @@ def write_run_record(exp: ExperimentConfig, seed: int, origin: dict) -> Path:
     run_dir = exp.run_dir(seed)
     record = to_dict(exp.for_seed(seed))
     record["provenance"] = {**origin, "maps": map_hashes(exp)}
-    atomic_write_text(run_dir / "run.yaml", yaml.safe_dump(record, sort_keys=False, width=120))
+    _write_record(run_dir / "run.yaml", record)
     return run_dir
+
+
+def _write_record(path: Path, record: dict) -> None:
+    atomic_write_text(path, yaml.safe_dump(record, sort_keys=False, width=120))
+
+
+def note_resume(exp: ExperimentConfig, seed: int, origin: dict) -> None:
+    """Append to the run record's ``provenance.resumes`` the time and the code (commit, diff, versions) of an attempt
+    that continues the run: a run resumed under newer code says so, its first commit stays where it was."""
+    path = exp.run_dir(seed) / "run.yaml"
+    record = yaml.safe_load(path.read_text())
+    attempt = {"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+               **{k: origin.get(k) for k in ("git_commit", "git_diff", "python", "packages")}}
+    record.setdefault("provenance", {}).setdefault("resumes", []).append(attempt)
+    _write_record(path, record)
 
 
 def run_one(exp: ExperimentConfig, seed: int, report=lambda row: None) -> dict:
@@ -151,7 +166,9 @@ def _trial(config: dict, plan: dict) -> None:
                 tune.report({"event": "evaluation", "run": run, **row})
 
         def job(report, exp=exp, seed=seed) -> None:
-            if not (exp.run_dir(seed) / "run.yaml").exists():  # a resumed run keeps the record it started with
+            if (exp.run_dir(seed) / "run.yaml").exists():  # a resumed run keeps the record it started with
+                note_resume(exp, seed, plan["provenance"])
+            else:
                 write_run_record(exp, seed, plan["provenance"])
             run_one(exp, seed, report=report)
 

@@ -84,7 +84,12 @@ def test_kill_9_then_rerun_completes_identically(tmp_path):
         os.killpg(proc.pid, signal.SIGKILL)  # the session we started: the driver and its Ray processes
         proc.wait()
     assert not (run / "finished.json").exists()
+    started = yaml.safe_load((run / "run.yaml").read_text())["provenance"]
+    assert "resumes" not in started
     assert subprocess.run(argv, capture_output=True).returncode == 0
+    resumed = yaml.safe_load((run / "run.yaml").read_text())["provenance"]  # the resuming attempt's code, added
+    assert resumed["git_commit"] == started["git_commit"] and len(resumed["resumes"]) == 1
+    assert resumed["resumes"][0]["git_commit"] == provenance()["git_commit"]
     clean = tmp_path / "clean"
     run_one(load_experiment(str(ROOT / "experiments/fig2b/rooms8-shaped.yaml"), [f"out={clean}", "runs=1"]), 0)
     for level in ("abstract", "grid"):
