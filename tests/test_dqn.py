@@ -325,6 +325,12 @@ def test_resume_after_interruption_continues_exactly(tmp_path):
     # A finished level called again does not train further.
     again = deep.run_level(context(level, killed))
     assert again.steps == 800
+    # Throughput after a restore counts from the restored step and SGD count (not from 0: a rate of 400 steps done
+    # in the first second).
+    probe = deep.DeepLevelTrainer(context(level, tmp_path / "probe"))
+    probe.restore_checkpoints({0: deep.list_checkpoints(killed / "models")[0]})
+    run = probe.runs[0]
+    assert run.step > 0 and run.timer[1:] == (run.step, probe.learner.num_sgd_steps[0]) and run.timer[2] > 0
 
 
 # ================================================================================================== issue 7 pieces

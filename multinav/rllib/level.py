@@ -577,6 +577,9 @@ class DeepLevelTrainer:
             torch.set_rng_state(state["torch_rng"])
         if states:
             self.learner.set_group_states(states)
+        for group in checkpoints:  # throughput (learner.csv, progress lines) is counted from here, not from step 0
+            run = self.runs[group]
+            run.timer = (time.perf_counter(), run.step, self.learner.num_sgd_steps[group])
 
 
 def run_episodes(env, policy: Callable[[Any], int], seeds: list[int], gamma: float,
