@@ -128,8 +128,15 @@ def first_reaching(steps: np.ndarray, success: np.ndarray) -> int | None:
     return int(steps[hit[0]]) if len(hit) else None
 
 
+def common_step(arms: list[Arm]) -> int:
+    """The level step every run of every arm has trained to (its last training episode's end): training counts
+    compared at the same experience, as runs in progress are at different steps."""
+    return min(int(run.episodes[-1]["step"]) if run.episodes else 0 for arm in arms for run in arm.runs)
+
+
 def table_rows(arms: list[Arm]) -> list[dict]:
     rows = []
+    common = common_step(arms)
     for arm in arms:
         for member, prefix, final_member in MEMBERS["shaped" if arm.shaped else "plain"]:
             steps, success = _stack(arm, f"{prefix}success_rate")
@@ -149,6 +156,9 @@ def table_rows(arms: list[Arm]) -> list[dict]:
                 "training_goal_episodes": f"{sum(goals)}/{sum(episodes)}",
                 "training_goal_per_seed": " ".join(map(str, goals)),
                 "training_sink_share": sum(sinks) / max(sum(episodes), 1),
+                "common_step": common,
+                "training_goal_by_common_step": " ".join(
+                    str(sum(int(e["success"]) for e in run.episodes if e["step"] <= common)) for run in arm.runs),
             })
     return rows
 
@@ -156,7 +166,8 @@ def table_rows(arms: list[Arm]) -> list[dict]:
 def table_markdown(rows: list[dict]) -> str:
     head = ("| experiment | member | seeds | evaluated to (total_step) | first mean success ≥ 95% (total_step) "
             "| per seed | final success "
-            "(mean) | per seed | training episodes reaching the goal | per seed | training episodes in the sink |")
+            "(mean) | per seed | training episodes reaching the goal | per seed | training episodes in the sink "
+            f"| reaching the goal by level step {rows[0]['common_step'] if rows else '-'}, per seed |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         final = "-" if r["final_success_mean"] is None else f"{r['final_success_mean']:.2f}"
@@ -164,7 +175,7 @@ def table_markdown(rows: list[dict]) -> str:
                      f"| {r['first_mean_success_95'] or 'never'} "
                      f"| {r['first_success_95_per_seed']} | {final} | {r['final_success_per_seed']} "
                      f"| {r['training_goal_episodes']} | {r['training_goal_per_seed']} "
-                     f"| {100 * r['training_sink_share']:.1f}% |")
+                     f"| {100 * r['training_sink_share']:.1f}% | {r['training_goal_by_common_step']} |")
     finals = {r["final_episodes"] for r in rows if r["final_episodes"]}
     lines.append("")
     final = (f"{', '.join(map(str, sorted(finals)))} greedy episodes per seed and member after training" if finals

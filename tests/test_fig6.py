@@ -84,6 +84,17 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     assert [line.split(",")[:4] for line in progress[1:]] == [  # shaped: shifted by the grid's 3000 steps
         ["tiny-dqn-shaped", "active", "2", "4500"], ["tiny-dqn-shaped", "passive", "2", "4500"],
         ["tiny-dqn", "single", "2", "1500"]]
+    # Training successes compared at the level step every run got to (the unfinished seed's last episode).
+    header = progress[0].split(",")
+    common = min(read_csv(tmp_path / f"runs/{name}/seed{seed}/logs/continuous/episodes.csv")[-1]["step"]
+                 for name in ("tiny-dqn-shaped", "tiny-dqn") for seed in (0, 1))
+    for line, name in zip(progress[1:], ("tiny-dqn-shaped", "tiny-dqn-shaped", "tiny-dqn")):
+        row = dict(zip(header, line.split(",")))
+        assert int(row["common_step"]) == common
+        assert row["training_goal_by_common_step"] == " ".join(
+            str(sum(int(e["success"]) for e in read_csv(tmp_path / f"runs/{name}/seed{seed}/logs/continuous/"
+                                                               "episodes.csv") if e["step"] <= common))
+            for seed in (0, 1))
     assert (figures / "fig6-reference-progress.png").is_file()
     assert main(["plot", "fig2a", "--in-progress"]) == 2
     assert "--in-progress: only for a deep-level figure" in capsys.readouterr().err
