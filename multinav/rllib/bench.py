@@ -92,6 +92,7 @@ class Floor:
         self.blocks = [list(t.view(-1, *block_w.shape[2:]).unbind(0))
                        for t in (block_w, torch.zeros_like(block_w), torch.zeros_like(block_w))]
         self.block_steps, self.zero = torch.zeros(self.m), torch.zeros(block_w.shape[2:])
+        self.block_step_views = [self.block_steps[i // self.d] for i in range(len(self.blocks[0]))]  # per block
         self.lr, self.eps = cfg.learning_rate, cfg.adam_eps
         self.batches = [self._prepare(trainer) for _ in range(minibatches)]
         self.updates = 0
@@ -163,10 +164,9 @@ class Floor:
             for i, g in enumerate(groups.tolist()):
                 block_grads[g] = kernels.grad[i]
             self.block_steps += 1
-            steps = [self.block_steps[i // self.d] for i in range(len(block_grads))]
-            torch._fused_adam_(self.blocks[0], block_grads, self.blocks[1], self.blocks[2], [], steps, lr=self.lr,
-                               beta1=0.9, beta2=0.999, weight_decay=0.0, eps=self.eps, amsgrad=False, maximize=False,
-                               grad_scale=None, found_inf=None)
+            torch._fused_adam_(self.blocks[0], block_grads, self.blocks[1], self.blocks[2], [], self.block_step_views,
+                               lr=self.lr, beta1=0.9, beta2=0.999, weight_decay=0.0, eps=self.eps, amsgrad=False,
+                               maximize=False, grad_scale=None, found_inf=None)
             self.updates += 1
             if self.updates % 250 == 0:  # a target sync every 1000 env steps at 4 updates per step
                 torch._foreach_copy_(self.target, [p.detach() for p in self.params])

@@ -77,10 +77,11 @@ class Routing:
     grouped matmul over the runs, computing only the kernel each row selects.
 
     A member's runs are taken in the order its rows come when that gives no more of them than sorting could (|D|),
-    and its rows are sorted by automaton state otherwise. The sampler sorts each
-    minibatch by the automaton state of s (:meth:`multinav.rllib.level.DeepLevelTrainer.update`), so training
-    passes on s run in input order, and those on s' nearly so (a transition rarely moves the automaton: one or two
-    more runs per move); an acting pass has one row per member. Either way every row meets its own state's kernel.
+    and its rows are sorted by automaton state otherwise; the choice is per member, so a member's groups (and their
+    float rounding) are the same alone or in a batch. The sampler sorts each minibatch by the automaton state of s
+    (:meth:`multinav.rllib.level.DeepLevelTrainer._by_automaton_state`), so training passes on s run in input order,
+    and those on s' nearly so (a transition rarely moves the automaton: one or two more runs per move); an acting
+    pass has one row per member. Either way every row meets its own state's kernel.
 
     ``automaton`` [m, B]; inputs are put in routing order (:meth:`sort`), the layers run on them, outputs are put
     back in input order (:meth:`unsort`); both are the identity when the runs are taken as the rows come."""
@@ -91,10 +92,10 @@ class Routing:
         key = (torch.arange(m).view(m, 1) * n_automaton + automaton.long()).reshape(-1)
         starts = self._run_starts(key)
         self.order: torch.Tensor | None = None
-        resort = torch.bincount(starts // b, minlength=m) > n_automaton  # per member: a member's groups, and so
-        if bool(resort.any()):  # its float rounding, are the same alone or in a batch
-            order = torch.arange(b).expand(m, b)
-            self.order = torch.where(resort.view(m, 1), automaton.long().argsort(dim=1, stable=True), order)
+        resort = torch.bincount(starts // b, minlength=m) > n_automaton  # per member
+        if bool(resort.any()):
+            as_they_come = torch.arange(b).expand(m, b)
+            self.order = torch.where(resort.view(m, 1), automaton.long().argsort(dim=1, stable=True), as_they_come)
             key = key.view(m, b).gather(1, self.order).view(-1)
             starts = self._run_starts(key)
         # Only the (member, state) runs that have rows: torch's grouped matmul pays for every group it is given,
