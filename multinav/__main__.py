@@ -136,13 +136,15 @@ def cmd_bench(args) -> int:
     if args.steps is not None:
         _check_count(args.steps, "--steps", INT64_LIMIT - 1)
     if args.what == "tabular":
+        if args.replay is not None:
+            raise ConfigError("--replay", "only bench dqn trains on a replay buffer")
         from multinav.tabular.bench import bench_tabular
 
         bench_tabular(steps=args.steps)
     else:
         from multinav.rllib.bench import bench_dqn
 
-        bench_dqn(env_steps=args.steps) if args.steps else bench_dqn()
+        bench_dqn(**({"env_steps": args.steps} if args.steps else {}), replay=args.replay)
     return 0
 
 
@@ -249,6 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="throughput against a baseline measured in the same run")
     bench.add_argument("what", choices=["tabular", "dqn"], help="which learner")
     bench.add_argument("--steps", type=int, default=None, help="env steps to measure")
+    bench.add_argument("--replay", type=Path, default=None, metavar="RUN_DIR",
+                       help="dqn: train on the latest replay buffers of a deep run's seeds (<out>/<experiment>), "
+                            "late-training automaton states, instead of each seed's first 1000 steps")
     bench.set_defaults(func=cmd_bench)
     return parser
 

@@ -139,6 +139,9 @@ CASES = [
     ("test --load x.npy --level continuous", ["test", "--params", OFFICE, "--load", "x.npy", "--level", "continuous"],
      lambda tmp: np.save(tmp / "x.npy", np.zeros((3, 6))), "--load", "is a deep level"),
     ("bench tabular --steps -5", ["bench", "tabular", "--steps", "-5"], None, "--steps", "must be in [1,"),
+    ("bench dqn --replay without checkpoints", ["bench", "dqn", "--replay", "runs"],
+     lambda tmp: (tmp / "runs/seed0").mkdir(parents=True), "--replay", "no intact checkpoint"),
+    ("bench tabular --replay", ["bench", "tabular", "--replay", "runs"], None, "--replay", "only bench dqn"),
     ("test --episodes 1e10", ["test", "--params", ROOMS4, "--load", "x.npy", "--episodes", "10000000000"],
      None, "--episodes", "must be in [1, 100000]"),
     # tune configs

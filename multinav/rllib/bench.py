@@ -5,7 +5,9 @@ plain-torch floor for the same maths, measured in one run, and the projected wal
 at the paper's replay ratio (16 SGD steps of 64 every 4 env steps) with prioritised replay: env stepping, ε-greedy
 acting, replay, RLlib ``Learner.update`` of the stacked module, checkpoints and evaluations excepted. Four
 configurations: shaped (active + passive members, a constant-per-state potential) and plain (one member), each for
-1 seed and for 5 seeds batched in one trainer (10 and 5 members).
+1 seed and for 5 seeds batched in one trainer (10 and 5 members). Each seed's replay holds its first 1000 steps, or,
+with ``--replay RUN_DIR``, the replay of that run's latest checkpoint of the same seed (:func:`load_replays`): late
+in training a minibatch spans more automaton states, and the per-state block layer runs more, smaller matmuls.
 
 **Floor**: the fastest correct implementation of the same update found here, written directly in plain torch, for
 the 10 members of 5 shaped seeds: the same network maths (dense [64, 64] → the selected 64-unit automaton block →
@@ -63,13 +65,62 @@ def _trainer(shaped: bool, seeds: int, tmp: Path):
 
     level = _office_level(shaped)
     potential = (lambda obs: 0.01 * float(obs["automaton"])) if shaped else None
-    ctxs = [LevelContext(level, np.random.SeedSequence(seed), tmp / f"{seed}/logs", tmp / f"{seed}/models",
-                         lambda: make_env(level.env, level.task, "bench"), potential, 0, lambda row: None)
+    # A run's layout (<experiment>/seed<S>/{logs,models}/<level>), so a bench trainer's checkpoints are a run's.
+    ctxs = [LevelContext(level, np.random.SeedSequence(seed), tmp / f"seed{seed}/logs/{level.name}",
+                         tmp / f"seed{seed}/models/{level.name}", lambda: make_env(level.env, level.task, "bench"),
+                         potential, 0, lambda row: None)
             for seed in range(seeds)]
     trainer = DeepLevelTrainer(ctxs)
     trainer.train_until(level.algorithm.learning_starts)  # fill the replay buffers (no update yet)
     trainer.train_until(level.algorithm.learning_starts + 40)  # warm up the update path
     return trainer
+
+
+def replay_checkpoints(source: Path) -> list[Path]:
+    """The newest intact checkpoint of the continuous level of every seed of the run directory ``source``
+    (``<out>/<experiment>``: ``seed<S>/models/continuous/checkpoint_*``), in seed order; a :class:`ConfigError`
+    naming ``--replay`` if there is none."""
+    from multinav.config import ConfigError
+    from multinav.rllib.level import checkpoint_problem, list_checkpoints
+
+    found = []
+    seeds = sorted((p for p in Path(source).glob("seed*") if p.name[4:].isdigit()), key=lambda p: int(p.name[4:]))
+    for seed in seeds:
+        intact = [c for c in list_checkpoints(seed / "models" / "continuous") if checkpoint_problem(c) is None]
+        if intact:
+            found.append(intact[-1])
+    if not found:
+        raise ConfigError("--replay", f"no intact checkpoint of a continuous level (seed<S>/models/continuous/"
+                                      f"checkpoint_*) under {source}")
+    return found
+
+
+def load_replays(trainer, checkpoints: list[Path]) -> None:
+    """Replace the replay of seed i of ``trainer`` by the replay saved in ``checkpoints[i % len(checkpoints)]``, so
+    that minibatches span the automaton states a run replays at that point of its training (late in Fig. 6 about 5
+    per member; the first 1000 steps of the default bench give 1 or 2, and a projection far too low)."""
+    from multinav.config import ConfigError
+
+    for i, run in enumerate(trainer.runs):
+        path = checkpoints[i % len(checkpoints)]
+        with np.load(path / "replay.npz") as data:
+            state = dict(data)
+        if len(state["sum_tree"]) != len(run.replay.sum_tree) or state["data/state"].shape[1:] != \
+                run.replay.data["state"].shape[1:]:
+            raise ConfigError("--replay", f"{path / 'replay.npz'} is not a replay of the office task's continuous "
+                                          f"level with buffer_size {run.replay.capacity}")
+        run.replay.set_state(state)
+
+
+def automaton_states_per_minibatch(trainer, minibatches: int = 50) -> float:
+    """Mean number of automaton states in a minibatch of one seed's replay (of s), over seeds: how many blocks the
+    per-state layer of each member runs (the cost that grows as training reaches more of the task)."""
+    counts = []
+    for run in trainer.runs:
+        indices, _ = run.replay.sample(minibatches, trainer.cfg.batch_size, np.random.default_rng(0))
+        automaton = run.replay.data["automaton"][indices].reshape(minibatches, -1)
+        counts += [len(np.unique(row)) for row in automaton]
+    return float(np.mean(counts))
 
 
 class Floor:
@@ -213,11 +264,14 @@ def _fig6_hours(rates: dict[tuple[bool, int], float], batch: int) -> float:
     return max(cores) / 3600
 
 
-def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True) -> dict:
+def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, replay: Path | None = None) -> dict:
     """Measure ours (alone and 5 seeds batched, shaped and plain) and the floor; ``env_steps`` per configuration
-    (lockstep steps for a batch), in ``rounds`` interleaved rounds. Prints as it goes; returns the figures."""
+    (lockstep steps for a batch), in ``rounds`` interleaved rounds. ``replay``: a deep run directory whose seeds'
+    latest replay buffers every configuration trains on (:func:`load_replays`) instead of its first 1000 steps.
+    Prints as it goes; returns the figures."""
     from multinav.rllib.level import torch_setup
 
+    checkpoints = replay_checkpoints(replay) if replay is not None else None
     torch_setup()
     say = print if verbose else (lambda *a, **k: None)
     tmp = Path(tempfile.mkdtemp(prefix="multinav-bench-"))
@@ -227,8 +281,14 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True) -> di
     for key in configs:
         start = time.perf_counter()
         configs[key] = _trainer(key[1], key[2], tmp / f"{key[1]}-{key[2]}")
+        if checkpoints is not None:
+            load_replays(configs[key], checkpoints)
         say(f"  built {key[0]} ({configs[key].module.qnet.members} members, replay filled) in "
             f"{time.perf_counter() - start:.1f} s")
+    states = automaton_states_per_minibatch(configs[("ours, 5 seeds batched", True, SEEDS)])
+    source = "the first 1000 steps of each seed" if checkpoints is None else \
+        f"{replay} ({', '.join(f'{c.parents[2].name} {c.name}' for c in checkpoints)})"
+    say(f"  replay: {source}; {states:.1f} automaton states per minibatch")
     floor = Floor(configs[("ours, 5 seeds batched", True, SEEDS)])
     totals = {key: [0.0, 0, 0] for key in [*configs, "floor"]}  # CPU seconds, env steps (per seed), member-updates
     per_round = max(env_steps // rounds, 4)
@@ -275,6 +335,7 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True) -> di
     say(f"speedup (5 seeds batched / solo): {speedup:.2f}")
     say(f"ms per member-update (ours, batched): {ms[batched]:.3f}")
     return {"ms_per_member_update": ms, "env_steps_per_s_per_seed": rate, "speedup": speedup,
+            "automaton_states_per_minibatch": states,
             "floor_share": floor_share, "fig6_hours_batched": hours_batched, "fig6_hours_solo": hours_solo,
             "adam_ms_denormal": adam}
 

@@ -1,0 +1,50 @@
+"""bench dqn on a run's replay (``--replay``): which checkpoints it takes, and that it trains on exactly their rows."""
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+import pytest
+import torch
+
+from multinav.config import ConfigError
+from multinav.rllib import bench
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def no_ray_left_running():
+    yield
+    import ray
+
+    if ray.is_initialized():  # the bench never starts Ray; shut down anything a failing test may have left
+        ray.shutdown()
+
+
+def test_each_seed_trains_on_the_replay_of_the_newest_checkpoint_of_a_run(tmp_path):
+    source = bench._trainer(True, 1, tmp_path / "run")  # 1040 steps in its replay
+    run = source.runs[0]
+    source.train_until(1200)
+    source.save_checkpoint(run)
+    source.train_until(1300)
+    newest = source.save_checkpoint(run)
+    assert bench.replay_checkpoints(tmp_path / "run") == [newest]
+
+    target = bench._trainer(True, 2, tmp_path / "bench")
+    assert [r.replay.size for r in target.runs] == [1040, 1040]
+    bench.load_replays(target, [newest])
+    for copy in target.runs:  # both seeds: seed i takes checkpoint i mod 1
+        assert copy.replay.size == 1300 and copy.replay.next_index == run.replay.next_index
+        for name, column in run.replay.data.items():
+            np.testing.assert_array_equal(copy.replay.data[name][:1300], column[:1300])
+        np.testing.assert_array_equal(copy.replay.sum_tree, run.replay.sum_tree)
+        np.testing.assert_array_equal(copy.replay.min_tree, run.replay.min_tree)
+
+
+def test_a_directory_without_an_intact_checkpoint_is_refused_naming_the_flag(tmp_path):
+    (tmp_path / "seed0/models/continuous/checkpoint_000001000").mkdir(parents=True)  # no meta.json: incomplete
+    with pytest.raises(ConfigError) as err:
+        bench.replay_checkpoints(tmp_path)
+    assert err.value.where == "--replay" and "no intact checkpoint" in err.value.what
