@@ -129,7 +129,7 @@ def cmd_reproduce(args) -> int:
 def cmd_analyze(args) -> int:
     from multinav.analysis import analyze_command
 
-    return analyze_command(args.what, args.runs)
+    return analyze_command(args.what, args.runs, args.window)
 
 
 def cmd_bench(args) -> int:
@@ -242,10 +242,15 @@ def build_parser() -> argparse.ArgumentParser:
     output.add_argument("--dot", action="store_true", help="Graphviz source")
     automaton.set_defaults(func=cmd_automaton)
 
-    analyze = sub.add_parser("analyze", help="measurements on finished runs (potential: learned vs exact V*)")
-    analyze.add_argument("what", choices=["potential"], help="potential: how informative the upper level's V̂* "
-                         "was as the potential of the bottom level (against the exact V* of its model)")
-    analyze.add_argument("runs", nargs="+", metavar="RUN_DIR", help="finished run directories (<out>/<exp>/seed<S>)")
+    analyze = sub.add_parser("analyze", help="measurements on runs (potential: learned vs exact V*; episodes: "
+                             "goal and sink episodes over training)")
+    analyze.add_argument("what", choices=["potential", "episodes"], help="potential: how informative the upper "
+                         "level's V̂* was as the potential of the bottom level (against the exact V* of its model); "
+                         "episodes: the bottom level's training episodes that reached the goal or the failure sink, "
+                         "per window of level steps")
+    analyze.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories (<out>/<exp>/seed<S>); "
+                         "potential: finished")
+    analyze.add_argument("--window", type=int, default=100_000, help="episodes: level steps per window")
     analyze.set_defaults(func=cmd_analyze)
 
     bench = sub.add_parser("bench", help="throughput against a baseline measured in the same run")

@@ -1,4 +1,12 @@
-"""``python -m multinav analyze potential RUN_DIR...``: how informative the potential handed down to a level was.
+"""``python -m multinav analyze potential|episodes RUN_DIR...``: measurements on runs.
+
+``episodes``: how a deep level's exploration went over its training, from its ``episodes.csv`` (written at every
+checkpoint, so a run still training counts up to its last one): per window of ``--window`` level steps, the
+training episodes that reached the goal and those that entered the automaton's failure sink, out of the episodes
+that ended in it. A total over the whole run hides what it shows: e.g. goal episodes that rise while ε is large and
+stop as it decays.
+
+``potential``: how informative the potential handed down to a level was.
 
 For a finished run whose bottom level is shaped by an upper tabular level, compare the learned V̂* of that upper
 level (the passive learner's max-Q, what Φ = V̂*∘φ used) with the exact V* of its known model (value iteration,
@@ -100,11 +108,56 @@ def potential_report(runs: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def analyze_command(what: str, runs: list[str]) -> int:
-    check(what == "potential", "analyze", f"unknown analysis {what!r} (known: potential)")
-    check(bool(runs), "analyze potential", "give at least one run directory")
+def episode_windows(episodes: list[dict], window: int) -> dict[int, tuple[int, int, int]]:
+    """Per window k (level steps in (k·window, (k+1)·window], by the step an episode ended at): (episodes, goal
+    episodes, sink episodes); windows without an episode are left out."""
+    counts: dict[int, list[int]] = {}
+    for e in episodes:
+        k = (int(e["step"]) - 1) // window
+        c = counts.setdefault(k, [0, 0, 0])
+        c[0] += 1
+        c[1] += int(e["success"])
+        c[2] += int(e["sink"])
+    return {k: tuple(v) for k, v in sorted(counts.items())}
+
+
+def episodes_report(runs: list[str], window: int) -> str:
+    """A markdown table of :func:`episode_windows` for the bottom level of each run: ``goal/episodes`` per window
+    and the share of the window's episodes that entered the failure sink."""
+    from multinav.evaluation import read_csv
+    from multinav.hierarchy import load_experiment
+
+    per_run = []
+    for run in runs:
+        run_dir = Path(run)
+        check((run_dir / "run.yaml").is_file(), str(run_dir), "not a run directory (no run.yaml)")
+        level = load_experiment(str(run_dir / "run.yaml")).levels[-1].name
+        path = run_dir / "logs" / level / "episodes.csv"
+        check(path.is_file(), str(path), "no episode log: has the level started and reached a checkpoint?")
+        rows = read_csv(path, ("step", "success", "sink"))
+        per_run.append((run_dir, windows := episode_windows(rows, window), int(rows[-1]["step"]) if rows else 0))
+    keys = sorted({k for _, windows, _ in per_run for k in windows})
+    steps = lambda n: f"{n // 1000}k" if n and n % 1000 == 0 else str(n)  # noqa: E731
+    label = lambda k: f"{steps(k * window)}–{steps((k + 1) * window)}"  # noqa: E731
+    head = "| run | to step | " + " | ".join(label(k) for k in keys) + " | all |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for run_dir, windows, last in per_run:
+        cells = []
+        for k in keys:
+            n, goal, sink = windows.get(k, (0, 0, 0))
+            cells.append(f"{goal}/{n} ({100 * sink / n:.0f}% sink)" if n else "-")
+        n, goal, sink = (sum(v[i] for v in windows.values()) for i in range(3))
+        total = f"{goal}/{n} ({100 * sink / n:.0f}% sink)" if n else "-"
+        lines.append(f"| {run_dir.parent.name}/{run_dir.name} | {last} | " + " | ".join(cells) + f" | {total} |")
+    return "\n".join(lines) + "\n"
+
+
+def analyze_command(what: str, runs: list[str], window: int = 100_000) -> int:
+    check(what in ("potential", "episodes"), "analyze", f"unknown analysis {what!r} (known: potential, episodes)")
+    check(bool(runs), f"analyze {what}", "give at least one run directory")
+    check(window > 0, "--window", f"must be > 0, got {window}")
     for run in runs:
         check(Path(run).is_dir(), run, "no such run directory")
-    print(potential_report(runs), end="")
+    print(potential_report(runs) if what == "potential" else episodes_report(runs, window), end="")
     return 0
 

@@ -75,6 +75,16 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     assert v_star == round(0.9 ** 2, 3)  # 3 cells up to the goal row, no failures: reward on the 3rd step
     assert 0 < v_hat <= v_star + 1e-9
 
+    # `analyze episodes`: the training episodes of each run per window of level steps, as its episodes.csv has them.
+    assert main(["analyze", "episodes", "runs/tiny-dqn/seed0", "runs/tiny-dqn-shaped/seed1", "--window", "100"]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].startswith("| run | to step | 0–100 | 100–200 | ")
+    for line, run in zip(table[2:], ("runs/tiny-dqn/seed0", "runs/tiny-dqn-shaped/seed1")):
+        episodes = read_csv(tmp_path / run / "logs/continuous/episodes.csv")
+        goal, sink = sum(int(e["success"]) for e in episodes), sum(int(e["sink"]) for e in episodes)
+        assert line.split(" | ")[-1] == f"{goal}/{len(episodes)} ({100 * sink / len(episodes):.0f}% sink) |"
+        assert line.split(" | ")[1] == str(int(episodes[-1]["step"]))
+
     # A run still training: `plot` of the figure refuses (naming the command), `plot --in-progress` draws it too.
     (tmp_path / "runs/tiny-dqn/seed1/finished.json").unlink()
     assert main(["plot", "fig6-reference", "--outputs", "runs"]) == 2
@@ -98,3 +108,13 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     assert (figures / "fig6-reference-progress.png").is_file()
     assert main(["plot", "fig2a", "--in-progress"]) == 2
     assert "--in-progress: only for a deep-level figure" in capsys.readouterr().err
+
+
+def test_episode_windows_count_each_episode_in_the_window_of_the_step_it_ended_at():
+    from multinav.analysis import episode_windows
+
+    episodes = [{"step": 100, "success": 0, "sink": 1}, {"step": 101, "success": 1, "sink": 0},
+                {"step": 200, "success": 1, "sink": 0}, {"step": 450, "success": 0, "sink": 0}]
+    # (0, 100]: 1 episode (sink); (100, 200]: 2, both goals; (200, 300] and (300, 400] empty; (400, 500]: 1.
+    assert episode_windows(episodes, 100) == {0: (1, 0, 1), 1: (2, 2, 0), 4: (1, 0, 0)}
+    assert episode_windows(episodes, 1000) == {0: (4, 2, 1)}

@@ -142,6 +142,8 @@ CASES = [
     ("bench dqn --replay without checkpoints", ["bench", "dqn", "--replay", "runs"],
      lambda tmp: (tmp / "runs/seed0").mkdir(parents=True), "--replay", "no intact checkpoint"),
     ("bench tabular --replay", ["bench", "tabular", "--replay", "runs"], None, "--replay", "only bench dqn"),
+    ("analyze episodes --window 0", ["analyze", "episodes", ".", "--window", "0"], None, "--window", "must be > 0"),
+    ("analyze episodes of a non-run", ["analyze", "episodes", "."], None, ".", "not a run directory"),
     ("test --episodes 1e10", ["test", "--params", ROOMS4, "--load", "x.npy", "--episodes", "10000000000"],
      None, "--episodes", "must be in [1, 100000]"),
     # tune configs
