@@ -247,6 +247,8 @@ def plot_deep_figure(figure: str, experiments: list, destination: Path, in_progr
     if figure in COMPARED:
         experiments = figure_experiments(COMPARED[figure], experiments[0].out) + experiments
     name = f"{figure}-progress" if in_progress else figure
+    # Only experiments whose bottom level is deep are arms (fig6 also holds its upper levels' tabular experiment).
+    experiments = [exp for exp in experiments if exp.levels[-1].algorithm.kind == "dqn"]
     try:
         arms = [arm for arm in (load_arm(exp, "started" if in_progress else "all") for exp in experiments)
                 if arm is not None]

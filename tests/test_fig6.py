@@ -27,7 +27,8 @@ def write_figure(root):
     plain = {"name": "tiny-dqn", "runs": 2, "levels": [CONTINUOUS]}
     shaped = {"name": "tiny-dqn-shaped", "runs": 2,
               "levels": [GRID, {**CONTINUOUS, "shaping": {"from": "grid"}}]}
-    for exp in (plain, shaped):
+    upper = {"name": "tiny-grid", "runs": 2, "levels": [GRID]}  # as fig6's upper levels: trained, not an arm
+    for exp in (plain, shaped, upper):
         (folder / f"{exp['name']}.yaml").write_text(yaml.safe_dump(exp, sort_keys=False))
 
 
@@ -36,7 +37,7 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     monkeypatch.chdir(tmp_path)
     assert main(["reproduce", "fig6-reference", "--out", "runs"]) == 0
     out = capsys.readouterr().out
-    assert "4 runs" in out and "done [4/4 runs]" in out
+    assert "6 runs" in out and "done [6/6 runs]" in out
     assert "env steps/s, ETA" in out  # the progress line of a deep run
     figures = tmp_path / "runs" / "figures"
     assert (figures / "fig6-reference.png").is_file() and (figures / "fig6-reference.pdf").is_file()
@@ -53,7 +54,7 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     assert evaluation[-3:] == ["active_length_mean", "active_success_rate", "active_return_mean"]
 
     assert main(["reproduce", "fig6-reference", "--out", "runs"]) == 0
-    assert capsys.readouterr().out.count("finished earlier, skipped") == 4
+    assert capsys.readouterr().out.count("finished earlier, skipped") == 6
 
     # `test --member`: each member's greedy policy from the final checkpoint reproduces its logged evaluation.
     from multinav.evaluation import read_csv
