@@ -135,19 +135,16 @@ def episodes_report(runs: list[str], window: int) -> str:
         path = run_dir / "logs" / level / "episodes.csv"
         check(path.is_file(), str(path), "no episode log: has the level started and reached a checkpoint?")
         rows = read_csv(path, ("step", "success", "sink"))
-        per_run.append((run_dir, windows := episode_windows(rows, window), int(rows[-1]["step"]) if rows else 0))
+        per_run.append((run_dir, episode_windows(rows, window), int(rows[-1]["step"]) if rows else 0))
     keys = sorted({k for _, windows, _ in per_run for k in windows})
     steps = lambda n: f"{n // 1000}k" if n and n % 1000 == 0 else str(n)  # noqa: E731
     label = lambda k: f"{steps(k * window)}–{steps((k + 1) * window)}"  # noqa: E731
     head = "| run | to step | " + " | ".join(label(k) for k in keys) + " | all |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    cell = lambda n, goal, sink: f"{goal}/{n} ({100 * sink / n:.0f}% sink)" if n else "-"  # noqa: E731
     for run_dir, windows, last in per_run:
-        cells = []
-        for k in keys:
-            n, goal, sink = windows.get(k, (0, 0, 0))
-            cells.append(f"{goal}/{n} ({100 * sink / n:.0f}% sink)" if n else "-")
-        n, goal, sink = (sum(v[i] for v in windows.values()) for i in range(3))
-        total = f"{goal}/{n} ({100 * sink / n:.0f}% sink)" if n else "-"
+        cells = [cell(*windows.get(k, (0, 0, 0))) for k in keys]
+        total = cell(*(sum(v[i] for v in windows.values()) for i in range(3)))
         lines.append(f"| {run_dir.parent.name}/{run_dir.name} | {last} | " + " | ".join(cells) + f" | {total} |")
     return "\n".join(lines) + "\n"
 

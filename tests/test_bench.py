@@ -34,7 +34,7 @@ def test_each_seed_trains_on_the_replay_of_the_newest_checkpoint_of_a_run(tmp_pa
 
     target = bench._trainer(True, 2, tmp_path / "bench")
     assert [r.replay.size for r in target.runs] == [1040, 1040]
-    bench.load_replays(target, [newest])
+    bench.load_replays(target, bench.read_replays([newest]))
     for copy in target.runs:  # both seeds: seed i takes checkpoint i mod 1
         assert copy.replay.size == 1300 and copy.replay.next_index == run.replay.next_index
         for name, column in run.replay.data.items():

@@ -95,21 +95,28 @@ def replay_checkpoints(source: Path) -> list[Path]:
     return found
 
 
-def load_replays(trainer, checkpoints: list[Path]) -> None:
-    """Replace the replay of seed i of ``trainer`` by the replay saved in ``checkpoints[i % len(checkpoints)]``, so
-    that minibatches span the automaton states a run replays at that point of its training (late in Fig. 6 about 5
-    per member; the first 1000 steps of the default bench give 1 or 2, and a projection far too low)."""
+def read_replays(checkpoints: list[Path]) -> list[tuple[Path, dict]]:
+    """The replay buffer state saved in each checkpoint (read once, loaded into every configuration)."""
+    states = []
+    for path in checkpoints:
+        with np.load(path / "replay.npz") as data:
+            states.append((path / "replay.npz", dict(data)))
+    return states
+
+
+def load_replays(trainer, replays: list[tuple[Path, dict]]) -> None:
+    """Replace the replay of seed i of ``trainer`` by ``replays[i % len(replays)]`` (:func:`read_replays`), so that
+    minibatches span the automaton states a run replays at that point of its training (late in Fig. 6 about 5 per
+    member; the first 1000 steps of the default bench give 1 or 2, and a projection far too low)."""
     from multinav.config import ConfigError
 
     for i, run in enumerate(trainer.runs):
-        path = checkpoints[i % len(checkpoints)]
-        with np.load(path / "replay.npz") as data:
-            state = dict(data)
+        path, state = replays[i % len(replays)]
         if len(state["sum_tree"]) != len(run.replay.sum_tree) or state["data/state"].shape[1:] != \
                 run.replay.data["state"].shape[1:]:
-            raise ConfigError("--replay", f"{path / 'replay.npz'} is not a replay of the office task's continuous "
-                                          f"level with buffer_size {run.replay.capacity}")
-        run.replay.set_state(state)
+            raise ConfigError("--replay", f"{path} is not a replay of the office task's continuous level with "
+                                          f"buffer_size {run.replay.capacity}")
+        run.replay.set_state(state)  # copies into the trainer's own arrays: the states can be shared
 
 
 def automaton_states_per_minibatch(trainer, minibatches: int = 50) -> float:
@@ -272,6 +279,7 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     from multinav.rllib.level import torch_setup
 
     checkpoints = replay_checkpoints(replay) if replay is not None else None
+    replays = read_replays(checkpoints) if checkpoints is not None else None
     torch_setup()
     say = print if verbose else (lambda *a, **k: None)
     tmp = Path(tempfile.mkdtemp(prefix="multinav-bench-"))
@@ -281,8 +289,8 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     for key in configs:
         start = time.perf_counter()
         configs[key] = _trainer(key[1], key[2], tmp / f"{key[1]}-{key[2]}")
-        if checkpoints is not None:
-            load_replays(configs[key], checkpoints)
+        if replays is not None:
+            load_replays(configs[key], replays)
         say(f"  built {key[0]} ({configs[key].module.qnet.members} members, replay filled) in "
             f"{time.perf_counter() - start:.1f} s")
     states = automaton_states_per_minibatch(configs[("ours, 5 seeds batched", True, SEEDS)])
