@@ -211,8 +211,9 @@ def trained_corridor(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("corridor")
     level = corridor_level(3000, shaped=True)
     rows = []
-    # Seed 4: with seeds 3 to 6 the passive policy is optimal at 3000 steps for 4, 5 and 6 (3: one step longer).
-    result = deep.run_level(context(level, tmp, seed=4, report=rows.append))
+    # Seed 5: of seeds 3 to 10 the passive policy is optimal at 3000 steps for 3, 5, 6, 9 and 10 (the others one or
+    # two steps longer); with torch's grouped matmul for the per-state layer (other float rounding), for 4, 5 and 6.
+    result = deep.run_level(context(level, tmp, seed=5, report=rows.append))
     return level, tmp, rows, result
 
 
@@ -289,6 +290,36 @@ def test_unloadable_module_class_is_an_error(tmp_path):
     (ckpt / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(RuntimeError, match="cannot load the module class"):
         deep.load_policy(ckpt)
+
+
+@pytest.mark.parametrize("change", ["attribute", "class"])
+def test_checkpoint_of_another_version_is_refused_in_one_line(tmp_path, change):
+    """A checkpoint's pickled env from another multinav version (an attribute this code reads, or a class, it does
+    not have) is refused naming the checkpoint and what differs, not left to fail at the first step."""
+    import pickle
+
+    from multinav.config import ConfigError
+
+    level = corridor_level(200, shaped=False, learning_starts=100, updates_per_step=1)
+    trainer = deep.DeepLevelTrainer(context(level, tmp_path))
+    trainer.train_until(120)
+    ckpt = trainer.save_checkpoint(trainer.runs[0])
+    state = pickle.loads((ckpt / "trainer.pkl").read_bytes())
+    if change == "attribute":
+        env = pickle.loads(state["env"])
+        name = sorted(vars(env))[0]
+        delattr(env, name)  # as an older version, before the attribute existed, pickled it
+        state["env"], expected = pickle.dumps(env), f"lacks {name} in the checkpoint"
+    else:  # a class that this version does not have
+        state["env"], expected = b"\x80\x04\x8c\x0fno_such_module_\x94\x8c\x03Env\x94\x93\x94.", "ModuleNotFoundError"
+    (ckpt / "trainer.pkl").write_bytes(pickle.dumps(state))
+    meta = json.loads((ckpt / "meta.json").read_text())
+    meta["checksums"] = deep._checksums(ckpt)  # intact, as that version wrote it
+    (ckpt / "meta.json").write_text(json.dumps(meta))
+    fresh = deep.DeepLevelTrainer(context(level, tmp_path / "other"))
+    with pytest.raises(ConfigError, match="written by another version of multinav") as err:
+        fresh.restore_checkpoints({0: ckpt})
+    assert str(ckpt) in str(err.value) and expected in str(err.value) and "\n" not in str(err.value)
 
 
 class Interrupt(Exception):

@@ -12,17 +12,15 @@ in training a minibatch spans more automaton states, and the per-state block lay
 **Floor**: the fastest correct implementation of the same update found here, written directly in plain torch, for
 the 10 members of 5 shaped seeds: the same network maths (dense [64, 64] → the selected 64-unit automaton block →
 dueling heads), double-Q Huber loss, per-member gradient clipping and Adam, on minibatches of the trainer's replay
-prepared before timing (rows sorted by automaton state, the routing of s and s' precomputed), one grouped matmul over
-the (member, state) groups that have rows for the block layer, autograd, the block kernels' gradient only for the
-blocks with rows (a leaf of the gathered kernels), torch's fused Adam over the stacked tensors and over the blocks
-(those without rows on a shared zero gradient), no RLlib, no env, no replay. Measured alternatives that were not
-faster here: a hand-written backward (no autograd; 0.99× the time), all 10 blocks computed then one gathered (1.5× the
-time with 3 automaton states in a minibatch, the same with all 10; see module.py), a dense gradient of the block
-kernels (1.16× the time, interleaved in one process: a zero fill of the whole 1.6 MB kernel tensor every step, out of
-cache by then). Ours keeps the dense gradient: the same sparse gradient in our loop (a custom autograd function
-returning a sparse COO gradient, clipping and :class:`~multinav.rllib.learner.MemberAdam` stepping block by block)
-measured 3% slower with 5 seeds batched and 7% slower alone, interleaved in one process: the per-block bookkeeping
-of RLlib's per-parameter gradients cost more than the fill.
+prepared before timing (rows sorted by automaton state, the routing of s and s' precomputed), the block layer as ours
+(the C++ kernel of :mod:`multinav.rllib.per_state`, one call over the (member, state) runs that have rows: it beat
+torch's grouped matmul 3x per pass), autograd, torch's fused Adam over the whole stacked tensors (one step count for
+all members; ours steps each member's slices, so that a member rounds the same alone or batched), no RLlib, no env,
+no replay. Measured alternatives that were not faster here: a hand-written backward (no autograd; 0.99× the time),
+all 10 blocks computed then one gathered (1.5× the time with 3 automaton states in a minibatch, the same with all
+10; see module.py); with torch's grouped matmul, the block kernels' gradient only for the gathered blocks (a sparse
+leaf) against a dense one was 1.16x faster in the floor and 3-7% slower in our loop (RLlib's per-parameter
+bookkeeping); the C++ kernel's dense gradient is what both use now.
 
 Times are the CPU time of this process (``time.thread_time``): the machine is shared (the lead's runs hold both
 cores), and wall time would count the other processes' share of them; the configurations are interleaved in rounds,
@@ -136,7 +134,9 @@ class Floor:
     def __init__(self, trainer, minibatches: int = 32):
         import torch
 
-        self.torch = torch
+        from multinav.rllib.per_state import per_state_relu
+
+        self.torch, self.per_state_relu = torch, per_state_relu
         cfg = trainer.cfg
         net = trainer.module.qnet
         self.m, self.d, self.gamma, self.clip = net.members, net.n_automaton, cfg.gamma, cfg.grad_clip
@@ -144,14 +144,7 @@ class Floor:
         state = net.state_dict()
         self.params = [state[n].clone().requires_grad_(True) for n in names]
         self.target = [t.detach().clone() for t in self.params]
-        self.dense = [p for n, p in zip(names, self.params) if n != "block_w"]
-        self.opt = torch.optim.Adam(self.dense, lr=cfg.learning_rate, eps=cfg.adam_eps, fused=True)
-        block_w = self.params[4].detach()
-        self.blocks = [list(t.view(-1, *block_w.shape[2:]).unbind(0))
-                       for t in (block_w, torch.zeros_like(block_w), torch.zeros_like(block_w))]
-        self.block_steps, self.zero = torch.zeros(self.m), torch.zeros(block_w.shape[2:])
-        self.block_step_views = [self.block_steps[i // self.d] for i in range(len(self.blocks[0]))]  # per block
-        self.lr, self.eps = cfg.learning_rate, cfg.adam_eps
+        self.opt = torch.optim.Adam(self.params, lr=cfg.learning_rate, eps=cfg.adam_eps, fused=True)
         self.batches = [self._prepare(trainer) for _ in range(minibatches)]
         self.updates = 0
 
@@ -179,16 +172,14 @@ class Floor:
         groups = counts.nonzero().squeeze(1)  # the (member, state) groups with rows
         return key, groups, counts.index_select(0, groups).cumsum(0).to(torch.int32)
 
-    def _q(self, p, x, route, kernels=None):
+    def _q(self, p, x, route):
         torch = self.torch
         w1, b1, w2, b2, wb, bb, wh, bh = p
         key, groups, offsets = route
         m, b, _ = x.shape
         h = torch.relu(torch.baddbmm(b2, torch.relu(torch.baddbmm(b1, x, w1)), w2))
-        if kernels is None:
-            kernels = wb.view(-1, *wb.shape[2:]).index_select(0, groups)
-        z = torch.nn.functional.grouped_mm(h.view(m * b, -1), kernels, offs=offsets)
-        z = torch.relu(z.view(m, b, -1) + bb.view(-1, bb.shape[-1]).index_select(0, key).view(m, b, -1))
+        z = self.per_state_relu(h.view(m * b, -1), wb.view(-1, *wb.shape[2:]), bb.view(-1, bb.shape[-1]), groups,
+                                offsets, key).view(m, b, -1)
         out = torch.baddbmm(bh, z, wh)
         return out[..., :1] + out[..., 1:] - out[..., 1:].mean(dim=-1, keepdim=True)
 
@@ -201,30 +192,16 @@ class Floor:
                 best = self._q(self.params, s2, route2).argmax(dim=-1, keepdim=True)
                 value = self._q(self.target, s2, route2).gather(-1, best).squeeze(-1).gather(1, back)
                 target = reward + self.gamma * (1 - terminated) * value
-            groups = route[1]
-            block_w = self.params[4]
-            kernels = block_w.detach().view(-1, *block_w.shape[2:]).index_select(0, groups).requires_grad_(True)
-            q = self._q(self.params, s, route, kernels).gather(-1, action.unsqueeze(-1)).squeeze(-1)
+            q = self._q(self.params, s, route).gather(-1, action.unsqueeze(-1)).squeeze(-1)
             loss = (weights * torch.nn.functional.huber_loss(q, target, reduction="none")).mean(dim=1)
             self.opt.zero_grad(set_to_none=True)
             loss.sum().backward()
-            grads, member = [p.grad for p in self.dense], groups // self.d
-            norms = [torch.linalg.vector_norm(g.reshape(self.m, -1), dim=1) for g in grads]
-            block_norms = torch.linalg.vector_norm(kernels.grad.view(len(groups), -1), dim=1)
-            norms.append(torch.zeros(self.m).index_add_(0, member, block_norms.square()).sqrt())
-            norm = torch.stack(norms).norm(dim=0)
+            grads = [p.grad for p in self.params]
+            norm = torch.stack([torch.linalg.vector_norm(g.reshape(self.m, -1), dim=1) for g in grads]).norm(dim=0)
             scale = (self.clip / (norm + 1e-6)).clamp(max=1.0)
             if bool((scale < 1).any()):
                 torch._foreach_mul_(grads, [scale.view((self.m,) + (1,) * (g.dim() - 1)) for g in grads])
-                kernels.grad.mul_(scale.index_select(0, member).view(-1, 1, 1))
             self.opt.step()
-            block_grads = [self.zero] * len(self.blocks[0])
-            for i, g in enumerate(groups.tolist()):
-                block_grads[g] = kernels.grad[i]
-            self.block_steps += 1
-            torch._fused_adam_(self.blocks[0], block_grads, self.blocks[1], self.blocks[2], [], self.block_step_views,
-                               lr=self.lr, beta1=0.9, beta2=0.999, weight_decay=0.0, eps=self.eps, amsgrad=False,
-                               maximize=False, grad_scale=None, found_inf=None)
             self.updates += 1
             if self.updates % 250 == 0:  # a target sync every 1000 env steps at 4 updates per step
                 torch._foreach_copy_(self.target, [p.detach() for p in self.params])
@@ -277,6 +254,7 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     latest replay buffers every configuration trains on (:func:`load_replays`) instead of its first 1000 steps.
     Prints as it goes; returns the figures."""
     from multinav.rllib.level import torch_setup
+    from multinav.rllib.per_state import implementation
 
     checkpoints = replay_checkpoints(replay) if replay is not None else None
     replays = read_replays(checkpoints) if checkpoints is not None else None
@@ -297,6 +275,7 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     source = "the first 1000 steps of each seed" if checkpoints is None else \
         f"{replay} ({', '.join(f'{c.parents[2].name} {c.name}' for c in checkpoints)})"
     say(f"  replay: {source}; {states:.1f} automaton states per minibatch")
+    say(f"  per-state layer: {implementation()}")
     floor = Floor(configs[("ours, 5 seeds batched", True, SEEDS)])
     totals = {key: [0.0, 0, 0] for key in [*configs, "floor"]}  # CPU seconds, env steps (per seed), member-updates
     per_round = max(env_steps // rounds, 4)

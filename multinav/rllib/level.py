@@ -159,6 +159,35 @@ def _checksums(folder: Path) -> dict[str, str]:
             if p.is_file() and p != folder / "meta.json"}
 
 
+def _structure(obj: Any, path: str, out: dict[str, tuple[str, frozenset]]) -> dict[str, tuple[str, frozenset]]:
+    """Class and attribute names of ``obj`` and of every multinav object or gymnasium wrapper reachable through its
+    attributes, by attribute path: what a pickled env must agree on with this version's code to run."""
+    cls = type(obj)
+    if not (cls.__module__.startswith(("multinav", "gymnasium")) and hasattr(obj, "__dict__")):
+        return out
+    out[path] = (f"{cls.__module__}.{cls.__qualname__}", frozenset(vars(obj)))
+    for name, value in vars(obj).items():
+        if path.count(".") < 8 and not name.startswith("__"):
+            _structure(value, f"{path}.{name}", out)
+    return out
+
+
+def env_version_problem(loaded: Any, fresh: Any) -> str | None:
+    """How the env unpickled from a checkpoint differs from one this version makes (a class or attributes of it
+    that this code reads and the pickle lacks), or None. A checkpoint written by another version of multinav
+    unpickles into this version's classes with the old attributes, and would fail at its first step."""
+    old, new = _structure(loaded, "env", {}), _structure(fresh, "env", {})
+    for path, (cls, names) in new.items():
+        if path not in old:
+            continue
+        old_cls, old_names = old[path]
+        if old_cls != cls:
+            return f"{path} is a {old_cls} in the checkpoint, a {cls} in this version"
+        if names - old_names:
+            return f"{path} ({cls}) lacks {', '.join(sorted(names - old_names))} in the checkpoint"
+    return None
+
+
 def checkpoint_problem(path: Path) -> str | None:
     """What is wrong with checkpoint ``path`` (a file missing, or changed since it was written: truncated, overwritten),
     naming the file; None if every file matches the checksum its meta.json recorded. A checkpoint written before
@@ -561,7 +590,16 @@ class DeepLevelTrainer:
             with np.load(path / "replay.npz") as data:
                 run.replay.set_state(dict(data))
             run.step = state["step"]
-            run.core_env = pickle.loads(state["env"])
+            try:
+                loaded = pickle.loads(state["env"])
+            except (AttributeError, ImportError) as err:  # a class of the pickle this version does not have
+                loaded, problem = None, f"{type(err).__name__}: {err}"
+            else:
+                problem = env_version_problem(loaded, run.core_env)
+            if problem is not None:
+                raise ConfigError(str(path), f"written by another version of multinav ({problem}); resume it with the "
+                                             f"version that wrote it (its run.yaml: provenance.git_commit)")
+            run.core_env = loaded
             run.env = self.wrap(run.core_env, run.ctx)
             run.obs = state["obs"]
             if self.shaped:  # the wrapper's Φ(s) of the running episode, recomputed from its observation

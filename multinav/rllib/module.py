@@ -7,15 +7,15 @@ Architecture of each member (the paper's "[64, 64, 64·|D|]" network with per-au
 * linear dueling heads on the selected block: Q(s, a) = V(s) + A(s, a) − mean_a A(s, a).
 
 Only the selected block of each row is computed (:class:`Routing`): the rows of every member come in runs of one
-automaton state (the sampler sorts its minibatches) and a per-state layer is one grouped matmul over the runs
-(``torch.nn.functional.grouped_mm``, a loop of matmuls in C++ on CPU); computing all |D| blocks with one batched
-matmul and keeping one throws away 90% of the FLOPs of a pass. Measured here (1 thread, CPU time, a plain loop of
-whole double-Q updates with fused Adam, batch 64): 10 stacked members with 3 automaton states in the batch, all blocks
-then gather 0.82 ms per member-update, grouped 0.56; all 10 states equally present, 0.65 both; 2 members, 3 states,
-1.34 and 1.28. So grouped, never slower. It computes the same products, but the all-blocks kernel blocks its
-640-wide product differently: results differ from the all-blocks code (before commit 5f6a0d4) at float rounding
-level, so a run at a fixed seed is not bitwise the run that code made (the learner's maths is unchanged: one update
-of both codes from the same state agrees to 1e-7).
+automaton state (the sampler sorts its minibatches), and a per-state layer is one call over all (member, state)
+runs, :func:`multinav.rllib.per_state.per_state_relu`, a C++ kernel reading each run's kernel in place (torch's
+grouped matmul where it cannot be built). Computing all |D| blocks with one batched matmul and keeping one throws away
+90% of the FLOPs of a pass; measured here (1 thread, CPU time, a plain loop of whole double-Q updates with fused Adam,
+batch 64), 10 stacked members with 3 automaton states in the batch, all blocks then gather 0.82 ms per
+member-update, torch's grouped matmul 0.56, and it was never slower. The C++ kernel then took the late-Fig. 6 replay's
+floor from 0.64 to 0.32 ms per member-update (``bench dqn --replay``). Each kernel blocks its products differently:
+results differ between the three at float rounding level (one update from the same state agrees to 1e-6), so a run
+at a fixed seed is bitwise the run of the same code only.
 
 No BatchNorm: the reference's Keras BN was (most likely) never in training mode, so it was a learnable per-channel
 affine map after ReLU, which the next linear layer can absorb; and BN in an RL module brings the train/eval-mode
@@ -38,13 +38,15 @@ import math
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import torch
 from torch import nn
-from torch.nn import functional as F
 
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.apis import TargetNetworkAPI
 from ray.rllib.core.rl_module.torch.torch_rl_module import TorchRLModule
+
+from multinav.rllib.per_state import per_state_relu
 
 ACTIVE, PASSIVE = 0, 1
 STATE, AUTOMATON = "state", "automaton"
@@ -74,7 +76,8 @@ def legacy_block_layout(tensor: torch.Tensor, shape: torch.Size) -> torch.Tensor
 
 class Routing:
     """The rows of every member in runs of one automaton state, so a layer with one kernel per automaton state is one
-    grouped matmul over the runs, computing only the kernel each row selects.
+    call over the runs (:func:`~multinav.rllib.per_state.per_state_relu`), computing only the kernel each row
+    selects.
 
     A member's runs are taken in the order its rows come when that gives no more of them than sorting could (|D|),
     and its rows are sorted by automaton state otherwise; the choice is per member, so a member's groups (and their
@@ -87,29 +90,32 @@ class Routing:
     back in input order (:meth:`unsort`); both are the identity when the runs are taken as the rows come."""
 
     def __init__(self, automaton: torch.Tensor, n_automaton: int):
+        # In numpy: a dozen ops on a few hundred integers, ~1 µs each against ~5-10 µs for torch's (measured here:
+        # the routings of a training step, s and s', took 0.45 ms in torch of the 10-member step's ~5 ms).
         m, b = automaton.shape
         self.shape = (m, b)
-        key = (torch.arange(m).view(m, 1) * n_automaton + automaton.long()).reshape(-1)
+        states = automaton.numpy().astype(np.int64, copy=False)
+        key = (np.arange(m).reshape(m, 1) * n_automaton + states).reshape(-1)
         starts = self._run_starts(key)
         self.order: torch.Tensor | None = None
-        resort = torch.bincount(starts // b, minlength=m) > n_automaton  # per member
-        if bool(resort.any()):
-            as_they_come = torch.arange(b).expand(m, b)
-            self.order = torch.where(resort.view(m, 1), automaton.long().argsort(dim=1, stable=True), as_they_come)
-            key = key.view(m, b).gather(1, self.order).view(-1)
+        resort = np.bincount(starts // b, minlength=m) > n_automaton  # per member
+        if resort.any():
+            order = np.where(resort.reshape(m, 1), states.argsort(axis=1, kind="stable"), np.arange(b))
+            key = np.take_along_axis(key.reshape(m, b), order, axis=1).reshape(-1)
             starts = self._run_starts(key)
-        # Only the (member, state) runs that have rows: torch's grouped matmul pays for every group it is given,
-        # and its backward far more for empty ones (measured here, 10 members, 30 of 100 groups with rows, forward
-        # and backward: 3.7 ms with all groups, 0.83 ms with the 30, 2.2 ms for all blocks computed then gathered).
-        self.key, self.groups = key, key.index_select(0, starts)
-        self.offsets = torch.cat([starts[1:], torch.tensor([m * b])]).to(torch.int32)
+            self.order = torch.from_numpy(order)
+        # Only the (member, state) runs that have rows: a run costs its rows, and an empty group in torch's grouped
+        # matmul (the fallback of per_state_relu) costs far more (measured here, 10 members, 30 of 100 groups with
+        # rows, forward and backward: 3.7 ms with all groups, 0.83 ms with the 30).
+        self.key, self.groups = torch.from_numpy(key), torch.from_numpy(key[starts])
+        self.offsets = torch.from_numpy(np.append(starts[1:], m * b).astype(np.int32))
         self.inverse: torch.Tensor | None = None
 
     @staticmethod
-    def _run_starts(key: torch.Tensor) -> torch.Tensor:
-        change = torch.ones(key.shape, dtype=torch.bool)
-        torch.ne(key[1:], key[:-1], out=change[1:])
-        return change.nonzero().squeeze(1)
+    def _run_starts(key: np.ndarray) -> np.ndarray:
+        change = np.ones(key.shape, dtype=bool)
+        np.not_equal(key[1:], key[:-1], out=change[1:])
+        return np.flatnonzero(change)
 
     def sort(self, x: torch.Tensor) -> torch.Tensor:
         if self.order is None:
@@ -123,11 +129,13 @@ class Routing:
             self.inverse = self.order.argsort(dim=1)
         return x.gather(1, self.inverse.unsqueeze(-1).expand(*self.shape, x.shape[-1]))
 
-    def per_state(self, x: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
-        """Rows in routing order [m, B, in] times their state's kernel ([m, |D|, in, out]) → [m, B, out]."""
+    def per_state_relu(self, x: torch.Tensor, kernel: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        """relu(row @ kernel + bias) of its state for rows in routing order [m, B, in], kernels [m, |D|, in, out],
+        biases [m, |D|, out] → [m, B, out] (:func:`multinav.rllib.per_state.per_state_relu`)."""
         m, b = self.shape
-        kernels = kernel.reshape(-1, *kernel.shape[2:]).index_select(0, self.groups)
-        return F.grouped_mm(x.reshape(m * b, x.shape[-1]), kernels, offs=self.offsets).view(m, b, kernel.shape[-1])
+        return per_state_relu(x.reshape(m * b, x.shape[-1]), kernel.reshape(-1, *kernel.shape[2:]),
+                              bias.reshape(-1, bias.shape[-1]), self.groups, self.offsets, self.key
+                              ).view(m, b, kernel.shape[-1])
 
     def per_state_rows(self, table: torch.Tensor) -> torch.Tensor:
         """Each row's entry (routing order) of a per-state table [m, |D|, k] → [m, B, k]."""
@@ -228,7 +236,7 @@ class StackedDuelingQNet(_StackedNet):
         n = len(layers) // 2
         for w, bias in zip(layers[:n], layers[n:]):
             h = torch.relu(torch.baddbmm(bias, h, w))
-        z = torch.relu(route.per_state(h, block_w) + route.per_state_rows(block_b))
+        z = route.per_state_relu(h, block_w, block_b)
         out = torch.baddbmm(head_b, z, head_w)
         value, adv = out[..., :1], out[..., 1:]
         return route.unsort(value + adv - adv.mean(dim=-1, keepdim=True))
@@ -290,9 +298,9 @@ class StackedReferenceQNet(_StackedNet):
         n = len(layers) // 4
         for w, bias, scale, shift in zip(layers[:n], layers[n:2 * n], layers[2 * n:3 * n], layers[3 * n:]):
             h = torch.relu(torch.baddbmm(bias, h, w)) * scale + shift
-        z = torch.relu(route.per_state(h, block_w) + route.per_state_rows(block_b))
+        z = route.per_state_relu(h, block_w, block_b)
         z = z * route.per_state_rows(block_scale) + route.per_state_rows(block_shift)
-        z = torch.relu(route.per_state(z, out_w) + route.per_state_rows(out_b))
+        z = route.per_state_relu(z, out_w, out_b)
         value = torch.baddbmm(value_b, torch.relu(torch.baddbmm(value_hidden_b, z, value_hidden_w)), value_w)
         adv = torch.baddbmm(adv_b, torch.relu(torch.baddbmm(adv_hidden_b, z, adv_hidden_w)), adv_w)
         return route.unsort(value + adv - adv.mean(dim=-1, keepdim=True))

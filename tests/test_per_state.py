@@ -1,0 +1,103 @@
+"""The per-automaton-state layer's C++ kernel (multinav/rllib/per_state.cpp): the same values and gradients as torch's
+grouped matmul, the cases its loops split (row blocks of 4, column blocks of 64 and 16, a scalar tail, a kernel
+serving several runs), and the torch path when the kernel cannot be built."""
+
+import logging
+
+import pytest
+import torch
+
+from multinav.rllib import per_state
+from multinav.rllib.module import Routing
+
+
+def _torch_path(x, kernels, bias, route):
+    # What per_state_relu computes, in torch's ops (the fallback path written out independently).
+    rows = [x[start:end] @ kernels[g] + bias[g]
+            for g, start, end in zip(route.groups.tolist(), [0, *route.offsets[:-1].tolist()],
+                                     route.offsets.tolist())]
+    return torch.relu(torch.cat(rows))
+
+
+@pytest.mark.parametrize("members,states,rows,n_in,n_out,sort", [
+    (10, 10, 64, 64, 64, True),   # the paper's block layer, 10 members (5 shaped seeds)
+    (2, 10, 64, 64, 256, True),   # the reference network's block output layer
+    (3, 4, 7, 5, 20, True),       # fewer rows than a block of 4, a 16-column block and a 4-column tail
+    (2, 10, 9, 6, 70, False),     # runs as the rows come: a kernel serves several runs of a member
+])
+def test_kernel_matches_torch_forward_and_backward(members, states, rows, n_in, n_out, sort):
+    assert per_state.library() is not None, "the C++ kernel did not build on this machine"
+    gen = torch.Generator().manual_seed(members * 100 + n_out)
+    automaton = torch.randint(0, states - 1, (members, rows), generator=gen)  # the last state: no rows
+    if sort:
+        automaton = automaton.sort(dim=1).values
+    else:  # few enough runs (≤ states) to be taken as they come, with a state coming back
+        automaton = torch.tensor([0, 0, 1, 1, 0, 2, 2, 2, 0])[:rows].expand(members, rows).contiguous()
+    route = Routing(automaton, states)
+    assert route.order is None
+    if not sort:
+        assert len(route.groups) > len(set(route.groups.tolist()))
+    x = torch.randn(members * rows, n_in, generator=gen, requires_grad=True)
+    kernels = torch.randn(members * states, n_in, n_out, generator=gen, requires_grad=True)
+    bias = torch.randn(members * states, n_out, generator=gen, requires_grad=True)
+    grad_z = torch.randn(members * rows, n_out, generator=gen)
+
+    z = per_state.per_state_relu(x, kernels, bias, route.groups, route.offsets, route.key)
+    grads = torch.autograd.grad(z, (x, kernels, bias), grad_z)
+    z_ref = _torch_path(x, kernels, bias, route)
+    grads_ref = torch.autograd.grad(z_ref, (x, kernels, bias), grad_z)
+
+    assert (z > 0).any() and (z == 0).any()  # both sides of the ReLU are exercised
+    torch.testing.assert_close(z, z_ref, rtol=1e-5, atol=1e-5)
+    for got, want in zip(grads, grads_ref):
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+    unused = torch.ones(members * states, dtype=torch.bool)
+    unused[route.groups] = False
+    assert unused.any() and (grads[1][unused] == 0).all() and (grads[2][unused] == 0).all()
+
+
+def test_member_gives_the_same_floats_alone_or_batched():
+    """A run is computed on its own: member 1's rows of a batch of 3 members are bitwise its rows computed alone."""
+    gen = torch.Generator().manual_seed(3)
+    automaton = torch.randint(0, 10, (3, 64), generator=gen).sort(dim=1).values
+    x = torch.randn(3, 64, 64, generator=gen)
+    kernels, bias = torch.randn(3, 10, 64, 64, generator=gen), torch.randn(3, 10, 64, generator=gen)
+    batch, alone = Routing(automaton, 10), Routing(automaton[1:2], 10)
+    z_batch = batch.per_state_relu(x, kernels, bias)
+    z_alone = alone.per_state_relu(x[1:2], kernels[1:2], bias[1:2])
+    assert torch.equal(z_batch[1:2], z_alone)
+
+
+def test_torch_path_when_the_kernel_cannot_be_built(tmp_path, monkeypatch, caplog):
+    failing = tmp_path / "cxx"
+    failing.write_text("#!/bin/sh\necho 'no such flag' >&2\nexit 1\n")
+    failing.chmod(0o755)
+    monkeypatch.setattr(per_state, "_library", False)
+    monkeypatch.setenv("CXX", str(failing))
+    monkeypatch.setenv("MULTINAV_CACHE", str(tmp_path / "cache"))
+    with caplog.at_level(logging.WARNING, logger=per_state.__name__):
+        assert per_state.library() is None
+    assert "torch's grouped matmul" in caplog.text and "failed" in caplog.text
+    assert not list((tmp_path / "cache").glob("*"))  # no half-written library left behind
+    route = Routing(torch.tensor([[0, 0, 1, 2]]), 3)
+    x, kernels, bias = torch.randn(4, 8), torch.randn(3, 8, 12), torch.randn(3, 12)  # grouped_mm: 16-byte rows
+    torch.testing.assert_close(per_state.per_state_relu(x, kernels, bias, route.groups, route.offsets, route.key),
+                               _torch_path(x, kernels, bias, route))
+
+
+def test_forced_torch_path(monkeypatch, caplog):
+    monkeypatch.setattr(per_state, "_library", False)
+    monkeypatch.setenv("MULTINAV_PER_STATE", "torch")
+    with caplog.at_level(logging.WARNING, logger=per_state.__name__):
+        assert per_state.library() is None
+    assert "MULTINAV_PER_STATE=torch" in caplog.text
+
+
+def test_library_is_cached_by_source(tmp_path, monkeypatch):
+    monkeypatch.setattr(per_state, "_library", False)
+    monkeypatch.setenv("MULTINAV_CACHE", str(tmp_path))
+    assert per_state.library() is not None
+    built, = tmp_path.glob("per_state-*.so")
+    stamp = built.stat().st_mtime_ns
+    monkeypatch.setattr(per_state, "_library", False)
+    assert per_state.library() is not None and built.stat().st_mtime_ns == stamp  # loaded, not rebuilt
