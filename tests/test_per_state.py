@@ -101,3 +101,29 @@ def test_library_is_cached_by_source(tmp_path, monkeypatch):
     stamp = built.stat().st_mtime_ns
     monkeypatch.setattr(per_state, "_library", False)
     assert per_state.library() is not None and built.stat().st_mtime_ns == stamp  # loaded, not rebuilt
+
+
+@pytest.mark.parametrize("hiddens,block_units,shared_rows", [([64, 64], 64, False), ([8], 20, True), ([], 16, False)])
+def test_no_grad_forward_matches_the_torch_ops(hiddens, block_units, shared_rows):
+    """Without gradient the paper's stacked nets run as one C++ call (dueling_q_forward): the Q-values of the torch
+    ops (the same net with gradient on), for rows in any automaton order, per group or shared by all members."""
+    from multinav.rllib.module import StackedDuelingQNet
+
+    assert per_state.library() is not None, "the C++ kernel did not build on this machine"
+    net = StackedDuelingQNet(members=2, state_dim=6, n_automaton=10, n_actions=6, hiddens=hiddens,
+                             block_units=block_units, seed=[0, 1, 2])
+    gen = torch.Generator().manual_seed(len(hiddens))
+    with torch.no_grad():  # non-zero biases, so their indexing is checked too
+        for p in net.parameters():
+            p.add_(torch.randn(p.shape, generator=gen) * 0.1)
+    shape = (37,) if shared_rows else (3, 37)
+    state = torch.randn(*shape, 6, generator=gen)
+    automaton = torch.randint(0, 10, shape, generator=gen)
+    with torch.no_grad():
+        fused = net(state, automaton)
+        fused_some = net(state if shared_rows else state[1:], automaton if shared_rows else automaton[1:],
+                         slice(2, 6))
+    reference = net(state, automaton).detach()  # grad enabled: the torch ops
+    assert fused.shape == reference.shape == (6, 37, 6)
+    torch.testing.assert_close(fused, reference, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(fused_some, reference[2:], rtol=1e-5, atol=1e-5)

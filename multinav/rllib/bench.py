@@ -12,9 +12,10 @@ in training a minibatch spans more automaton states, and the per-state block lay
 **Floor**: the fastest correct implementation of the same update found here, written directly in plain torch, for
 the 10 members of 5 shaped seeds: the same network maths (dense [64, 64] → the selected 64-unit automaton block →
 dueling heads), double-Q Huber loss, per-member gradient clipping and Adam, on minibatches of the trainer's replay
-prepared before timing (rows sorted by automaton state, the routing of s and s' precomputed), the block layer as ours
-(the C++ kernel of :mod:`multinav.rllib.per_state`, one call over the (member, state) runs that have rows: it beat
-torch's grouped matmul 3x per pass), autograd, torch's fused Adam over the whole stacked tensors (one step count for
+prepared before timing (rows sorted by automaton state, the routing of s precomputed), the C++ kernels of
+:mod:`multinav.rllib.per_state` as ours (the block layer of the pass with gradient as one call over the (member,
+state) runs that have rows, 3x faster than torch's grouped matmul; the two passes on s' as one call each), autograd,
+torch's fused Adam over the whole stacked tensors (one step count for
 all members; ours steps each member's slices, so that a member rounds the same alone or batched), no RLlib, no env,
 no replay. Measured alternatives that were not faster here: a hand-written backward (no autograd; 0.99× the time),
 all 10 blocks computed then one gathered (1.5× the time with 3 automaton states in a minibatch, the same with all
@@ -134,9 +135,9 @@ class Floor:
     def __init__(self, trainer, minibatches: int = 32):
         import torch
 
-        from multinav.rllib.per_state import per_state_relu
+        from multinav.rllib.per_state import dueling_q_forward, per_state_relu
 
-        self.torch, self.per_state_relu = torch, per_state_relu
+        self.torch, self.per_state_relu, self.dueling_q_forward = torch, per_state_relu, dueling_q_forward
         cfg = trainer.cfg
         net = trainer.module.qnet
         self.m, self.d, self.gamma, self.clip = net.members, net.n_automaton, cfg.gamma, cfg.grad_clip
@@ -162,8 +163,9 @@ class Floor:
         s, q, s2, q2 = (take(col[k]) for k in ("state", "automaton", "next_state", "next_automaton"))
         order2 = q2.argsort(dim=1, stable=True)
         s2 = s2.gather(1, order2.unsqueeze(-1).expand_as(s2))
-        return (s, self._route(q), s2, self._route(q2.gather(1, order2)), order2.argsort(dim=1), take(col["action"]),
-                take(reward), take(col["terminated"]), torch.ones_like(reward))
+        q2 = q2.gather(1, order2)
+        return (s, self._route(q), s2, q2, order2.argsort(dim=1), take(col["action"]), take(reward),
+                take(col["terminated"]), torch.ones_like(reward))
 
     def _route(self, q):
         torch = self.torch
@@ -183,14 +185,18 @@ class Floor:
         out = torch.baddbmm(bh, z, wh)
         return out[..., :1] + out[..., 1:] - out[..., 1:].mean(dim=-1, keepdim=True)
 
+    def _q_no_grad(self, p, x, automaton):
+        w1, b1, w2, b2, wb, bb, wh, bh = p
+        q = self.dueling_q_forward(x, automaton, [w1, w2], [b1, b2], wb, bb, wh, bh)
+        return q if q is not None else self._q(p, x, self._route(automaton))  # without the C++ kernels
+
     def update(self, n: int) -> None:
         torch = self.torch
         for _ in range(n):
-            s, route, s2, route2, back, action, reward, terminated, weights = \
-                self.batches[self.updates % len(self.batches)]
+            s, route, s2, q2, back, action, reward, terminated, weights = self.batches[self.updates % len(self.batches)]
             with torch.no_grad():
-                best = self._q(self.params, s2, route2).argmax(dim=-1, keepdim=True)
-                value = self._q(self.target, s2, route2).gather(-1, best).squeeze(-1).gather(1, back)
+                best = self._q_no_grad(self.params, s2, q2).argmax(dim=-1, keepdim=True)
+                value = self._q_no_grad(self.target, s2, q2).gather(-1, best).squeeze(-1).gather(1, back)
                 target = reward + self.gamma * (1 - terminated) * value
             q = self._q(self.params, s, route).gather(-1, action.unsqueeze(-1)).squeeze(-1)
             loss = (weights * torch.nn.functional.huber_loss(q, target, reduction="none")).mean(dim=1)

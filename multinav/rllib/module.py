@@ -46,7 +46,7 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.apis import TargetNetworkAPI
 from ray.rllib.core.rl_module.torch.torch_rl_module import TorchRLModule
 
-from multinav.rllib.per_state import per_state_relu
+from multinav.rllib.per_state import dueling_q_forward, per_state_relu
 
 ACTIVE, PASSIVE = 0, 1
 STATE, AUTOMATON = "state", "automaton"
@@ -153,14 +153,9 @@ class _StackedNet(nn.Module):
     def forward(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None) -> torch.Tensor:
         """Q-values [m, B, n_actions] of the selected members (default all) for states [B, state_dim] (or one batch
         per group, [g, B, state_dim]) in automaton states [B] (or [g, B])."""
-        return self.q_routed(*self.route(state, automaton, members), members)
-
-    def route(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None):
-        """The selected members' rows in routing order and their :class:`Routing` (what passes over the
-        same rows, e.g. the online and the target net on s', share)."""
         x, q = self._rows(state, automaton, members)
         route = Routing(q, self.n_automaton)
-        return route.sort(x), route
+        return self.q_routed(route.sort(x), route, members)
 
     def _take(self, members: Members) -> list[torch.Tensor]:
         """The parameters of the selected members, in the order of :meth:`_parameter_list`."""
@@ -230,12 +225,22 @@ class StackedDuelingQNet(_StackedNet):
     def _parameter_list(self) -> list[torch.Tensor]:
         return [self.block_w, self.block_b, self.head_w, self.head_b, *self.weights, *self.biases]
 
+    def forward(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None) -> torch.Tensor:
+        if not torch.is_grad_enabled():  # acting, evaluation, s' of the target: one C++ call, if it is built
+            block_w, block_b, head_w, head_b, *layers = self._take(members)
+            n = len(layers) // 2
+            q = dueling_q_forward(*self._rows(state, automaton, members), layers[:n], layers[n:], block_w, block_b,
+                                  head_w, head_b)
+            if q is not None:
+                return q
+        return super().forward(state, automaton, members)
+
     def q_routed(self, h: torch.Tensor, route: Routing, members: Members = None) -> torch.Tensor:
         """Q-values in input row order of rows in the routing order of :meth:`route`."""
         block_w, block_b, head_w, head_b, *layers = self._take(members)
         n = len(layers) // 2
         for w, bias in zip(layers[:n], layers[n:]):
-            h = torch.relu(torch.baddbmm(bias, h, w))
+            h = torch.baddbmm(bias, h, w).relu_()  # in place: baddbmm's backward does not read its output
         z = route.per_state_relu(h, block_w, block_b)
         out = torch.baddbmm(head_b, z, head_w)
         value, adv = out[..., :1], out[..., 1:]
@@ -408,10 +413,9 @@ class ActivePassiveQModule(TorchRLModule, TargetNetworkAPI):
         next_state, next_automaton = _groups_first(*_split_obs(batch[NEXT_OBS]))
         members = self.group_members(self.train_groups)
         q = self.qnet(state, automaton, members)
-        with torch.no_grad():  # double Q: the online net picks a*, the target net values it (same rows: one routing)
-            rows, route = self.qnet.route(next_state, next_automaton, members)
-            q_next = self.qnet.q_routed(rows, route, members)
-            q_target_next = self.target_qnet.q_routed(rows, route, members)
+        with torch.no_grad():  # double Q: the online net picks a*, the target net values it
+            q_next = self.qnet(next_state, next_automaton, members)
+            q_target_next = self.target_qnet(next_state, next_automaton, members)
         return {"q": q, "q_next": q_next, "q_target_next": q_target_next}
 
     def train(self, mode: bool = True):

@@ -1,15 +1,12 @@
-// The per-automaton-state layer of the deep level's Q-nets, z = relu(x @ W[g] + b[g]) for every run of rows that
-// selects kernel g, forward and backward, in one call for all (member, automaton state) runs.
-//
-// Why not torch: its grouped matmul on CPU is a loop of ATen matmuls (one dispatch, views and a host read of the
-// offsets per group, ~4 us each), and it needs the selected kernels gathered into a new tensor first (a copy of every
-// kernel a run uses, each pass). Here the kernels are read in place and each run is a register-blocked loop, so a
-// pass costs about its FLOPs. Measurements: multinav/rllib/per_state.py.
+// C++ kernels of the deep level's Q-nets (multinav/rllib/per_state.py says why and what was measured):
+// * per_state_forward / per_state_backward: the per-automaton-state layer, z = relu(x @ W[g] + b[g]) for every run
+//   of rows that selects kernel g, in one call for all (member, automaton state) runs. The kernels are read in place
+//   (torch's grouped matmul on CPU is a loop of ATen matmuls over kernels gathered into a new tensor first).
+// * dueling_q_forward: the paper net's whole forward pass without gradient.
 //
 // Layout (row-major float32, contiguous): x [R, in], kernels [T, in, out], bias [T, out], z [R, out]; run i covers
-// rows [ends[i-1], ends[i]) (ends[-1] = 0) and uses kernel groups[i]. Each run is computed on its own, in a fixed
-// order: the result of a run does not depend on the other runs (a member's rows give the same floats alone or
-// batched with other members).
+// rows [ends[i-1], ends[i]) (ends[-1] = 0) and uses kernel groups[i]. Each run, and each member, is computed on its
+// own in a fixed order: a member's rows give the same floats alone or batched with other members.
 #include <stdint.h>
 #include <string.h>
 #include <vector>
@@ -63,6 +60,17 @@ void gemm(int64_t M, int64_t N, int64_t K, const float* A, int64_t ar, int64_t a
     }
 }
 
+// a . b over n floats, vectorised (in a fixed order: the same floats every call).
+inline float dot(const float* a, const float* b, int64_t n) {
+  vf acc = vf{};
+  int64_t u = 0;
+  for (; u + VW <= n; u += VW) acc += load(a + u) * load(b + u);
+  float s = 0.0f;
+  for (int i = 0; i < VW; i++) s += acc[i];
+  for (; u < n; u++) s += a[u] * b[u];
+  return s;
+}
+
 }  // namespace
 
 extern "C" {
@@ -104,6 +112,62 @@ void per_state_backward(const float* grad_z, const float* z, const float* x, con
     for (int64_t r = 0; r < m; r++)
       for (int64_t j = 0; j < n_out; j++) gb[j] += gp[r * n_out + j];
     start = end;
+  }
+}
+
+// Q-values of the paper's stacked Dueling nets (StackedDuelingQNet) without gradient, one member after the other:
+// hidden layers relu(h @ W + b), the block of each row's automaton state (over the runs of equal states of the
+// member's rows, in their order), linear heads [V, A...] and Q = V + A - mean A. Parameters as the module stores
+// them, contiguous with the member axis first: hidden_w[l] [m, in_l, out_l], hidden_b[l] [m, 1, out_l],
+// block_w [m, D, in, units], block_b [m, D, units], head_w [m, units, 1 + A], head_b [m, 1, 1 + A]. x [m, rows, d],
+// automaton [m, rows] (int64), q [m, rows, A] out. Each member's rows pass through its whole net while its weights
+// are in cache, and the pass costs about its FLOPs instead of a dozen torch ops over all members.
+void dueling_q_forward(int64_t members, int64_t rows, const float* x, int64_t d_in, int64_t n_hidden,
+                       const int64_t* widths, const float* const* hidden_w, const float* const* hidden_b,
+                       const float* block_w, const float* block_b, int64_t n_automaton, int64_t units,
+                       const int64_t* automaton, const float* head_w, const float* head_b, int64_t n_actions,
+                       float* q) {
+  int64_t widest = d_in > units ? d_in : units;
+  for (int64_t l = 0; l < n_hidden; l++) widest = widths[l] > widest ? widths[l] : widest;
+  std::vector<float> a(rows * widest), b(rows * widest), head_t((1 + n_actions) * units), out(1 + n_actions);
+  for (int64_t mem = 0; mem < members; mem++) {
+    const float* h = x + mem * rows * d_in;
+    int64_t width = d_in;
+    float* next = a.data();
+    for (int64_t l = 0; l < n_hidden; l++) {
+      const int64_t w_out = widths[l];
+      const float* bias = hidden_b[l] + mem * w_out;
+      for (int64_t r = 0; r < rows; r++) memcpy(next + r * w_out, bias, w_out * sizeof(float));
+      gemm(rows, w_out, width, h, width, 1, hidden_w[l] + mem * width * w_out, w_out, next, w_out, true);
+      for (int64_t e = 0; e < rows * w_out; e++) next[e] = next[e] > 0.0f ? next[e] : 0.0f;
+      h = next;
+      width = w_out;
+      next = next == a.data() ? b.data() : a.data();
+    }
+    float* z = next;  // the rows' blocks: runs of one automaton state, in row order
+    const int64_t* states = automaton + mem * rows;
+    for (int64_t start = 0, end; start < rows; start = end) {
+      for (end = start + 1; end < rows && states[end] == states[start]; end++) {
+      }
+      const int64_t g = mem * n_automaton + states[start];
+      for (int64_t r = start; r < end; r++) memcpy(z + r * units, block_b + g * units, units * sizeof(float));
+      gemm(end - start, units, width, h + start * width, width, 1, block_w + g * width * units, units,
+           z + start * units, units, true);
+    }
+    for (int64_t e = 0; e < rows * units; e++) z[e] = z[e] > 0.0f ? z[e] : 0.0f;
+    const int64_t n_head = 1 + n_actions;  // heads: a dot product per output, over the transposed head kernel
+    const float* hw = head_w + mem * units * n_head;
+    for (int64_t u = 0; u < units; u++)
+      for (int64_t c = 0; c < n_head; c++) head_t[c * units + u] = hw[u * n_head + c];
+    for (int64_t r = 0; r < rows; r++) {
+      for (int64_t c = 0; c < n_head; c++)
+        out[c] = head_b[mem * n_head + c] + dot(z + r * units, head_t.data() + c * units, units);
+      float mean = 0.0f;
+      for (int64_t c = 1; c < n_head; c++) mean += out[c];
+      mean /= (float)n_actions;
+      float* qr = q + (mem * rows + r) * n_actions;
+      for (int64_t c = 1; c < n_head; c++) qr[c - 1] = out[0] + out[c] - mean;
+    }
   }
 }
 

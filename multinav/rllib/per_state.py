@@ -1,18 +1,23 @@
-"""The per-automaton-state layer of the deep level's Q-nets, ``relu(x @ W[g] + b[g])`` over runs of rows that select
-kernel g, as one C++ call per pass and its backward (``per_state.cpp``), or torch's grouped matmul.
+"""C++ kernels of the deep level's Q-nets (``per_state.cpp``): the per-automaton-state layer ``relu(x @ W[g] + b[g])``
+over runs of rows that select kernel g, forward and backward in one call per pass (:func:`per_state_relu`), and
+the paper net's whole forward pass without gradient (:func:`dueling_q_forward`: acting, evaluation, the s' passes of
+the double-Q target).
 
-Why a kernel of our own: on CPU ``torch.nn.functional.grouped_mm`` is a loop of ATen matmuls (a dispatch, views and
+Why kernels of our own: on CPU ``torch.nn.functional.grouped_mm`` is a loop of ATen matmuls (a dispatch, views and
 a host read of the offsets per group), and the selected kernels must first be gathered into a new tensor. Measured
 here (1 thread, 10 members × 64 rows, 64 → 64 units, 50 (member, state) runs as in late Fig. 6 replay, the machine
 shared): forward 56 µs against 220 µs for gather + grouped matmul + bias + ReLU; forward and backward 0.44 ms against
-1.40 ms; 20 runs (early replay) 0.29 against 0.90 ms. The kernel computes each run on its own in a fixed order, so a
-member's floats are the same alone or batched with others (as with torch's loop); they differ from torch's by float
-rounding (≤ 1e-6 on these values).
+1.40 ms; 20 runs (early replay) 0.29 against 0.90 ms. A no-grad pass of the whole net is a dozen torch ops over all
+members (~0.4 ms for 10 members in the training loop); in one call each member's rows go through its net while its
+weights are in cache: the batched loop went from 0.49 to 0.42 ms per member-update on late replay.
+
+Both compute each member's rows on their own, in a fixed order, so a member's floats are the same alone or batched
+with others (as with torch's ops); they differ from torch's by float rounding (≤ 1e-5 on these values).
 
 The library is compiled on first use with the C++ compiler of the machine (``$CXX``, else ``c++``/``g++``/``clang++``;
 about 1 s) into ``$MULTINAV_CACHE`` (default ``~/.cache/multinav``), named by a hash of its source, flags and
 machine, written atomically (concurrent workers may build it at once). Without a compiler, or with
-``MULTINAV_PER_STATE=torch``, the torch path runs (a warning says so once): the same maths, slower.
+``MULTINAV_PER_STATE=torch``, torch's ops run (a warning says so once): the same maths, slower.
 """
 
 from __future__ import annotations
@@ -83,6 +88,8 @@ def library() -> ctypes.CDLL | None:
             else:
                 lib.per_state_forward.argtypes = [_P, _P, _P, _P, _P, _I, _I, _I, _P]
                 lib.per_state_backward.argtypes = [_P, _P, _P, _P, _P, _P, _I, _I, _I, _P, _P, _P, _P]
+                lib.dueling_q_forward.argtypes = [_I, _I, _P, _I, _I, _P, _P, _P, _P, _P, _I, _I, _P, _P, _P, _I,
+                                                  _P]
                 _library = lib
         if reason is not None:
             logger.warning("multinav: the per-state layer runs on torch's grouped matmul (%s); same maths, about 3x "
@@ -138,3 +145,30 @@ def per_state_relu(x: torch.Tensor, kernels: torch.Tensor, bias: torch.Tensor, g
         return _PerStateReLU.apply(x.contiguous(), kernels.contiguous(), bias.contiguous(), groups.contiguous(),
                                    ends.contiguous())
     return torch.relu(F.grouped_mm(x, kernels.index_select(0, groups), offs=ends) + bias.index_select(0, key))
+
+
+def dueling_q_forward(x: torch.Tensor, automaton: torch.Tensor, hidden_w: list[torch.Tensor],
+                      hidden_b: list[torch.Tensor], block_w: torch.Tensor, block_b: torch.Tensor,
+                      head_w: torch.Tensor, head_b: torch.Tensor) -> torch.Tensor | None:
+    """Q-values [m, B, A] of stacked paper Dueling nets (:class:`~multinav.rllib.module.StackedDuelingQNet`'s
+    parameters, member axis first) for rows ``x`` [m, B, d] in automaton states [m, B], without gradient, in one C++
+    call (``dueling_q_forward`` of ``per_state.cpp``): the no-grad passes (acting, evaluation, s' of the double-Q
+    target) without a dozen torch ops each. None when the kernel is not available (the caller runs torch's ops)."""
+    lib = library()
+    if lib is None or x.dtype != torch.float32:
+        return None
+    members, rows, d_in = x.shape
+    n_automaton, units = block_w.shape[1], block_w.shape[-1]
+    n_actions = head_w.shape[-1] - 1
+    # Held in locals until the call returns: a temporary's memory would be freed before it.
+    tensors = [t.contiguous() for t in (x, automaton.long(), block_w, block_b, head_w, head_b, *hidden_w, *hidden_b)]
+    x, automaton, block_w, block_b, head_w, head_b = tensors[:6]
+    ws, bs = tensors[6:6 + len(hidden_w)], tensors[6 + len(hidden_w):]
+    widths = (ctypes.c_int64 * max(1, len(ws)))(*[w.shape[-1] for w in ws])
+    w_ptrs = (ctypes.c_void_p * max(1, len(ws)))(*[w.data_ptr() for w in ws])
+    b_ptrs = (ctypes.c_void_p * max(1, len(bs)))(*[b.data_ptr() for b in bs])
+    q = torch.empty(members, rows, n_actions)
+    lib.dueling_q_forward(members, rows, x.data_ptr(), d_in, len(ws), widths, w_ptrs, b_ptrs, block_w.data_ptr(),
+                          block_b.data_ptr(), n_automaton, units, automaton.data_ptr(), head_w.data_ptr(),
+                          head_b.data_ptr(), n_actions, q.data_ptr())
+    return q
