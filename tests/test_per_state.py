@@ -1,6 +1,6 @@
-"""The per-automaton-state layer's C++ kernel (multinav/rllib/per_state.cpp): the same values and gradients as torch's
-grouped matmul, the cases its loops split (row blocks of 4, column blocks of 64 and 16, a scalar tail, a kernel
-serving several runs), and the torch path when the kernel cannot be built."""
+"""The C++ kernels of the deep level's Q-nets (multinav/rllib/per_state.cpp): the same values and gradients as torch's
+ops, the cases their loops split (row blocks of 4, column blocks of 64 and 16, a scalar tail, a kernel serving
+several runs), the same floats for a member alone or batched, and torch's ops when the kernels cannot be built."""
 
 import logging
 
@@ -77,7 +77,7 @@ def test_torch_path_when_the_kernel_cannot_be_built(tmp_path, monkeypatch, caplo
     monkeypatch.setenv("MULTINAV_CACHE", str(tmp_path / "cache"))
     with caplog.at_level(logging.WARNING, logger=per_state.__name__):
         assert per_state.library() is None
-    assert "torch's grouped matmul" in caplog.text and "failed" in caplog.text
+    assert "torch's ops" in caplog.text and "failed" in caplog.text
     assert not list((tmp_path / "cache").glob("*"))  # no half-written library left behind
     route = Routing(torch.tensor([[0, 0, 1, 2]]), 3)
     x, kernels, bias = torch.randn(4, 8), torch.randn(3, 8, 12), torch.randn(3, 12)  # grouped_mm: 16-byte rows
@@ -104,10 +104,11 @@ def test_library_is_cached_by_source(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("hiddens,block_units,shared_rows", [([64, 64], 64, False), ([8], 20, True), ([], 16, False)])
-def test_no_grad_forward_matches_the_torch_ops(hiddens, block_units, shared_rows):
-    """Without gradient the paper's stacked nets run as one C++ call (dueling_q_forward): the Q-values of the torch
-    ops (the same net with gradient on), for rows in any automaton order, per group or shared by all members."""
-    from multinav.rllib.module import StackedDuelingQNet
+def test_whole_net_kernel_matches_the_torch_ops(hiddens, block_units, shared_rows):
+    """The paper's stacked nets run as one C++ call per pass (dueling_q), its backward too: the Q-values and every
+    parameter's gradient of the torch ops, for rows in any automaton order, per group or shared by all members, all
+    members or some."""
+    from multinav.rllib.module import StackedDuelingQNet, _StackedNet
 
     assert per_state.library() is not None, "the C++ kernel did not build on this machine"
     net = StackedDuelingQNet(members=2, state_dim=6, n_automaton=10, n_actions=6, hiddens=hiddens,
@@ -119,11 +120,16 @@ def test_no_grad_forward_matches_the_torch_ops(hiddens, block_units, shared_rows
     shape = (37,) if shared_rows else (3, 37)
     state = torch.randn(*shape, 6, generator=gen)
     automaton = torch.randint(0, 10, shape, generator=gen)
-    with torch.no_grad():
-        fused = net(state, automaton)
-        fused_some = net(state if shared_rows else state[1:], automaton if shared_rows else automaton[1:],
-                         slice(2, 6))
-    reference = net(state, automaton).detach()  # grad enabled: the torch ops
-    assert fused.shape == reference.shape == (6, 37, 6)
-    torch.testing.assert_close(fused, reference, rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(fused_some, reference[2:], rtol=1e-5, atol=1e-5)
+    params = list(net.parameters())
+    for members, rows in [(None, slice(None)), (slice(2, 6), slice(1, None))]:
+        args = (state, automaton) if shared_rows else (state[rows], automaton[rows])
+        fused = net(*args, members)
+        reference = _StackedNet.forward(net, *args, members)  # torch's ops
+        assert fused.shape == reference.shape == (6 if members is None else 4, 37, 6)
+        torch.testing.assert_close(fused, reference, rtol=1e-5, atol=1e-5)
+        grad_q = torch.randn(fused.shape, generator=gen)
+        for got, want in zip(torch.autograd.grad(fused, params, grad_q, allow_unused=True),
+                             torch.autograd.grad(reference, params, grad_q, allow_unused=True)):
+            torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
+        with torch.no_grad():
+            torch.testing.assert_close(net(*args, members), reference.detach(), rtol=1e-5, atol=1e-5)

@@ -135,9 +135,9 @@ class Floor:
     def __init__(self, trainer, minibatches: int = 32):
         import torch
 
-        from multinav.rllib.per_state import dueling_q_forward, per_state_relu
+        from multinav.rllib.per_state import dueling_q, per_state_relu
 
-        self.torch, self.per_state_relu, self.dueling_q_forward = torch, per_state_relu, dueling_q_forward
+        self.torch, self.per_state_relu, self.dueling_q = torch, per_state_relu, dueling_q
         cfg = trainer.cfg
         net = trainer.module.qnet
         self.m, self.d, self.gamma, self.clip = net.members, net.n_automaton, cfg.gamma, cfg.grad_clip
@@ -164,8 +164,8 @@ class Floor:
         order2 = q2.argsort(dim=1, stable=True)
         s2 = s2.gather(1, order2.unsqueeze(-1).expand_as(s2))
         q2 = q2.gather(1, order2)
-        return (s, self._route(q), s2, q2, order2.argsort(dim=1), take(col["action"]), take(reward),
-                take(col["terminated"]), torch.ones_like(reward))
+        return (s, q, s2, q2, order2.argsort(dim=1), take(col["action"]), take(reward), take(col["terminated"]),
+                torch.ones_like(reward))
 
     def _route(self, q):
         torch = self.torch
@@ -185,20 +185,20 @@ class Floor:
         out = torch.baddbmm(bh, z, wh)
         return out[..., :1] + out[..., 1:] - out[..., 1:].mean(dim=-1, keepdim=True)
 
-    def _q_no_grad(self, p, x, automaton):
+    def _net(self, p, x, automaton):
         w1, b1, w2, b2, wb, bb, wh, bh = p
-        q = self.dueling_q_forward(x, automaton, [w1, w2], [b1, b2], wb, bb, wh, bh)
+        q = self.dueling_q(x, automaton, [w1, w2], [b1, b2], wb, bb, wh, bh)
         return q if q is not None else self._q(p, x, self._route(automaton))  # without the C++ kernels
 
     def update(self, n: int) -> None:
         torch = self.torch
         for _ in range(n):
-            s, route, s2, q2, back, action, reward, terminated, weights = self.batches[self.updates % len(self.batches)]
+            s, q, s2, q2, back, action, reward, terminated, weights = self.batches[self.updates % len(self.batches)]
             with torch.no_grad():
-                best = self._q_no_grad(self.params, s2, q2).argmax(dim=-1, keepdim=True)
-                value = self._q_no_grad(self.target, s2, q2).gather(-1, best).squeeze(-1).gather(1, back)
+                best = self._net(self.params, s2, q2).argmax(dim=-1, keepdim=True)
+                value = self._net(self.target, s2, q2).gather(-1, best).squeeze(-1).gather(1, back)
                 target = reward + self.gamma * (1 - terminated) * value
-            q = self._q(self.params, s, route).gather(-1, action.unsqueeze(-1)).squeeze(-1)
+            q = self._net(self.params, s, q).gather(-1, action.unsqueeze(-1)).squeeze(-1)
             loss = (weights * torch.nn.functional.huber_loss(q, target, reduction="none")).mean(dim=1)
             self.opt.zero_grad(set_to_none=True)
             loss.sum().backward()
@@ -281,7 +281,7 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     source = "the first 1000 steps of each seed" if checkpoints is None else \
         f"{replay} ({', '.join(f'{c.parents[2].name} {c.name}' for c in checkpoints)})"
     say(f"  replay: {source}; {states:.1f} automaton states per minibatch")
-    say(f"  per-state layer: {implementation()}")
+    say(f"  Q-nets: {implementation()}")
     floor = Floor(configs[("ours, 5 seeds batched", True, SEEDS)])
     totals = {key: [0.0, 0, 0] for key in [*configs, "floor"]}  # CPU seconds, env steps (per seed), member-updates
     per_round = max(env_steps // rounds, 4)

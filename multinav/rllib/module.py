@@ -6,16 +6,17 @@ Architecture of each member (the paper's "[64, 64, 64·|D|]" network with per-au
 * one ``block_units``-unit dense block per automaton state q (ReLU), selected by q;
 * linear dueling heads on the selected block: Q(s, a) = V(s) + A(s, a) − mean_a A(s, a).
 
-Only the selected block of each row is computed (:class:`Routing`): the rows of every member come in runs of one
-automaton state (the sampler sorts its minibatches), and a per-state layer is one call over all (member, state)
-runs, :func:`multinav.rllib.per_state.per_state_relu`, a C++ kernel reading each run's kernel in place (torch's
-grouped matmul where it cannot be built). Computing all |D| blocks with one batched matmul and keeping one throws away
-90% of the FLOPs of a pass; measured here (1 thread, CPU time, a plain loop of whole double-Q updates with fused Adam,
-batch 64), 10 stacked members with 3 automaton states in the batch, all blocks then gather 0.82 ms per
-member-update, torch's grouped matmul 0.56, and it was never slower. The C++ kernel then took the late-Fig. 6 replay's
-floor from 0.64 to 0.32 ms per member-update (``bench dqn --replay``). Each kernel blocks its products differently:
-results differ between the three at float rounding level (one update from the same state agrees to 1e-6), so a run
-at a fixed seed is bitwise the run of the same code only.
+Only the selected block of each row is computed. A pass of the paper's net is one C++ call, its backward another
+(:func:`multinav.rllib.per_state.dueling_q`): each member's rows go through its net, runs of equal automaton states
+(the sampler sorts its minibatches) through their state's block. The reference network, and the paper's where the
+kernels cannot be built, run torch's ops: :class:`Routing` groups the rows of every member into runs of one state, and
+a per-state layer is one call over all (member, state) runs (:func:`~multinav.rllib.per_state.per_state_relu`, C++
+or torch's grouped matmul). Computing all |D| blocks with one batched matmul and keeping one throws away 90% of the
+FLOPs of a pass; measured here (1 thread, CPU time, a plain loop of whole double-Q updates with fused Adam, batch
+64), 10 stacked members with 3 automaton states in the batch, all blocks then gather 0.82 ms per member-update,
+torch's grouped matmul 0.56, and it was never slower; the C++ kernels are faster again (per_state.py). The
+implementations block their products differently: results differ at float rounding level (one update from the same
+state agrees to 1e-5), so a run at a fixed seed is bitwise the run of the same code only.
 
 No BatchNorm: the reference's Keras BN was (most likely) never in training mode, so it was a learnable per-channel
 affine map after ReLU, which the next linear layer can absorb; and BN in an RL module brings the train/eval-mode
@@ -46,7 +47,7 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.apis import TargetNetworkAPI
 from ray.rllib.core.rl_module.torch.torch_rl_module import TorchRLModule
 
-from multinav.rllib.per_state import dueling_q_forward, per_state_relu
+from multinav.rllib.per_state import dueling_q, per_state_relu
 
 ACTIVE, PASSIVE = 0, 1
 STATE, AUTOMATON = "state", "automaton"
@@ -226,14 +227,10 @@ class StackedDuelingQNet(_StackedNet):
         return [self.block_w, self.block_b, self.head_w, self.head_b, *self.weights, *self.biases]
 
     def forward(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None) -> torch.Tensor:
-        if not torch.is_grad_enabled():  # acting, evaluation, s' of the target: one C++ call, if it is built
-            block_w, block_b, head_w, head_b, *layers = self._take(members)
-            n = len(layers) // 2
-            q = dueling_q_forward(*self._rows(state, automaton, members), layers[:n], layers[n:], block_w, block_b,
-                                  head_w, head_b)
-            if q is not None:
-                return q
-        return super().forward(state, automaton, members)
+        block_w, block_b, head_w, head_b, *layers = self._take(members)  # one C++ call a pass, if they are built
+        n = len(layers) // 2
+        q = dueling_q(*self._rows(state, automaton, members), layers[:n], layers[n:], block_w, block_b, head_w, head_b)
+        return super().forward(state, automaton, members) if q is None else q
 
     def q_routed(self, h: torch.Tensor, route: Routing, members: Members = None) -> torch.Tensor:
         """Q-values in input row order of rows in the routing order of :meth:`route`."""

@@ -71,6 +71,12 @@ inline float dot(const float* a, const float* b, int64_t n) {
   return s;
 }
 
+// out [cols x rows] = the transpose of a [rows x cols].
+inline void transpose(const float* a, int64_t rows, int64_t cols, float* out) {
+  for (int64_t j = 0; j < cols; j++)
+    for (int64_t i = 0; i < rows; i++) out[j * rows + i] = a[i * cols + j];
+}
+
 }  // namespace
 
 extern "C" {
@@ -102,8 +108,7 @@ void per_state_backward(const float* grad_z, const float* z, const float* x, con
     const float* w = kernels + g * n_in * n_out;
     const float* gp = grad_pre + start * n_out;
     if (grad_x) {  // dx = gp @ W^T: W^T [out, in] once per run, then the same row loop as the forward
-      for (int64_t j = 0; j < n_out; j++)
-        for (int64_t k = 0; k < n_in; k++) transposed[j * n_in + k] = w[k * n_out + j];
+      transpose(w, n_in, n_out, transposed.data());
       gemm(m, n_in, n_out, gp, n_out, 1, transposed.data(), n_in, grad_x + start * n_in, n_in, false);
     }
     // dW[g] += x^T @ gp: A(k, r) = x[r, k]
@@ -115,25 +120,31 @@ void per_state_backward(const float* grad_z, const float* z, const float* x, con
   }
 }
 
-// Q-values of the paper's stacked Dueling nets (StackedDuelingQNet) without gradient, one member after the other:
-// hidden layers relu(h @ W + b), the block of each row's automaton state (over the runs of equal states of the
-// member's rows, in their order), linear heads [V, A...] and Q = V + A - mean A. Parameters as the module stores
-// them, contiguous with the member axis first: hidden_w[l] [m, in_l, out_l], hidden_b[l] [m, 1, out_l],
-// block_w [m, D, in, units], block_b [m, D, units], head_w [m, units, 1 + A], head_b [m, 1, 1 + A]. x [m, rows, d],
-// automaton [m, rows] (int64), q [m, rows, A] out. Each member's rows pass through its whole net while its weights
-// are in cache, and the pass costs about its FLOPs instead of a dozen torch ops over all members.
+// Q-values of the paper's stacked Dueling nets (StackedDuelingQNet), one member after the other: hidden layers
+// relu(h @ W + b), the block of each row's automaton state (over the runs of equal states of the member's rows, in
+// their order), linear heads [V, A...] and Q = V + A - mean A. Parameters as the module stores them, contiguous with
+// the member axis first: hidden_w[l] [m, in_l, out_l], hidden_b[l] [m, 1, out_l], block_w [m, D, in, units],
+// block_b [m, D, units], head_w [m, units, 1 + A], head_b [m, 1, 1 + A]. x [m, rows, d], automaton [m, rows]
+// (int64), q [m, rows, A] out. Each member's rows pass through its whole net while its weights are in cache, and a
+// pass costs about its FLOPs instead of a dozen torch ops over all members. With `saved` (m * rows * (sum of the
+// hidden widths + units) floats) the activations after each ReLU are kept there, member after member, for
+// dueling_q_backward.
 void dueling_q_forward(int64_t members, int64_t rows, const float* x, int64_t d_in, int64_t n_hidden,
                        const int64_t* widths, const float* const* hidden_w, const float* const* hidden_b,
                        const float* block_w, const float* block_b, int64_t n_automaton, int64_t units,
                        const int64_t* automaton, const float* head_w, const float* head_b, int64_t n_actions,
-                       float* q) {
-  int64_t widest = d_in > units ? d_in : units;
-  for (int64_t l = 0; l < n_hidden; l++) widest = widths[l] > widest ? widths[l] : widest;
-  std::vector<float> a(rows * widest), b(rows * widest), head_t((1 + n_actions) * units), out(1 + n_actions);
+                       float* q, float* saved) {
+  int64_t widest = d_in > units ? d_in : units, total = units;
+  for (int64_t l = 0; l < n_hidden; l++) {
+    widest = widths[l] > widest ? widths[l] : widest;
+    total += widths[l];
+  }
+  std::vector<float> a(saved ? 0 : rows * widest), b(saved ? 0 : rows * widest), head_t((1 + n_actions) * units),
+      out(1 + n_actions);
   for (int64_t mem = 0; mem < members; mem++) {
     const float* h = x + mem * rows * d_in;
     int64_t width = d_in;
-    float* next = a.data();
+    float* next = saved ? saved + mem * rows * total : a.data();
     for (int64_t l = 0; l < n_hidden; l++) {
       const int64_t w_out = widths[l];
       const float* bias = hidden_b[l] + mem * w_out;
@@ -142,7 +153,7 @@ void dueling_q_forward(int64_t members, int64_t rows, const float* x, int64_t d_
       for (int64_t e = 0; e < rows * w_out; e++) next[e] = next[e] > 0.0f ? next[e] : 0.0f;
       h = next;
       width = w_out;
-      next = next == a.data() ? b.data() : a.data();
+      next = saved ? next + rows * w_out : (next == a.data() ? b.data() : a.data());
     }
     float* z = next;  // the rows' blocks: runs of one automaton state, in row order
     const int64_t* states = automaton + mem * rows;
@@ -156,9 +167,7 @@ void dueling_q_forward(int64_t members, int64_t rows, const float* x, int64_t d_
     }
     for (int64_t e = 0; e < rows * units; e++) z[e] = z[e] > 0.0f ? z[e] : 0.0f;
     const int64_t n_head = 1 + n_actions;  // heads: a dot product per output, over the transposed head kernel
-    const float* hw = head_w + mem * units * n_head;
-    for (int64_t u = 0; u < units; u++)
-      for (int64_t c = 0; c < n_head; c++) head_t[c * units + u] = hw[u * n_head + c];
+    transpose(head_w + mem * units * n_head, units, n_head, head_t.data());
     for (int64_t r = 0; r < rows; r++) {
       for (int64_t c = 0; c < n_head; c++)
         out[c] = head_b[mem * n_head + c] + dot(z + r * units, head_t.data() + c * units, units);
@@ -167,6 +176,77 @@ void dueling_q_forward(int64_t members, int64_t rows, const float* x, int64_t d_
       mean /= (float)n_actions;
       float* qr = q + (mem * rows + r) * n_actions;
       for (int64_t c = 1; c < n_head; c++) qr[c - 1] = out[0] + out[c] - mean;
+    }
+  }
+}
+
+// Gradients of sum(grad_q * q) for dueling_q_forward's pass (its `saved` activations): every parameter's gradient
+// in tensors shaped as the parameters, zeroed by the caller (the block kernels accumulate over a member's runs).
+// No gradient for x (the observations).
+void dueling_q_backward(int64_t members, int64_t rows, const float* x, int64_t d_in, int64_t n_hidden,
+                        const int64_t* widths, const float* const* hidden_w, const float* block_w,
+                        int64_t n_automaton, int64_t units, const int64_t* automaton, const float* head_w,
+                        int64_t n_actions, const float* saved, const float* grad_q, float* const* grad_hidden_w,
+                        float* const* grad_hidden_b, float* grad_block_w, float* grad_block_b, float* grad_head_w,
+                        float* grad_head_b) {
+  int64_t widest = d_in > units ? d_in : units, total = units;
+  for (int64_t l = 0; l < n_hidden; l++) {
+    widest = widths[l] > widest ? widths[l] : widest;
+    total += widths[l];
+  }
+  const int64_t n_head = 1 + n_actions;
+  std::vector<float> dout(rows * n_head), dz(rows * units), dh(rows * widest), dh_prev(rows * widest),
+      t(widest * widest > n_head * units ? widest * widest : n_head * units), head_grad_t(n_head * units);
+  for (int64_t mem = 0; mem < members; mem++) {
+    const float* acts = saved + mem * rows * total;  // hidden activations, then z
+    const float* z = acts + (total - units) * rows;
+    const float* gq = grad_q + mem * rows * n_actions;
+    for (int64_t r = 0; r < rows; r++) {  // Q = V + A - mean A
+      float sum = 0.0f;
+      for (int64_t a = 0; a < n_actions; a++) sum += gq[r * n_actions + a];
+      dout[r * n_head] = sum;
+      for (int64_t a = 0; a < n_actions; a++) dout[r * n_head + 1 + a] = gq[r * n_actions + a] - sum / (float)n_actions;
+    }
+    // heads: dW^T = dout^T @ z (vectorised over units), db = column sums, dz = dout @ W^T
+    gemm(n_head, units, rows, dout.data(), 1, n_head, z, units, head_grad_t.data(), units, false);
+    transpose(head_grad_t.data(), n_head, units, grad_head_w + mem * units * n_head);
+    for (int64_t r = 0; r < rows; r++)
+      for (int64_t c = 0; c < n_head; c++) grad_head_b[mem * n_head + c] += dout[r * n_head + c];
+    transpose(head_w + mem * units * n_head, units, n_head, t.data());
+    gemm(rows, units, n_head, dout.data(), n_head, 1, t.data(), units, dz.data(), units, false);
+    for (int64_t e = 0; e < rows * units; e++) dz[e] = z[e] > 0.0f ? dz[e] : 0.0f;
+    // blocks, run by run
+    const int64_t width = n_hidden ? widths[n_hidden - 1] : d_in;
+    const float* h = n_hidden ? z - rows * width : x + mem * rows * d_in;
+    const int64_t* states = automaton + mem * rows;
+    for (int64_t start = 0, end; start < rows; start = end) {
+      for (end = start + 1; end < rows && states[end] == states[start]; end++) {
+      }
+      const int64_t g = mem * n_automaton + states[start], m = end - start;
+      const float* dzr = dz.data() + start * units;
+      gemm(width, units, m, h + start * width, 1, width, dzr, units, grad_block_w + g * width * units, units, true);
+      for (int64_t r = 0; r < m; r++)
+        for (int64_t j = 0; j < units; j++) grad_block_b[g * units + j] += dzr[r * units + j];
+      if (n_hidden) {
+        transpose(block_w + g * width * units, width, units, t.data());
+        gemm(m, width, units, dzr, units, 1, t.data(), width, dh.data() + start * width, width, false);
+      }
+    }
+    // hidden layers, last to first
+    for (int64_t l = n_hidden - 1; l >= 0; l--) {
+      const int64_t w_out = widths[l], w_in = l ? widths[l - 1] : d_in;
+      const float* out_l = h;  // this layer's activations
+      const float* in_l = l ? out_l - rows * w_in : x + mem * rows * d_in;
+      for (int64_t e = 0; e < rows * w_out; e++) dh[e] = out_l[e] > 0.0f ? dh[e] : 0.0f;
+      gemm(w_in, w_out, rows, in_l, 1, w_in, dh.data(), w_out, grad_hidden_w[l] + mem * w_in * w_out, w_out, false);
+      for (int64_t r = 0; r < rows; r++)
+        for (int64_t j = 0; j < w_out; j++) grad_hidden_b[l][mem * w_out + j] += dh[r * w_out + j];
+      if (l) {
+        transpose(hidden_w[l] + mem * w_in * w_out, w_in, w_out, t.data());
+        gemm(rows, w_in, w_out, dh.data(), w_out, 1, t.data(), w_in, dh_prev.data(), w_in, false);
+        dh.swap(dh_prev);
+      }
+      h = in_l;
     }
   }
 }

@@ -1,15 +1,16 @@
-"""C++ kernels of the deep level's Q-nets (``per_state.cpp``): the per-automaton-state layer ``relu(x @ W[g] + b[g])``
-over runs of rows that select kernel g, forward and backward in one call per pass (:func:`per_state_relu`), and
-the paper net's whole forward pass without gradient (:func:`dueling_q_forward`: acting, evaluation, the s' passes of
-the double-Q target).
+"""C++ kernels of the deep level's Q-nets (``per_state.cpp``): the paper net's whole pass, forward and backward
+(:func:`dueling_q`), and the per-automaton-state layer ``relu(x @ W[g] + b[g])`` over runs of rows that select kernel
+g, forward and backward in one call per pass (:func:`per_state_relu`, the reference network's block layers).
 
-Why kernels of our own: on CPU ``torch.nn.functional.grouped_mm`` is a loop of ATen matmuls (a dispatch, views and
-a host read of the offsets per group), and the selected kernels must first be gathered into a new tensor. Measured
-here (1 thread, 10 members × 64 rows, 64 → 64 units, 50 (member, state) runs as in late Fig. 6 replay, the machine
-shared): forward 56 µs against 220 µs for gather + grouped matmul + bias + ReLU; forward and backward 0.44 ms against
-1.40 ms; 20 runs (early replay) 0.29 against 0.90 ms. A no-grad pass of the whole net is a dozen torch ops over all
-members (~0.4 ms for 10 members in the training loop); in one call each member's rows go through its net while its
-weights are in cache: the batched loop went from 0.49 to 0.42 ms per member-update on late replay.
+Why kernels of our own. On CPU ``torch.nn.functional.grouped_mm`` is a loop of ATen matmuls (a dispatch, views and a
+host read of the offsets per group), and the selected kernels must first be gathered into a new tensor. Measured here
+(1 thread, 10 members × 64 rows, 64 → 64 units, 50 (member, state) runs as in late Fig. 6 replay, the machine
+shared): the block layer's forward 56 µs against 220 µs for gather + grouped matmul + bias + ReLU; forward and
+backward 0.44 ms against 1.40 ms; 20 runs (early replay) 0.29 against 0.90 ms. And a pass of the whole net is a dozen
+torch ops over all members and their autograd nodes; in one call each member's rows go through its net while its
+weights are in cache. In the training loop on late Fig. 6 replay (``bench dqn --replay``, 5 shaped seeds batched,
+the machine shared), ms per member-update: 0.93 with torch's ops, 0.48 with the block layer in C++, 0.42 with the
+no-grad passes in C++ too, 0.34 with the pass with gradient as well.
 
 Both compute each member's rows on their own, in a fixed order, so a member's floats are the same alone or batched
 with others (as with torch's ops); they differ from torch's by float rounding (≤ 1e-5 on these values).
@@ -89,11 +90,13 @@ def library() -> ctypes.CDLL | None:
                 lib.per_state_forward.argtypes = [_P, _P, _P, _P, _P, _I, _I, _I, _P]
                 lib.per_state_backward.argtypes = [_P, _P, _P, _P, _P, _P, _I, _I, _I, _P, _P, _P, _P]
                 lib.dueling_q_forward.argtypes = [_I, _I, _P, _I, _I, _P, _P, _P, _P, _P, _I, _I, _P, _P, _P, _I,
-                                                  _P]
+                                                  _P, _P]
+                lib.dueling_q_backward.argtypes = [_I, _I, _P, _I, _I, _P, _P, _P, _I, _I, _P, _P, _I, _P, _P, _P,
+                                                   _P, _P, _P, _P, _P]
                 _library = lib
         if reason is not None:
-            logger.warning("multinav: the per-state layer runs on torch's grouped matmul (%s); same maths, about 3x "
-                           "slower per pass", reason)
+            logger.warning("multinav: the deep level's Q-nets run on torch's ops, not the C++ kernels (%s); same "
+                           "maths, its training loop about 2.7x slower", reason)
             _library = None
     return _library
 
@@ -101,7 +104,7 @@ def library() -> ctypes.CDLL | None:
 def implementation() -> str:
     """Which path the per-state layer runs on (what ``bench dqn`` prints)."""
     lib = library()
-    return "torch's grouped matmul" if lib is None else f"the C++ kernel ({lib._name})"
+    return "torch's ops" if lib is None else f"the C++ kernels ({lib._name})"
 
 
 def _ptr(t: torch.Tensor | None):
@@ -147,28 +150,57 @@ def per_state_relu(x: torch.Tensor, kernels: torch.Tensor, bias: torch.Tensor, g
     return torch.relu(F.grouped_mm(x, kernels.index_select(0, groups), offs=ends) + bias.index_select(0, key))
 
 
-def dueling_q_forward(x: torch.Tensor, automaton: torch.Tensor, hidden_w: list[torch.Tensor],
-                      hidden_b: list[torch.Tensor], block_w: torch.Tensor, block_b: torch.Tensor,
-                      head_w: torch.Tensor, head_b: torch.Tensor) -> torch.Tensor | None:
+def _pointers(tensors: list[torch.Tensor], ctype=ctypes.c_void_p):
+    return (ctype * max(1, len(tensors)))(*[t.data_ptr() for t in tensors])
+
+
+class _DuelingQ(torch.autograd.Function):
+    """The paper net's pass in C++, its backward too (``dueling_q_forward`` keeps the activations)."""
+
+    @staticmethod
+    def forward(ctx, x, automaton, n_hidden, *params):
+        lib = library()
+        members, rows, d_in = x.shape
+        ws, bs = params[:n_hidden], params[n_hidden:2 * n_hidden]
+        block_w, block_b, head_w, head_b = params[2 * n_hidden:]
+        widths = (ctypes.c_int64 * max(1, n_hidden))(*[w.shape[-1] for w in ws])
+        n_actions = head_w.shape[-1] - 1
+        q = torch.empty(members, rows, n_actions)
+        saved = None
+        if any(ctx.needs_input_grad[3:]):  # a pass with gradient: keep the activations
+            saved = torch.empty(members * rows * (sum(w.shape[-1] for w in ws) + block_w.shape[-1]))
+        lib.dueling_q_forward(members, rows, x.data_ptr(), d_in, n_hidden, widths, _pointers(ws), _pointers(bs),
+                              block_w.data_ptr(), block_b.data_ptr(), block_w.shape[1], block_w.shape[-1],
+                              automaton.data_ptr(), head_w.data_ptr(), head_b.data_ptr(), n_actions, q.data_ptr(),
+                              None if saved is None else saved.data_ptr())
+        ctx.n_hidden, ctx.widths = n_hidden, widths
+        ctx.save_for_backward(x, automaton, saved, *params)
+        return q
+
+    @staticmethod
+    def backward(ctx, grad_q):
+        x, automaton, saved, *params = ctx.saved_tensors
+        n_hidden = ctx.n_hidden
+        grad_q = grad_q.contiguous()
+        grads = [torch.zeros_like(p) for p in params]
+        ws, block_w, head_w = params[:n_hidden], params[2 * n_hidden], params[2 * n_hidden + 2]
+        members, rows, d_in = x.shape
+        library().dueling_q_backward(
+            members, rows, x.data_ptr(), d_in, n_hidden, ctx.widths, _pointers(ws), block_w.data_ptr(),
+            block_w.shape[1], block_w.shape[-1], automaton.data_ptr(), head_w.data_ptr(), head_w.shape[-1] - 1,
+            saved.data_ptr(), grad_q.data_ptr(), _pointers(grads[:n_hidden]), _pointers(grads[n_hidden:2 * n_hidden]),
+            *[g.data_ptr() for g in grads[2 * n_hidden:]])
+        return (None, None, None, *grads)
+
+
+def dueling_q(x: torch.Tensor, automaton: torch.Tensor, hidden_w: list[torch.Tensor], hidden_b: list[torch.Tensor],
+              block_w: torch.Tensor, block_b: torch.Tensor, head_w: torch.Tensor,
+              head_b: torch.Tensor) -> torch.Tensor | None:
     """Q-values [m, B, A] of stacked paper Dueling nets (:class:`~multinav.rllib.module.StackedDuelingQNet`'s
-    parameters, member axis first) for rows ``x`` [m, B, d] in automaton states [m, B], without gradient, in one C++
-    call (``dueling_q_forward`` of ``per_state.cpp``): the no-grad passes (acting, evaluation, s' of the double-Q
-    target) without a dozen torch ops each. None when the kernel is not available (the caller runs torch's ops)."""
-    lib = library()
-    if lib is None or x.dtype != torch.float32:
+    parameters, member axis first) for rows ``x`` [m, B, d] in automaton states [m, B], in one C++ call
+    (``dueling_q_forward`` of ``per_state.cpp``) and, with gradient, one for the backward: a pass without a dozen
+    torch ops and their autograd nodes. None when the kernels are not available (the caller runs torch's ops)."""
+    if library() is None or x.dtype != torch.float32:
         return None
-    members, rows, d_in = x.shape
-    n_automaton, units = block_w.shape[1], block_w.shape[-1]
-    n_actions = head_w.shape[-1] - 1
-    # Held in locals until the call returns: a temporary's memory would be freed before it.
-    tensors = [t.contiguous() for t in (x, automaton.long(), block_w, block_b, head_w, head_b, *hidden_w, *hidden_b)]
-    x, automaton, block_w, block_b, head_w, head_b = tensors[:6]
-    ws, bs = tensors[6:6 + len(hidden_w)], tensors[6 + len(hidden_w):]
-    widths = (ctypes.c_int64 * max(1, len(ws)))(*[w.shape[-1] for w in ws])
-    w_ptrs = (ctypes.c_void_p * max(1, len(ws)))(*[w.data_ptr() for w in ws])
-    b_ptrs = (ctypes.c_void_p * max(1, len(bs)))(*[b.data_ptr() for b in bs])
-    q = torch.empty(members, rows, n_actions)
-    lib.dueling_q_forward(members, rows, x.data_ptr(), d_in, len(ws), widths, w_ptrs, b_ptrs, block_w.data_ptr(),
-                          block_b.data_ptr(), n_automaton, units, automaton.data_ptr(), head_w.data_ptr(),
-                          head_b.data_ptr(), n_actions, q.data_ptr())
-    return q
+    params = [t.contiguous() for t in (*hidden_w, *hidden_b, block_w, block_b, head_w, head_b)]
+    return _DuelingQ.apply(x.contiguous(), automaton.long().contiguous(), len(hidden_w), *params)
