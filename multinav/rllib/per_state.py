@@ -8,9 +8,11 @@ host read of the offsets per group), and the selected kernels must first be gath
 shared): the block layer's forward 56 µs against 220 µs for gather + grouped matmul + bias + ReLU; forward and
 backward 0.44 ms against 1.40 ms; 20 runs (early replay) 0.29 against 0.90 ms. And a pass of the whole net is a dozen
 torch ops over all members and their autograd nodes; in one call each member's rows go through its net while its
-weights are in cache. In the training loop on late Fig. 6 replay (``bench dqn --replay``, 5 shaped seeds batched,
-the machine shared), ms per member-update: 0.93 with torch's ops, 0.48 with the block layer in C++, 0.42 with the
-no-grad passes in C++ too, 0.34 with the pass with gradient as well.
+weights are in cache. In the training loop on late Fig. 6 replay (``bench dqn --replay``, 5 shaped seeds batched),
+ms per member-update on an idle machine: 0.50 with torch's ops (``MULTINAV_PER_STATE=torch``), 0.34 with these
+kernels; step by step on a shared machine, 0.93 with torch's ops before this module, 0.48 with the block layer in
+C++, 0.42 with the no-grad passes in C++ too, 0.34 with the pass with gradient as well (with the replay's trees and
+the routing moved to numba and numpy on the way).
 
 Both compute each member's rows on their own, in a fixed order, so a member's floats are the same alone or batched
 with others (as with torch's ops); they differ from torch's by float rounding (≤ 1e-5 on these values).
@@ -96,7 +98,7 @@ def library() -> ctypes.CDLL | None:
                 _library = lib
         if reason is not None:
             logger.warning("multinav: the deep level's Q-nets run on torch's ops, not the C++ kernels (%s); same "
-                           "maths, its training loop about 2.7x slower", reason)
+                           "maths, its training loop about 1.5x slower", reason)
             _library = None
     return _library
 
