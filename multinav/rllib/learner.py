@@ -83,12 +83,16 @@ def _by_group(column: torch.Tensor) -> torch.Tensor:
 class MemberAdam(torch.optim.Optimizer):
     """Adam over parameters stacked on a leading member axis, each member stepped as a tensor of its own.
 
-    Every step runs torch's Adam kernel on each chosen member's slices (views), each with its own step count: a
-    member's update is the same floating-point computation whether the member is alone, one of a batch of seeds, or
-    stepped while the others are not (the kernel's vectorised and scalar parts split a tensor by position, so a whole
-    stacked tensor can round its members differently). State per parameter: ``step`` [members] and Adam's
-    ``exp_avg``/``exp_avg_sq``, so a member's slice is the state torch's Adam has for that member trained alone (a
-    scalar ``step``, as torch's Adam saves it, loads as every member's).
+    A member's update is the same floating-point computation whether the member is alone, one of a batch of seeds,
+    or stepped while the others are not. Torch's fused Adam kernel splits a tensor by position into a vectorised part
+    and a scalar tail, which can round differently (1 ulp, in about 1 of 500 tensors of random tests here), so a
+    member whose slice could fall in another member's tail is stepped on its own slices (views), with its own step
+    count. A parameter whose slice per member is a multiple of 64 floats (of every vector width) has its members in
+    whole vectors either way: with one thread, every member stepped and one step count for all, it is stepped as one
+    tensor, bitwise the same, with less bookkeeping (10 stacked members of the paper's net: 0.48 against 0.54 ms per
+    step). State per parameter: ``step`` [members] and Adam's ``exp_avg``/``exp_avg_sq``, so a member's slice is the
+    state torch's Adam has for that member trained alone (a scalar ``step``, as torch's Adam saves it, loads as every
+    member's).
     """
 
     def __init__(self, params, members: int, lr: float, eps: float, fused: bool, betas=(0.9, 0.999)):
@@ -97,6 +101,7 @@ class MemberAdam(torch.optim.Optimizer):
                                   "fused": fused, "decoupled_weight_decay": False})
         self.members = members
         self._views: dict[int, tuple] = {}  # per parameter: its members' views of (param, exp_avg, exp_avg_sq, step)
+        self._same_step = True  # every member of every parameter has the same step count
 
     def _member_views(self, p: torch.Tensor) -> tuple:
         views = self._views.get(id(p))
@@ -119,6 +124,8 @@ class MemberAdam(torch.optim.Optimizer):
             for key in ("exp_avg", "exp_avg_sq"):
                 if key in state and state[key].shape != p.shape:
                     state[key] = legacy_block_layout(state[key], p.shape)
+        steps = [state["step"] for state in self.state.values() if "step" in state]
+        self._same_step = not steps or bool((torch.cat(steps) == steps[0][0]).all())
 
     def zero_grad(self, set_to_none: bool = True) -> None:
         for group in self.param_groups:
@@ -129,17 +136,26 @@ class MemberAdam(torch.optim.Optimizer):
     def step(self, closure=None, members: list[int] | None = None):
         """One Adam step of ``members`` (default all) on the parameters that have gradients."""
         chosen = range(self.members) if members is None else members
+        if members is not None and len(members) < self.members:
+            self._same_step = False
+        whole_ok = members is None and self._same_step and torch.get_num_threads() == 1
         for group in self.param_groups:
             slices: list[list[torch.Tensor]] = [[], [], [], [], []]  # params, grads, exp_avgs, exp_avg_sqs, steps
             counts = []
             for p in group["params"]:
                 if p.grad is None:
                     continue
-                params, exp_avgs, exp_avg_sqs, steps = self._member_views(p)
-                grads = p.grad.unbind(0)
-                for out, views in zip(slices, (params, grads, exp_avgs, exp_avg_sqs, steps)):
-                    out.extend(views if members is None else [views[m] for m in chosen])
-                counts.append(self.state[p]["step"])
+                params, exp_avgs, exp_avg_sqs, steps = self._member_views(p)  # (makes the state on first use)
+                state = self.state[p]
+                if whole_ok and group["fused"] and (p.numel() // self.members) % 64 == 0:
+                    for out, tensor in zip(slices, (p, p.grad, state["exp_avg"], state["exp_avg_sq"],
+                                                    state["step"][:1])):
+                        out.append(tensor)
+                else:
+                    grads = p.grad.unbind(0)
+                    for out, views in zip(slices, (params, grads, exp_avgs, exp_avg_sqs, steps)):
+                        out.extend(views if members is None else [views[m] for m in chosen])
+                counts.append(state["step"])
             if not slices[0]:
                 continue
             beta1, beta2 = group["betas"]
