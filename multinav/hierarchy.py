@@ -35,10 +35,11 @@ class ExperimentConfig:
     seeds: list[int] | None = None  # explicit seeds (overrides runs and seed)
     out: str = "outputs"  # output root directory
     max_concurrent: int | None = None  # runs (Tune trials) at once; null = one per CPU of the machine or cluster
-    # Default 3, measured here (CPU time, office task at the paper's ratio, env steps/s per seed with 1/2/3/5 seeds per
-    # batch: shaped 89/66/55/40, plain 124/79/73/61): a 5-seed deep experiment alone on 2 cores is 2 trials of 3 + 2
-    # seeds at once, 3.5 h projected for 700k shaped steps (5 trials of 1: 6.5 h; 2 + 2 + 1: 5.1 h; one of 5: 4.9 h).
-    # Fig. 6's two arms together are faster with 5 (one trial per arm and core: 4.9 h; with 3: 6.5 h): its files say so.
+    # Default 3, measured here (CPU time, office task at the paper's ratio, the C++ Q-net kernels, env steps/s per
+    # seed with 1/2/3/5 seeds per batch: shaped 176/140/116/90, plain 218/175/155/126): a 5-seed deep experiment alone
+    # on 2 cores is 2 trials of 3 + 2 seeds at once, 1.7 h projected for 700k shaped steps (5 trials of 1: 3.3 h;
+    # 2 + 2 + 1: 2.5 h; one of 5: 2.2 h). Fig. 6's two arms together are faster with 5 (one trial per arm and core:
+    # 2.2 h; with 3: 3.0 h): its files say so.
     batch_seeds: int = 3  # deep experiments: seeds trained together per trial (one process, one stacked module)
     overrides: list[str] = field(default_factory=list)  # the --set assignments that made this config from its file
     provenance: dict | None = None  # written into run.yaml (commit, diff, versions, map hashes); informative only
