@@ -66,7 +66,8 @@ def _build(compiler: str) -> Path:
         try:
             done = subprocess.run([compiler, *FLAGS, "-o", tmp, str(SOURCE)], capture_output=True, text=True)
             if done.returncode != 0:
-                raise RuntimeError(f"{compiler} failed: {done.stderr.strip().splitlines()[-1:]}")
+                last = (done.stderr.strip().splitlines() or ["no message"])[-1]
+                raise RuntimeError(f"{compiler} exited {done.returncode}: {last}")
             os.replace(tmp, target)
         finally:
             if os.path.exists(tmp):
@@ -75,7 +76,7 @@ def _build(compiler: str) -> Path:
 
 
 def library() -> ctypes.CDLL | None:
-    """The compiled kernel (built on first use), or None when the torch path runs (see the module docstring)."""
+    """The compiled kernels (built on first use), or None when torch's ops run (see the module docstring)."""
     global _library
     if _library is False:
         reason = None
@@ -104,7 +105,7 @@ def library() -> ctypes.CDLL | None:
 
 
 def implementation() -> str:
-    """Which path the per-state layer runs on (what ``bench dqn`` prints)."""
+    """What the Q-nets run on (``bench dqn`` prints it)."""
     lib = library()
     return "torch's ops" if lib is None else f"the C++ kernels ({lib._name})"
 
