@@ -1,5 +1,6 @@
 """Throughput of the deep level (``python -m multinav bench dqn``): ours alone, ours with 5 seeds batched, and a
-plain-torch floor for the same maths, measured in one run, and the projected wall time of Fig. 6.
+floor for the same maths (a plain loop without RLlib, env or replay), measured in one run, and the projected wall
+time of Fig. 6.
 
 **Ours**: the real training loop of :mod:`multinav.rllib.level` on the office task (10 automaton states) at level 0
 at the paper's replay ratio (16 SGD steps of 64 every 4 env steps) with prioritised replay: env stepping, ε-greedy
@@ -9,19 +10,16 @@ configurations: shaped (active + passive members, a constant-per-state potential
 with ``--replay RUN_DIR``, the replay of that run's latest checkpoint of the same seed (:func:`load_replays`): late
 in training a minibatch spans more automaton states, and the per-state block layer runs more, smaller matmuls.
 
-**Floor**: the fastest correct implementation of the same update found here, written directly in plain torch, for
-the 10 members of 5 shaped seeds: the same network maths (dense [64, 64] → the selected 64-unit automaton block →
-dueling heads), double-Q Huber loss, per-member gradient clipping and Adam, on minibatches of the trainer's replay
-prepared before timing (rows sorted by automaton state, the routing of s precomputed), the C++ kernels of
-:mod:`multinav.rllib.per_state` as ours (the block layer of the pass with gradient as one call over the (member,
-state) runs that have rows, 3x faster than torch's grouped matmul; the two passes on s' as one call each), autograd,
-torch's fused Adam over the whole stacked tensors (one step count for
-all members; ours steps each member's slices, so that a member rounds the same alone or batched), no RLlib, no env,
-no replay. Measured alternatives that were not faster here: a hand-written backward (no autograd; 0.99× the time),
-all 10 blocks computed then one gathered (1.5× the time with 3 automaton states in a minibatch, the same with all
-10; see module.py); with torch's grouped matmul, the block kernels' gradient only for the gathered blocks (a sparse
-leaf) against a dense one was 1.16x faster in the floor and 3-7% slower in our loop (RLlib's per-parameter
-bookkeeping); the C++ kernel's dense gradient is what both use now.
+**Floor**: the fastest correct implementation of the same update found here, for the 10 members of 5 shaped seeds:
+the same network maths (dense [64, 64] → the selected 64-unit automaton block → dueling heads), double-Q Huber loss,
+per-member gradient clipping and Adam, on minibatches of the trainer's replay prepared before timing (rows sorted by
+automaton state), every pass of the net as one call of the C++ kernels ours uses (:func:`multinav.rllib.per_state.
+dueling_q`, its backward too: 1.5x faster in our loop than torch's ops), torch's fused Adam over the whole stacked
+tensors (one step count for all members; ours steps as one tensor only what rounds every member as it would alone),
+no RLlib, no env, no replay. Measured alternatives that were not faster here, with torch's ops: a hand-written
+backward (0.99× the time of autograd), all 10 blocks computed then one gathered (1.5× the time with 3 automaton states
+in a minibatch, the same with all 10; see module.py), the block kernels' gradient only for the gathered blocks (a
+sparse leaf; 1.16x faster than a dense one in the floor, 3-7% slower in our loop).
 
 Times are the CPU time of this process (``time.thread_time``): the machine is shared (the lead's runs hold both
 cores), and wall time would count the other processes' share of them; the configurations are interleaved in rounds,
@@ -130,7 +128,7 @@ def automaton_states_per_minibatch(trainer, minibatches: int = 50) -> float:
 
 
 class Floor:
-    """The plain-torch floor (see the module docstring) for the members of ``trainer``, from its current weights."""
+    """The floor (see the module docstring) for the members of ``trainer``, from its current weights."""
 
     def __init__(self, trainer, minibatches: int = 32):
         import torch
@@ -301,7 +299,7 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
         floor.update(n)
         spent = time.thread_time() - start
         totals["floor"] = [totals["floor"][0] + spent, 0, totals["floor"][2] + n * floor.m]
-        say(f"  round {r + 1}/{rounds} {'floor (plain torch)':<28} {'':>22} {1000 * spent / (n * floor.m):.3f} ms "
+        say(f"  round {r + 1}/{rounds} {'floor (plain loop)':<28} {'':>22} {1000 * spent / (n * floor.m):.3f} ms "
             f"per member-update")
     ms = {key: 1000 * t[0] / t[2] for key, t in totals.items()}
     rate = {key: t[1] / t[0] for key, t in totals.items() if key != "floor"}  # env steps/s per seed
@@ -315,7 +313,7 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
         seeds = key[2]
         say(f"{key[0]:<28} ({configs[key].module.qnet.members:>2} members): {rate[key] * seeds:7.1f} env steps/s"
             f"{' (summed over seeds)' if seeds > 1 else '':<20}, {ms[key]:.3f} ms per member-update")
-    say(f"{'floor, plain torch':<28} ({floor.m:>2} members): {'':>39} {ms['floor']:.3f} ms per member-update")
+    say(f"{'floor, plain loop':<28} ({floor.m:>2} members): {'':>39} {ms['floor']:.3f} ms per member-update")
     say(f"ours batched / ours alone: {speedup:.2f}x env steps/s summed over seeds; "
         f"{ms[solo] / ms[batched]:.2f}x less time per member-update")
     say(f"ours batched / floor: {100 * floor_share:.0f}% of the floor's speed per member-update")

@@ -81,8 +81,8 @@ class DQNConfig:
         check(0.0 <= self.priority_beta <= 1.0, f"{where}.priority_beta", f"must be in [0, 1], got {self.priority_beta}")
         check(len(self.hiddens) >= 1 and all(h > 0 for h in self.hiddens), f"{where}.hiddens",
               f"must be a non-empty list of positive sizes, got {self.hiddens}")
-        # The per-automaton-state layers are grouped matmuls (multinav.rllib.module.Routing), whose rows must be
-        # multiples of 16 bytes (4 float32).
+        # Without the C++ kernels the per-automaton-state layers are torch's grouped matmuls
+        # (multinav.rllib.per_state), whose rows must be multiples of 16 bytes (4 float32).
         check(self.hiddens[-1] % 4 == 0, f"{where}.hiddens", f"the last size must be a multiple of 4, got {self.hiddens}")
         check(self.block_units % 4 == 0, f"{where}.block_units", f"must be a multiple of 4, got {self.block_units}")
 
