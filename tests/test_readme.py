@@ -158,11 +158,17 @@ def test_the_run_counts_of_reproduce_tabular_are_the_experiment_files():
         assert counted in line, f"{document.name}: {line!r} should say {counted!r}"
 
 
+def committed_results(root):
+    """Every file under experiments/results (subdirectories too), by its path there, with its bytes."""
+    results = root / "experiments" / "results"
+    return {str(p.relative_to(results)): p.read_bytes() for p in sorted(results.rglob("*")) if p.is_file()}
+
+
 def test_readme_walkthrough(tmp_path):
     """Every README command in order on a fresh copy; afterwards the committed figures are untouched and the
     outputs the README names exist."""
     root = fresh_copy(tmp_path / "clone")
-    results = {p.name: p.read_bytes() for p in (root / "experiments" / "results").iterdir()}
+    results = committed_results(root)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
     env.pop("PYTHONPATH", None)
     commands, _ = readme_commands(README.read_text())
@@ -174,7 +180,7 @@ def test_readme_walkthrough(tmp_path):
         outputs[command] = output
         print(f"{time.time() - began:6.1f} s  {command}")
     print(f"{time.time() - start:6.1f} s  in all, {len(commands)} commands")
-    assert {p.name: p.read_bytes() for p in (root / "experiments" / "results").iterdir()} == results
+    assert committed_results(root) == results
     test = next(o for c, o in outputs.items() if c.startswith("python -m multinav test") and "--episodes 5" in c)
     assert "5 greedy episodes" in test
     figures = root / "outputs" / "figures"
