@@ -2,7 +2,8 @@
 // * per_state_forward / per_state_backward: the per-automaton-state layer, z = relu(x @ W[g] + b[g]) for every run
 //   of rows that selects kernel g, in one call for all (member, automaton state) runs. The kernels are read in place
 //   (torch's grouped matmul on CPU is a loop of ATen matmuls over kernels gathered into a new tensor first).
-// * dueling_q_forward: the paper net's whole forward pass without gradient.
+// * dueling_q_forward / dueling_q_backward: the paper net's whole pass in one call (keeping its activations when
+//   asked) and the backward of that pass. Both go through the same per-run helpers (affine, affine_backward).
 //
 // Layout (row-major float32, contiguous): x [R, in], kernels [T, in, out], bias [T, out], z [R, out]; run i covers
 // rows [ends[i-1], ends[i]) (ends[-1] = 0) and uses kernel groups[i]. Each run, and each member, is computed on its
@@ -77,6 +78,40 @@ inline void transpose(const float* a, int64_t rows, int64_t cols, float* out) {
     for (int64_t i = 0; i < rows; i++) out[j * rows + i] = a[i * cols + j];
 }
 
+inline void relu(float* z, int64_t n) {
+  for (int64_t e = 0; e < n; e++) z[e] = z[e] > 0.0f ? z[e] : 0.0f;
+}
+
+// z [m, out] = x [m, in] @ w [in, out] + b [out]: one run of rows through one kernel (the caller applies the ReLU
+// over all its rows at once).
+inline void affine(int64_t m, int64_t n_in, int64_t n_out, const float* x, const float* w, const float* b, float* z) {
+  for (int64_t r = 0; r < m; r++) memcpy(z + r * n_out, b, n_out * sizeof(float));
+  gemm(m, n_out, n_in, x, n_in, 1, w, n_out, z, n_out, true);
+}
+
+// The backward of `affine` given gp = dL/dz [m, out]: dW += x^T @ gp, db += gp's column sums and, if grad_x,
+// grad_x = gp @ W^T (t: scratch of in * out floats for W^T, so that the row loop is the forward's).
+inline void affine_backward(int64_t m, int64_t n_in, int64_t n_out, const float* x, const float* w, const float* gp,
+                            float* grad_w, float* grad_b, float* grad_x, float* t) {
+  gemm(n_in, n_out, m, x, 1, n_in, gp, n_out, grad_w, n_out, true);  // A(k, r) = x[r, k]
+  for (int64_t r = 0; r < m; r++)
+    for (int64_t j = 0; j < n_out; j++) grad_b[j] += gp[r * n_out + j];
+  if (grad_x) {
+    transpose(w, n_in, n_out, t);
+    gemm(m, n_in, n_out, gp, n_out, 1, t, n_in, grad_x, n_in, false);
+  }
+}
+
+// Calls f(start, end) for each run of equal automaton states in states[0, rows), in row order.
+template <class F>
+inline void state_runs(const int64_t* states, int64_t rows, F f) {
+  for (int64_t start = 0, end; start < rows; start = end) {
+    for (end = start + 1; end < rows && states[end] == states[start]; end++) {
+    }
+    f(start, end);
+  }
+}
+
 }  // namespace
 
 extern "C" {
@@ -86,12 +121,11 @@ void per_state_forward(const float* x, const float* kernels, const float* bias, 
   int64_t start = 0;
   for (int64_t i = 0; i < runs; i++) {
     const int64_t g = groups[i], end = ends[i];
-    for (int64_t r = start; r < end; r++) memcpy(z + r * n_out, bias + g * n_out, n_out * sizeof(float));
-    gemm(end - start, n_out, n_in, x + start * n_in, n_in, 1, kernels + g * n_in * n_out, n_out, z + start * n_out,
-         n_out, true);
+    affine(end - start, n_in, n_out, x + start * n_in, kernels + g * n_in * n_out, bias + g * n_out,
+           z + start * n_out);
     start = end;
   }
-  for (int64_t e = 0; e < start * n_out; e++) z[e] = z[e] > 0.0f ? z[e] : 0.0f;
+  relu(z, start * n_out);
 }
 
 // Given dL/dz and z: dL/dx (if grad_x), and dL/dkernels, dL/dbias accumulated into zeroed [T, in, out], [T, out]
@@ -104,18 +138,10 @@ void per_state_backward(const float* grad_z, const float* z, const float* x, con
   std::vector<float> transposed(grad_x ? n_in * n_out : 0);
   int64_t start = 0;
   for (int64_t i = 0; i < runs; i++) {
-    const int64_t g = groups[i], end = ends[i], m = end - start;
-    const float* w = kernels + g * n_in * n_out;
-    const float* gp = grad_pre + start * n_out;
-    if (grad_x) {  // dx = gp @ W^T: W^T [out, in] once per run, then the same row loop as the forward
-      transpose(w, n_in, n_out, transposed.data());
-      gemm(m, n_in, n_out, gp, n_out, 1, transposed.data(), n_in, grad_x + start * n_in, n_in, false);
-    }
-    // dW[g] += x^T @ gp: A(k, r) = x[r, k]
-    gemm(n_in, n_out, m, x + start * n_in, 1, n_in, gp, n_out, grad_kernels + g * n_in * n_out, n_out, true);
-    float* gb = grad_bias + g * n_out;
-    for (int64_t r = 0; r < m; r++)
-      for (int64_t j = 0; j < n_out; j++) gb[j] += gp[r * n_out + j];
+    const int64_t g = groups[i], end = ends[i];
+    affine_backward(end - start, n_in, n_out, x + start * n_in, kernels + g * n_in * n_out, grad_pre + start * n_out,
+                    grad_kernels + g * n_in * n_out, grad_bias + g * n_out, grad_x ? grad_x + start * n_in : nullptr,
+                    transposed.data());
     start = end;
   }
 }
@@ -147,25 +173,20 @@ void dueling_q_forward(int64_t members, int64_t rows, const float* x, int64_t d_
     float* next = saved ? saved + mem * rows * total : a.data();
     for (int64_t l = 0; l < n_hidden; l++) {
       const int64_t w_out = widths[l];
-      const float* bias = hidden_b[l] + mem * w_out;
-      for (int64_t r = 0; r < rows; r++) memcpy(next + r * w_out, bias, w_out * sizeof(float));
-      gemm(rows, w_out, width, h, width, 1, hidden_w[l] + mem * width * w_out, w_out, next, w_out, true);
-      for (int64_t e = 0; e < rows * w_out; e++) next[e] = next[e] > 0.0f ? next[e] : 0.0f;
+      affine(rows, width, w_out, h, hidden_w[l] + mem * width * w_out, hidden_b[l] + mem * w_out, next);
+      relu(next, rows * w_out);
       h = next;
       width = w_out;
       next = saved ? next + rows * w_out : (next == a.data() ? b.data() : a.data());
     }
     float* z = next;  // the rows' blocks: runs of one automaton state, in row order
     const int64_t* states = automaton + mem * rows;
-    for (int64_t start = 0, end; start < rows; start = end) {
-      for (end = start + 1; end < rows && states[end] == states[start]; end++) {
-      }
+    state_runs(states, rows, [&](int64_t start, int64_t end) {
       const int64_t g = mem * n_automaton + states[start];
-      for (int64_t r = start; r < end; r++) memcpy(z + r * units, block_b + g * units, units * sizeof(float));
-      gemm(end - start, units, width, h + start * width, width, 1, block_w + g * width * units, units,
-           z + start * units, units, true);
-    }
-    for (int64_t e = 0; e < rows * units; e++) z[e] = z[e] > 0.0f ? z[e] : 0.0f;
+      affine(end - start, width, units, h + start * width, block_w + g * width * units, block_b + g * units,
+             z + start * units);
+    });
+    relu(z, rows * units);
     const int64_t n_head = 1 + n_actions;  // heads: a dot product per output, over the transposed head kernel
     transpose(head_w + mem * units * n_head, units, n_head, head_t.data());
     for (int64_t r = 0; r < rows; r++) {
@@ -219,33 +240,22 @@ void dueling_q_backward(int64_t members, int64_t rows, const float* x, int64_t d
     const int64_t width = n_hidden ? widths[n_hidden - 1] : d_in;
     const float* h = n_hidden ? z - rows * width : x + mem * rows * d_in;
     const int64_t* states = automaton + mem * rows;
-    for (int64_t start = 0, end; start < rows; start = end) {
-      for (end = start + 1; end < rows && states[end] == states[start]; end++) {
-      }
-      const int64_t g = mem * n_automaton + states[start], m = end - start;
-      const float* dzr = dz.data() + start * units;
-      gemm(width, units, m, h + start * width, 1, width, dzr, units, grad_block_w + g * width * units, units, true);
-      for (int64_t r = 0; r < m; r++)
-        for (int64_t j = 0; j < units; j++) grad_block_b[g * units + j] += dzr[r * units + j];
-      if (n_hidden) {
-        transpose(block_w + g * width * units, width, units, t.data());
-        gemm(m, width, units, dzr, units, 1, t.data(), width, dh.data() + start * width, width, false);
-      }
-    }
+    state_runs(states, rows, [&](int64_t start, int64_t end) {
+      const int64_t g = mem * n_automaton + states[start];
+      affine_backward(end - start, width, units, h + start * width, block_w + g * width * units,
+                      dz.data() + start * units, grad_block_w + g * width * units, grad_block_b + g * units,
+                      n_hidden ? dh.data() + start * width : nullptr, t.data());
+    });
     // hidden layers, last to first
     for (int64_t l = n_hidden - 1; l >= 0; l--) {
       const int64_t w_out = widths[l], w_in = l ? widths[l - 1] : d_in;
       const float* out_l = h;  // this layer's activations
       const float* in_l = l ? out_l - rows * w_in : x + mem * rows * d_in;
       for (int64_t e = 0; e < rows * w_out; e++) dh[e] = out_l[e] > 0.0f ? dh[e] : 0.0f;
-      gemm(w_in, w_out, rows, in_l, 1, w_in, dh.data(), w_out, grad_hidden_w[l] + mem * w_in * w_out, w_out, false);
-      for (int64_t r = 0; r < rows; r++)
-        for (int64_t j = 0; j < w_out; j++) grad_hidden_b[l][mem * w_out + j] += dh[r * w_out + j];
-      if (l) {
-        transpose(hidden_w[l] + mem * w_in * w_out, w_in, w_out, t.data());
-        gemm(rows, w_in, w_out, dh.data(), w_out, 1, t.data(), w_in, dh_prev.data(), w_in, false);
-        dh.swap(dh_prev);
-      }
+      affine_backward(rows, w_in, w_out, in_l, hidden_w[l] + mem * w_in * w_out, dh.data(),
+                      grad_hidden_w[l] + mem * w_in * w_out, grad_hidden_b[l] + mem * w_out,
+                      l ? dh_prev.data() : nullptr, t.data());
+      if (l) dh.swap(dh_prev);
       h = in_l;
     }
   }
