@@ -169,9 +169,9 @@ class _StackedNet(nn.Module):
             return [p[members] for p in params]
         return [p.index_select(0, members) for p in params]
 
-    def _rows(self, state: torch.Tensor, automaton: torch.Tensor, members: Members):
-        """[m, B, d] states and [m, B] automaton states of the selected members: rows shared by all ([B, d]) or one
-        batch per group of the selected members ([g, B, d])."""
+    def _batches(self, state: torch.Tensor, automaton: torch.Tensor, members: Members):
+        """The input as batches [b, B, d] and [b, B] and how many consecutive selected members share each batch:
+        rows shared by all ([B, d]: one batch) or one batch per group of the selected members ([g, B, d])."""
         if members is None:
             m = self.members
         elif isinstance(members, slice):
@@ -179,12 +179,17 @@ class _StackedNet(nn.Module):
         else:
             m = members.numel()
         if state.dim() == 2:
-            return state.unsqueeze(0).expand(m, *state.shape), automaton.unsqueeze(0).expand(m, automaton.shape[0])
+            return state.unsqueeze(0), automaton.unsqueeze(0), m
         if state.shape[0] * self.group != m:
             raise ValueError(f"{state.shape[0]} batches of rows for {m} members in groups of {self.group}")
-        if self.group > 1:
-            return state.repeat_interleave(self.group, dim=0), automaton.repeat_interleave(self.group, dim=0)
-        return state, automaton
+        return state, automaton, self.group
+
+    def _rows(self, state: torch.Tensor, automaton: torch.Tensor, members: Members):
+        """[m, B, d] states and [m, B] automaton states of the selected members (:meth:`_batches`, repeated)."""
+        x, q, share = self._batches(state, automaton, members)
+        if share > 1:
+            return x.repeat_interleave(share, dim=0), q.repeat_interleave(share, dim=0)
+        return x, q
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         key = prefix + "block_w"
@@ -229,7 +234,8 @@ class StackedDuelingQNet(_StackedNet):
     def forward(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None) -> torch.Tensor:
         block_w, block_b, head_w, head_b, *layers = self._take(members)  # one C++ call a pass, if they are built
         n = len(layers) // 2
-        q = dueling_q(*self._rows(state, automaton, members), layers[:n], layers[n:], block_w, block_b, head_w, head_b)
+        x, states, share = self._batches(state, automaton, members)  # the C++ pass reads each member's batch
+        q = dueling_q(x, states, layers[:n], layers[n:], block_w, block_b, head_w, head_b, share)
         return super().forward(state, automaton, members) if q is None else q
 
     def q_routed(self, h: torch.Tensor, route: Routing, members: Members = None) -> torch.Tensor:

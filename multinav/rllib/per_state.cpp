@@ -150,16 +150,18 @@ void per_state_backward(const float* grad_z, const float* z, const float* x, con
 // relu(h @ W + b), the block of each row's automaton state (over the runs of equal states of the member's rows, in
 // their order), linear heads [V, A...] and Q = V + A - mean A. Parameters as the module stores them, contiguous with
 // the member axis first: hidden_w[l] [m, in_l, out_l], hidden_b[l] [m, 1, out_l], block_w [m, D, in, units],
-// block_b [m, D, units], head_w [m, units, 1 + A], head_b [m, 1, 1 + A]. x [m, rows, d], automaton [m, rows]
-// (int64), q [m, rows, A] out. Each member's rows pass through its whole net while its weights are in cache, and a
-// pass costs about its FLOPs instead of a dozen torch ops over all members. With `saved` (m * rows * (sum of the
+// block_b [m, D, units], head_w [m, units, 1 + A], head_b [m, 1, 1 + A]. x [m / share, rows, d], automaton
+// [m / share, rows] (int64): member i reads batch i / share (share = m: rows shared by all; the members of a seed
+// share its minibatch), so no copy per member is made. q [m, rows, A] out. Each member's rows pass through its
+// whole net while its weights are in cache, and a pass costs about its FLOPs instead of a dozen torch ops over all
+// members. With `saved` (m * rows * (sum of the
 // hidden widths + units) floats) the activations after each ReLU are kept there, member after member, for
 // dueling_q_backward.
-void dueling_q_forward(int64_t members, int64_t rows, const float* x, int64_t d_in, int64_t n_hidden,
-                       const int64_t* widths, const float* const* hidden_w, const float* const* hidden_b,
-                       const float* block_w, const float* block_b, int64_t n_automaton, int64_t units,
-                       const int64_t* automaton, const float* head_w, const float* head_b, int64_t n_actions,
-                       float* q, float* saved) {
+void dueling_q_forward(int64_t members, int64_t share, int64_t rows, const float* x, int64_t d_in,
+                       int64_t n_hidden, const int64_t* widths, const float* const* hidden_w,
+                       const float* const* hidden_b, const float* block_w, const float* block_b,
+                       int64_t n_automaton, int64_t units, const int64_t* automaton, const float* head_w,
+                       const float* head_b, int64_t n_actions, float* q, float* saved) {
   int64_t widest = d_in > units ? d_in : units, total = units;
   for (int64_t l = 0; l < n_hidden; l++) {
     widest = widths[l] > widest ? widths[l] : widest;
@@ -168,7 +170,7 @@ void dueling_q_forward(int64_t members, int64_t rows, const float* x, int64_t d_
   std::vector<float> a(saved ? 0 : rows * widest), b(saved ? 0 : rows * widest), head_t((1 + n_actions) * units),
       out(1 + n_actions);
   for (int64_t mem = 0; mem < members; mem++) {
-    const float* h = x + mem * rows * d_in;
+    const float* h = x + (mem / share) * rows * d_in;
     int64_t width = d_in;
     float* next = saved ? saved + mem * rows * total : a.data();
     for (int64_t l = 0; l < n_hidden; l++) {
@@ -180,7 +182,7 @@ void dueling_q_forward(int64_t members, int64_t rows, const float* x, int64_t d_
       next = saved ? next + rows * w_out : (next == a.data() ? b.data() : a.data());
     }
     float* z = next;  // the rows' blocks: runs of one automaton state, in row order
-    const int64_t* states = automaton + mem * rows;
+    const int64_t* states = automaton + (mem / share) * rows;
     state_runs(states, rows, [&](int64_t start, int64_t end) {
       const int64_t g = mem * n_automaton + states[start];
       affine(end - start, width, units, h + start * width, block_w + g * width * units, block_b + g * units,
@@ -203,9 +205,9 @@ void dueling_q_forward(int64_t members, int64_t rows, const float* x, int64_t d_
 
 // Gradients of sum(grad_q * q) for dueling_q_forward's pass (its `saved` activations): every parameter's gradient
 // in tensors shaped as the parameters, zeroed by the caller (the block kernels accumulate over a member's runs).
-// No gradient for x (the observations).
-void dueling_q_backward(int64_t members, int64_t rows, const float* x, int64_t d_in, int64_t n_hidden,
-                        const int64_t* widths, const float* const* hidden_w, const float* block_w,
+// No gradient for x (the observations); x, automaton and share as in dueling_q_forward.
+void dueling_q_backward(int64_t members, int64_t share, int64_t rows, const float* x, int64_t d_in,
+                        int64_t n_hidden, const int64_t* widths, const float* const* hidden_w, const float* block_w,
                         int64_t n_automaton, int64_t units, const int64_t* automaton, const float* head_w,
                         int64_t n_actions, const float* saved, const float* grad_q, float* const* grad_hidden_w,
                         float* const* grad_hidden_b, float* grad_block_w, float* grad_block_b, float* grad_head_w,
@@ -238,8 +240,9 @@ void dueling_q_backward(int64_t members, int64_t rows, const float* x, int64_t d
     for (int64_t e = 0; e < rows * units; e++) dz[e] = z[e] > 0.0f ? dz[e] : 0.0f;
     // blocks, run by run
     const int64_t width = n_hidden ? widths[n_hidden - 1] : d_in;
-    const float* h = n_hidden ? z - rows * width : x + mem * rows * d_in;
-    const int64_t* states = automaton + mem * rows;
+    const float* member_x = x + (mem / share) * rows * d_in;
+    const float* h = n_hidden ? z - rows * width : member_x;
+    const int64_t* states = automaton + (mem / share) * rows;
     state_runs(states, rows, [&](int64_t start, int64_t end) {
       const int64_t g = mem * n_automaton + states[start];
       affine_backward(end - start, width, units, h + start * width, block_w + g * width * units,
@@ -250,7 +253,7 @@ void dueling_q_backward(int64_t members, int64_t rows, const float* x, int64_t d
     for (int64_t l = n_hidden - 1; l >= 0; l--) {
       const int64_t w_out = widths[l], w_in = l ? widths[l - 1] : d_in;
       const float* out_l = h;  // this layer's activations
-      const float* in_l = l ? out_l - rows * w_in : x + mem * rows * d_in;
+      const float* in_l = l ? out_l - rows * w_in : member_x;
       for (int64_t e = 0; e < rows * w_out; e++) dh[e] = out_l[e] > 0.0f ? dh[e] : 0.0f;
       affine_backward(rows, w_in, w_out, in_l, hidden_w[l] + mem * w_in * w_out, dh.data(),
                       grad_hidden_w[l] + mem * w_in * w_out, grad_hidden_b[l] + mem * w_out,

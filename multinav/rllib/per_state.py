@@ -92,10 +92,10 @@ def library() -> ctypes.CDLL | None:
             else:
                 lib.per_state_forward.argtypes = [_P, _P, _P, _P, _P, _I, _I, _I, _P]
                 lib.per_state_backward.argtypes = [_P, _P, _P, _P, _P, _P, _I, _I, _I, _P, _P, _P, _P]
-                lib.dueling_q_forward.argtypes = [_I, _I, _P, _I, _I, _P, _P, _P, _P, _P, _I, _I, _P, _P, _P, _I,
-                                                  _P, _P]
-                lib.dueling_q_backward.argtypes = [_I, _I, _P, _I, _I, _P, _P, _P, _I, _I, _P, _P, _I, _P, _P, _P,
-                                                   _P, _P, _P, _P, _P]
+                lib.dueling_q_forward.argtypes = [_I, _I, _I, _P, _I, _I, _P, _P, _P, _P, _P, _I, _I, _P, _P, _P,
+                                                  _I, _P, _P]
+                lib.dueling_q_backward.argtypes = [_I, _I, _I, _P, _I, _I, _P, _P, _P, _I, _I, _P, _P, _I, _P, _P,
+                                                   _P, _P, _P, _P, _P, _P]
                 _library = lib
         if reason is not None:
             logger.warning("multinav: the deep level's Q-nets run on torch's ops, not the C++ kernels (%s); same "
@@ -161,9 +161,10 @@ class _DuelingQ(torch.autograd.Function):
     """The paper net's pass in C++, its backward too (``dueling_q_forward`` keeps the activations)."""
 
     @staticmethod
-    def forward(ctx, x, automaton, n_hidden, *params):
+    def forward(ctx, x, automaton, share, n_hidden, *params):
         lib = library()
-        members, rows, d_in = x.shape
+        batches, rows, d_in = x.shape
+        members = batches * share
         ws, bs = params[:n_hidden], params[n_hidden:2 * n_hidden]
         block_w, block_b, head_w, head_b = params[2 * n_hidden:]
         widths = (ctypes.c_int64 * max(1, n_hidden))(*[w.shape[-1] for w in ws])
@@ -172,11 +173,11 @@ class _DuelingQ(torch.autograd.Function):
         saved = None
         if any(ctx.needs_input_grad[3:]):  # a pass with gradient: keep the activations
             saved = torch.empty(members * rows * (sum(w.shape[-1] for w in ws) + block_w.shape[-1]))
-        lib.dueling_q_forward(members, rows, x.data_ptr(), d_in, n_hidden, widths, _pointers(ws), _pointers(bs),
+        lib.dueling_q_forward(members, share, rows, x.data_ptr(), d_in, n_hidden, widths, _pointers(ws), _pointers(bs),
                               block_w.data_ptr(), block_b.data_ptr(), block_w.shape[1], block_w.shape[-1],
                               automaton.data_ptr(), head_w.data_ptr(), head_b.data_ptr(), n_actions, q.data_ptr(),
                               None if saved is None else saved.data_ptr())
-        ctx.n_hidden, ctx.widths = n_hidden, widths
+        ctx.n_hidden, ctx.widths, ctx.share = n_hidden, widths, share
         ctx.save_for_backward(x, automaton, saved, *params)
         return q
 
@@ -187,23 +188,24 @@ class _DuelingQ(torch.autograd.Function):
         grad_q = grad_q.contiguous()
         grads = [torch.zeros_like(p) for p in params]
         ws, block_w, head_w = params[:n_hidden], params[2 * n_hidden], params[2 * n_hidden + 2]
-        members, rows, d_in = x.shape
+        batches, rows, d_in = x.shape
         library().dueling_q_backward(
-            members, rows, x.data_ptr(), d_in, n_hidden, ctx.widths, _pointers(ws), block_w.data_ptr(),
-            block_w.shape[1], block_w.shape[-1], automaton.data_ptr(), head_w.data_ptr(), head_w.shape[-1] - 1,
-            saved.data_ptr(), grad_q.data_ptr(), _pointers(grads[:n_hidden]), _pointers(grads[n_hidden:2 * n_hidden]),
-            *[g.data_ptr() for g in grads[2 * n_hidden:]])
-        return (None, None, None, *grads)
+            batches * ctx.share, ctx.share, rows, x.data_ptr(), d_in, n_hidden, ctx.widths, _pointers(ws),
+            block_w.data_ptr(), block_w.shape[1], block_w.shape[-1], automaton.data_ptr(), head_w.data_ptr(),
+            head_w.shape[-1] - 1, saved.data_ptr(), grad_q.data_ptr(), _pointers(grads[:n_hidden]),
+            _pointers(grads[n_hidden:2 * n_hidden]), *[g.data_ptr() for g in grads[2 * n_hidden:]])
+        return (None, None, None, None, *grads)
 
 
 def dueling_q(x: torch.Tensor, automaton: torch.Tensor, hidden_w: list[torch.Tensor], hidden_b: list[torch.Tensor],
               block_w: torch.Tensor, block_b: torch.Tensor, head_w: torch.Tensor,
-              head_b: torch.Tensor) -> torch.Tensor | None:
+              head_b: torch.Tensor, share: int = 1) -> torch.Tensor | None:
     """Q-values [m, B, A] of stacked paper Dueling nets (:class:`~multinav.rllib.module.StackedDuelingQNet`'s
-    parameters, member axis first) for rows ``x`` [m, B, d] in automaton states [m, B], in one C++ call
+    parameters, member axis first) for rows ``x`` [m / share, B, d] in automaton states [m / share, B] (member i
+    reads batch i // share: the rows of a seed's members, or ``share`` = m for rows shared by all), in one C++ call
     (``dueling_q_forward`` of ``per_state.cpp``) and, with gradient, one for the backward: a pass without a dozen
     torch ops and their autograd nodes. None when the kernels are not available (the caller runs torch's ops)."""
     if library() is None or x.dtype != torch.float32:
         return None
     params = [t.contiguous() for t in (*hidden_w, *hidden_b, block_w, block_b, head_w, head_b)]
-    return _DuelingQ.apply(x.contiguous(), automaton.long().contiguous(), len(hidden_w), *params)
+    return _DuelingQ.apply(x.contiguous(), automaton.long().contiguous(), share, len(hidden_w), *params)
