@@ -4,7 +4,7 @@
 # (plain-reference-network.yaml), does the shaped arm fail because of the learned potential?
 base: ../fig6-reference/office-dqn-shaped.yaml
 name: ablation-shaped-reference-network-exact
-runs: 5  # as its comparison plain-reference-network; ≈ 10 min per 700k run here
+runs: 3  # as the other ablations; ≈ 12 min per 700k run here
 set:
   - levels.continuous.algorithm.network=reference
   - levels.continuous.shaping.value=exact

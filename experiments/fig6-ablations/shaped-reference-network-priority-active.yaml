@@ -5,7 +5,7 @@
 # arm fail because its replay is prioritised by the passive learner?
 base: ../fig6-reference/office-dqn-shaped.yaml
 name: ablation-shaped-reference-network-priority-active
-runs: 5  # as its comparison plain-reference-network; ≈ 10 min per 700k run here
+runs: 3  # as the other ablations; ≈ 12 min per 700k run here
 set:
   - levels.continuous.algorithm.network=reference
   - levels.continuous.algorithm.priority_from=active

@@ -4,6 +4,6 @@
 # with linear dueling heads. Question: does the larger graph the reference actually trained change the result?
 base: ../fig6-reference/office-dqn-shaped.yaml
 name: ablation-shaped-reference-network
-runs: 3  # as the other ablations; ≈ 33 min per 700k run here (its 256-unit per-state block outputs dominate)
+runs: 3  # as the other ablations; ≈ 12 min per 700k run here (33 min before the C++ kernels)
 set:
   - levels.continuous.algorithm.network=reference
