@@ -6,7 +6,7 @@
 # likely came from this regime. Here: update_on episodes, updates_per_episode 16 (target syncs still every 1000 env
 # steps, learning starts at 1000).
 # Everything else, and every deviation, as experiments/fig6/office-dqn.yaml (read it).
-# Run: python -m multinav reproduce fig6-reference   (5 seeds × both arms, ≈ 10–15 min per run here)
+# Run: python -m multinav reproduce fig6-reference   (5 seeds × both arms, ≈ 3–4 min per run here with the C++ kernels)
 name: office-dqn-reference
 runs: 5
 seed: 0
