@@ -154,9 +154,8 @@ void per_state_backward(const float* grad_z, const float* z, const float* x, con
 // [m / share, rows] (int64): member i reads batch i / share (share = m: rows shared by all; the members of a seed
 // share its minibatch), so no copy per member is made. q [m, rows, A] out. Each member's rows pass through its
 // whole net while its weights are in cache, and a pass costs about its FLOPs instead of a dozen torch ops over all
-// members. With `saved` (m * rows * (sum of the
-// hidden widths + units) floats) the activations after each ReLU are kept there, member after member, for
-// dueling_q_backward.
+// members. With `saved` (m * rows * (sum of the hidden widths + units) floats) the activations after each ReLU are
+// kept there, member after member, for dueling_q_backward.
 void dueling_q_forward(int64_t members, int64_t share, int64_t rows, const float* x, int64_t d_in,
                        int64_t n_hidden, const int64_t* widths, const float* const* hidden_w,
                        const float* const* hidden_b, const float* block_w, const float* block_b,

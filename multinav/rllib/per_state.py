@@ -171,7 +171,7 @@ class _DuelingQ(torch.autograd.Function):
         n_actions = head_w.shape[-1] - 1
         q = torch.empty(members, rows, n_actions)
         saved = None
-        if any(ctx.needs_input_grad[3:]):  # a pass with gradient: keep the activations
+        if any(ctx.needs_input_grad[4:]):  # a pass with gradient (of a parameter): keep the activations
             saved = torch.empty(members * rows * (sum(w.shape[-1] for w in ws) + block_w.shape[-1]))
         lib.dueling_q_forward(members, share, rows, x.data_ptr(), d_in, n_hidden, widths, _pointers(ws), _pointers(bs),
                               block_w.data_ptr(), block_b.data_ptr(), block_w.shape[1], block_w.shape[-1],
