@@ -15,7 +15,9 @@ mean ± std over seeds clipped to the possible lengths [1, time limit]:
 The table has one row per experiment and member: the first ``total_step`` at which the greedy success rate, averaged
 over seeds, is ≥ 95% (and per seed, on that seed's own evaluations), the final success rate from ``final.csv`` (the
 final evaluation's ``final_episodes`` greedy episodes per seed and member: the curves' 2 episodes per evaluation are
-too few for a final number), and how many training episodes reached the goal or the automaton's failure sink.
+too few for a final number), the late success rate (the mean over each seed's last ``LATE_EVALUATIONS``
+evaluations: a DQN's greedy policy can break in the last few thousand steps and mend again, so one final checkpoint
+can misstate what a seed learned), and how many training episodes reached the goal or the automaton's failure sink.
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ MEMBERS = {"shaped": [("active", "active_", "active"), ("passive", "", "passive"
 DEEP_FIGURES = ("fig6", "fig6-reference", "fig6-ablations")
 #: Experiments whose runs a figure also draws, for comparison (the ablations are read against their base).
 COMPARED = {"fig6-ablations": "fig6-reference"}
+#: Evaluations per seed that the late success rate averages: Fig. 6's last 100k steps (every 5000, 2 episodes each).
+LATE_EVALUATIONS = 20
 
 
 @dataclass
@@ -128,6 +132,12 @@ def first_reaching(steps: np.ndarray, success: np.ndarray) -> int | None:
     return int(steps[hit[0]]) if len(hit) else None
 
 
+def late_success(run: DeepRun, column: str) -> float:
+    """Mean greedy success over the run's last ``LATE_EVALUATIONS`` evaluations after step 0."""
+    late = [row[column] for row in run.evaluation if row["step"] > 0][-LATE_EVALUATIONS:]
+    return float(np.mean(late)) if late else float("nan")
+
+
 def common_step(arms: list[Arm]) -> int:
     """The level step every run of every arm has trained to (its last training episode's end): training counts
     compared at the same experience, as runs in progress are at different steps."""
@@ -142,6 +152,7 @@ def table_rows(arms: list[Arm]) -> list[dict]:
             steps, success = _stack(arm, f"{prefix}success_rate")
             finals = [next((r["success_rate"] for r in run.final if r["member"] == final_member), None)
                       for run in arm.runs]
+            late = [late_success(run, f"{prefix}success_rate") for run in arm.runs]
             episodes = [len(run.episodes) for run in arm.runs]
             goals = [sum(int(e["success"]) for e in run.episodes) for run in arm.runs]
             sinks = [sum(int(e["sink"]) for e in run.episodes) for run in arm.runs]
@@ -152,6 +163,8 @@ def table_rows(arms: list[Arm]) -> list[dict]:
                 "first_success_95_per_seed": " ".join(str(first_reaching(steps, s) or "never") for s in success),
                 "final_success_mean": float(np.mean(finals)) if None not in finals else None,
                 "final_success_per_seed": " ".join("-" if f is None else f"{f:.2f}" for f in finals),
+                "late_success_mean": float(np.mean(late)),
+                "late_success_per_seed": " ".join(f"{x:.2f}" for x in late),
                 "final_episodes": next((int(r["episodes"]) for r in arm.runs[0].final), None),
                 "training_goal_episodes": f"{sum(goals)}/{sum(episodes)}",
                 "training_goal_per_seed": " ".join(map(str, goals)),
@@ -166,7 +179,8 @@ def table_rows(arms: list[Arm]) -> list[dict]:
 def table_markdown(rows: list[dict]) -> str:
     head = ("| experiment | member | seeds | evaluated to (total_step) | first mean success ≥ 95% (total_step) "
             "| per seed | final success "
-            "(mean) | per seed | training episodes reaching the goal | per seed | training episodes in the sink "
+            f"(mean) | per seed | success over the last {LATE_EVALUATIONS} evaluations (mean) | per seed "
+            "| training episodes reaching the goal | per seed | training episodes in the sink "
             f"| reaching the goal by level step {rows[0]['common_step'] if rows else '-'}, per seed |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
@@ -174,6 +188,7 @@ def table_markdown(rows: list[dict]) -> str:
         lines.append(f"| {r['experiment']} | {r['member']} | {r['seeds']} | {r['evaluated_to']} "
                      f"| {r['first_mean_success_95'] or 'never'} "
                      f"| {r['first_success_95_per_seed']} | {final} | {r['final_success_per_seed']} "
+                     f"| {r['late_success_mean']:.2f} | {r['late_success_per_seed']} "
                      f"| {r['training_goal_episodes']} | {r['training_goal_per_seed']} "
                      f"| {100 * r['training_sink_share']:.1f}% | {r['training_goal_by_common_step']} |")
     finals = {r["final_episodes"] for r in rows if r["final_episodes"]}

@@ -3,9 +3,11 @@ directory with relative paths, then the figure (active, passive and training-len
 and member: first total_step with mean greedy success ≥ 95%, final success from final.csv); a second call trains
 nothing. And `analyze potential` against the exact V* of the upper level."""
 
+import numpy as np
 import yaml
 
 from multinav.__main__ import main
+from multinav.evaluation import read_csv
 
 CORRIDOR = "#####\n#bbb#\n#aaa#\n#aaa#\n#aaa#\n#####"
 CONTINUOUS = {"name": "continuous",
@@ -47,6 +49,14 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     assert [(r[0], r[1]) for r in rows] == [("tiny-dqn-shaped", "active"), ("tiny-dqn-shaped", "passive"),
                                             ("tiny-dqn", "single")]
     run = tmp_path / "runs" / "tiny-dqn-shaped" / "seed0"
+    # The late success column: each seed's evaluations after step 0 (fewer than LATE_EVALUATIONS here), per member.
+    header = table[0].split(",")
+    for line in table[1:]:
+        row = dict(zip(header, line.split(",")))
+        column = "active_success_rate" if row["member"] == "active" else "success_rate"
+        logs = [read_csv(tmp_path / f"runs/{row['experiment']}/seed{s}/logs/continuous/evaluation.csv") for s in (0, 1)]
+        assert row["late_success_per_seed"] == " ".join(
+            f"{np.mean([r[column] for r in log if r['step'] > 0]):.2f}" for log in logs)
     final = (run / "logs/continuous/final.csv").read_text().splitlines()
     assert final[0].startswith("member,") and [line.split(",")[0] for line in final[1:]] == ["passive", "active"]
     assert all(line.split(",")[3] == "4" for line in final[1:])  # final_episodes greedy episodes per member
@@ -57,8 +67,6 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     assert capsys.readouterr().out.count("finished earlier, skipped") == 6
 
     # `test --member`: each member's greedy policy from the final checkpoint reproduces its logged evaluation.
-    from multinav.evaluation import read_csv
-
     last = read_csv(run / "logs/continuous/evaluation.csv")[-1]
     models = "runs/tiny-dqn-shaped/seed0/models/continuous"
     for member, column in (("active", "active_length_mean"), ("passive", "length_mean"), ("output", "length_mean")):
@@ -109,6 +117,20 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     assert (figures / "fig6-reference-progress.png").is_file()
     assert main(["plot", "fig2a", "--in-progress"]) == 2
     assert "--in-progress: only for a deep-level figure" in capsys.readouterr().err
+
+
+def test_late_success_is_the_mean_of_the_last_evaluations_after_step_0():
+    from multinav.deep_plots import LATE_EVALUATIONS, DeepRun, late_success
+
+    # Step 0, then LATE_EVALUATIONS + 5 evaluations: the first 5 (all successes) fall out of the window, which
+    # holds 3 successes then failures, and the last one fails (what a final checkpoint alone would report).
+    success = [1.0] * 5 + [1.0, 1.0, 1.0] + [0.0] * (LATE_EVALUATIONS - 3)
+    rows = [{"step": 0.0, "success_rate": 1.0, "active_success_rate": 0.0}] + [
+        {"step": 500.0 * (i + 1), "success_rate": s, "active_success_rate": 1.0} for i, s in enumerate(success)]
+    run = DeepRun(seed=0, evaluation=rows, episodes=[], final=[], offset=0)
+    assert late_success(run, "success_rate") == 3 / LATE_EVALUATIONS
+    assert late_success(run, "active_success_rate") == 1.0
+    assert np.isnan(late_success(DeepRun(0, rows[:1], [], [], 0), "success_rate"))  # nothing after step 0
 
 
 def test_episode_windows_count_each_episode_in_the_window_of_the_step_it_ended_at():
