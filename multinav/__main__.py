@@ -129,7 +129,7 @@ def cmd_reproduce(args) -> int:
 def cmd_analyze(args) -> int:
     from multinav.analysis import analyze_command
 
-    return analyze_command(args.what, args.runs, args.window)
+    return analyze_command(args.what, args.runs, args.window, args.episodes, args.step)
 
 
 def cmd_bench(args) -> int:
@@ -243,14 +243,20 @@ def build_parser() -> argparse.ArgumentParser:
     automaton.set_defaults(func=cmd_automaton)
 
     analyze = sub.add_parser("analyze", help="measurements on runs (potential: learned vs exact V*; episodes: "
-                             "goal and sink episodes over training)")
-    analyze.add_argument("what", choices=["potential", "episodes"], help="potential: how informative the upper "
-                         "level's V̂* was as the potential of the bottom level (against the exact V* of its model); "
-                         "episodes: the bottom level's training episodes that reached the goal or the failure sink, "
-                         "per window of level steps")
+                             "goal and sink episodes over training; support: replay data near each member's "
+                             "greedy route)")
+    analyze.add_argument("what", choices=["potential", "episodes", "support"], help="potential: how informative "
+                         "the upper level's V̂* was as the potential of the bottom level (against the exact V* of its "
+                         "model); episodes: the bottom level's training episodes that reached the goal or the "
+                         "failure sink, per window of level steps; support: at a deep run's newest checkpoint, the "
+                         "replay rows near the states each member's greedy episodes visit")
     analyze.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories (<out>/<exp>/seed<S>); "
                          "potential: finished")
     analyze.add_argument("--window", type=int, default=100_000, help="episodes: level steps per window")
+    analyze.add_argument("--episodes", type=int, default=10, help="support: greedy episodes per member (the "
+                         "evaluation's at the checkpoint's step first)")
+    analyze.add_argument("--step", type=int, default=None, help="support: the checkpoint of this level step (default: "
+                         "the newest)")
     analyze.set_defaults(func=cmd_analyze)
 
     bench = sub.add_parser("bench", help="throughput against a baseline measured in the same run")

@@ -1,4 +1,4 @@
-"""``python -m multinav analyze potential|episodes RUN_DIR...``: measurements on runs.
+"""``python -m multinav analyze potential|episodes|support RUN_DIR...``: measurements on runs.
 
 ``episodes``: how a deep level's exploration went over its training, from its ``episodes.csv`` (written at every
 checkpoint, so a run still training counts up to its last one): per window of ``--window`` level steps, the
@@ -18,6 +18,14 @@ the upper level's γ):
   valued the state: crossing into it costs the lower agent a shaping penalty −Φ(s)) and the weighted mean of V̂*/V*;
 * per automaton state: the share of upper states with V* > 0 where V̂* is 0 (the "cliffs" of a learned potential;
   the exact V* has none).
+
+``support``: whether each member's greedy policy stays where its replay buffer has data. At a deep run's newest
+checkpoint (or the one of ``--step``), each member (active and passive with shaping, the single one without) plays the greedy episodes of the
+evaluation at that step (``--episodes`` of them, the logged ones first, as ``test``); for every state it visits, the
+replay rows of the same automaton state within ``SUPPORT_RADIUS`` cells (x, y) are counted. The passive learner of
+Algorithm 1 learns off-policy from the active one's transitions, so nothing corrects its values of actions the
+active learner rarely takes: a greedy route that leaves the data's support (few rows near it) is that extrapolation
+error at work; the active learner's own route is covered by construction.
 """
 
 from __future__ import annotations
@@ -149,12 +157,102 @@ def episodes_report(runs: list[str], window: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def analyze_command(what: str, runs: list[str], window: int = 100_000) -> int:
-    check(what in ("potential", "episodes"), "analyze", f"unknown analysis {what!r} (known: potential, episodes)")
+#: support: replay rows within this distance (cells, in x and y) of a visited state count as data near it.
+SUPPORT_RADIUS = 0.5
+#: support: a visited state with fewer replay rows near it than this is off the data's support.
+SPARSE_ROWS = 10
+
+
+def replay_support(route: np.ndarray, route_automaton: np.ndarray, states: np.ndarray,
+                   automaton: np.ndarray) -> np.ndarray:
+    """Per visited state (x, y first), the replay rows in the same automaton state within ``SUPPORT_RADIUS``."""
+    return np.array([int(((automaton == q) & (np.hypot(states[:, 0] - x[0], states[:, 1] - x[1]) < SUPPORT_RADIUS))
+                         .sum()) for x, q in zip(route, route_automaton)])
+
+
+def support_of_run(run_dir: str | Path, episodes: int, step: int | None = None) -> list[dict]:
+    """:func:`replay_support` of each member's greedy episodes at a deep run's checkpoint of ``step`` (None: the
+    newest; see the module docstring)."""
+    import json
+
+    from multinav.envs.registration import make_env
+    from multinav.hierarchy import load_experiment
+    from multinav.rllib.level import (CHECKPOINT_PREFIX, evaluation_seeds, latest_checkpoint, list_checkpoints,
+                                      load_module, load_policy, run_episodes)
+
+    run_dir = Path(run_dir)
+    check((run_dir / "run.yaml").is_file(), str(run_dir), "not a run directory (no run.yaml)")
+    level = load_experiment(str(run_dir / "run.yaml")).levels[-1]
+    check(level.env.kind == "continuous_rooms", str(run_dir), f"its bottom level is {level.env.kind}, not a deep level")
+    models = run_dir / "models" / level.name
+    check(models.is_dir(), str(models), "no checkpoints: has the level reached its first checkpoint?")
+    if step is not None:
+        kept = {int(p.name[len(CHECKPOINT_PREFIX):]): p for p in list_checkpoints(models)}
+        check(step in kept, "--step", f"no checkpoint of step {step} in {models} (kept: "
+              f"{', '.join(map(str, sorted(kept))) or 'none'})")
+    ckpt = latest_checkpoint(models if step is None else kept[step])
+    meta = json.loads((ckpt / "meta.json").read_text())
+    with np.load(ckpt / "replay.npz") as replay:  # PrioritizedReplay.get_state: the filled rows only
+        states, automaton = replay["data/state"], replay["data/automaton"]
+    size = len(states)
+    eval_seed = np.random.SeedSequence(meta["eval_seed"]["entropy"], spawn_key=tuple(meta["eval_seed"]["spawn_key"]))
+    seeds = evaluation_seeds(eval_seed, int(meta["step"]), episodes)
+    env = make_env(level.env, level.task, f"levels.{level.name}")
+    members = ["active", "passive"] if load_module(ckpt).members == 2 else ["output"]
+    results = []
+    for member in members:
+        policy = load_policy(ckpt, member)
+        near, ended, successes = [], [], 0
+        for seed in seeds:
+            visited = []
+
+            def recording(obs, visited=visited):
+                visited.append((np.asarray(obs["state"]), int(obs["automaton"])))
+                return policy(obs)
+
+            (_, _, success), = run_episodes(env, recording, [seed], float(meta["algorithm"]["gamma"]))
+            counts = replay_support(np.array([x for x, _ in visited]), np.array([q for _, q in visited]),
+                                    states, automaton)
+            near.append(counts)
+            successes += success
+            if not success:
+                ended.append(counts[-1])
+        near = np.concatenate(near)
+        results.append({"run": f"{run_dir.parent.name}/{run_dir.name}", "step": int(meta["step"]),
+                        "member": "single" if member == "output" else member, "replay_rows": size,
+                        "success": successes / len(seeds), "episodes": len(seeds),
+                        "sparse_share": float((near < SPARSE_ROWS).mean()), "median_rows": float(np.median(near)),
+                        "failed_end_rows": float(np.median(ended)) if ended else None})
+    return results
+
+
+def support_report(runs: list[str], episodes: int, step: int | None = None) -> str:
+    """A markdown table of :func:`support_of_run` for several runs, one row per run and member."""
+    head = (f"| run | step | member | greedy success | visited states with < {SPARSE_ROWS} replay rows near | "
+            "replay rows near a visited state (median) | where failed episodes end: rows near (median) |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for run in runs:
+        for r in support_of_run(run, episodes, step):
+            end = "-" if r["failed_end_rows"] is None else f"{r['failed_end_rows']:.0f}"
+            lines.append(f"| {r['run']} | {r['step']} | {r['member']} | {r['success']:.2f} ({r['episodes']} episodes) "
+                         f"| {100 * r['sparse_share']:.0f}% | {r['median_rows']:.0f} | {end} |")
+    lines.append("")
+    lines.append(f"Near: same automaton state, within {SUPPORT_RADIUS} cells in (x, y); of the replay's rows at the "
+                 "checkpoint.")
+    return "\n".join(lines) + "\n"
+
+
+def analyze_command(what: str, runs: list[str], window: int = 100_000, episodes: int = 10,
+                    step: int | None = None) -> int:
+    check(what in ("potential", "episodes", "support"), "analyze",
+          f"unknown analysis {what!r} (known: potential, episodes, support)")
     check(bool(runs), f"analyze {what}", "give at least one run directory")
     check(window > 0, "--window", f"must be > 0, got {window}")
+    check(episodes > 0, "--episodes", f"must be > 0, got {episodes}")
     for run in runs:
         check(Path(run).is_dir(), run, "no such run directory")
-    print(potential_report(runs) if what == "potential" else episodes_report(runs, window), end="")
+    reports = {"potential": lambda: potential_report(runs), "episodes": lambda: episodes_report(runs, window),
+               "support": lambda: support_report(runs, episodes, step)}
+    print(reports[what](), end="")
     return 0
 

@@ -94,6 +94,22 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
         assert line.split(" | ")[-1] == f"{goal}/{len(episodes)} ({100 * sink / len(episodes):.0f}% sink) |"
         assert line.split(" | ")[1] == str(int(episodes[-1]["step"]))
 
+    # `analyze support`: each member's greedy episodes at the newest checkpoint are the last logged evaluation's.
+    assert main(["analyze", "support", "runs/tiny-dqn-shaped/seed0", "runs/tiny-dqn/seed0", "--episodes", "2"]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].startswith("| run | step | member | greedy success | visited states with < 10 replay rows near")
+    for line, (run, member, column) in zip(table[2:5], (
+            ("tiny-dqn-shaped/seed0", "active", "active_success_rate"), ("tiny-dqn-shaped/seed0", "passive", "success_rate"),
+            ("tiny-dqn/seed0", "single", "success_rate"))):
+        cells = line.split(" | ")
+        last = read_csv(tmp_path / f"runs/{run}/logs/continuous/evaluation.csv")[-1]
+        assert cells[:3] == [f"| {run}", "1500", member]
+        assert cells[3] == f"{last[column]:.2f} (2 episodes)"
+    assert main(["analyze", "support", "runs/tiny-dqn/seed0", "--step", "7"]) == 2
+    assert "--step: no checkpoint of step 7" in capsys.readouterr().err
+    assert main(["analyze", "support", "runs/tiny-grid/seed0"]) == 2
+    assert "its bottom level is grid_rooms, not a deep level" in capsys.readouterr().err
+
     # A run still training: `plot` of the figure refuses (naming the command), `plot --in-progress` draws it too.
     (tmp_path / "runs/tiny-dqn/seed1/finished.json").unlink()
     assert main(["plot", "fig6-reference", "--outputs", "runs"]) == 2
@@ -131,6 +147,17 @@ def test_late_success_is_the_mean_of_the_last_evaluations_after_step_0():
     assert late_success(run, "success_rate") == 3 / LATE_EVALUATIONS
     assert late_success(run, "active_success_rate") == 1.0
     assert np.isnan(late_success(DeepRun(0, rows[:1], [], [], 0), "success_rate"))  # nothing after step 0
+
+
+def test_replay_support_counts_rows_of_the_same_automaton_state_within_the_radius():
+    from multinav.analysis import SUPPORT_RADIUS, replay_support
+
+    r = SUPPORT_RADIUS
+    states = np.array([[2.0, 4.0], [2.0 + 0.99 * r, 4.0], [2.0, 4.0 + r], [2.0, 4.0], [5.0, 5.0]])
+    automaton = np.array([0, 0, 0, 1, 0])
+    # (2, 4) in q0: itself and the row 0.99 r away; the row exactly r away is outside; the q1 row does not count.
+    route = np.array([[2.0, 4.0], [2.0, 4.0], [9.0, 9.0]])
+    assert replay_support(route, np.array([0, 1, 0]), states, automaton).tolist() == [2, 1, 0]
 
 
 def test_episode_windows_count_each_episode_in_the_window_of_the_step_it_ended_at():
