@@ -178,7 +178,7 @@ def support_of_run(run_dir: str | Path, episodes: int, step: int | None = None) 
     from multinav.envs.registration import make_env
     from multinav.hierarchy import load_experiment
     from multinav.rllib.level import (CHECKPOINT_PREFIX, evaluation_seeds, latest_checkpoint, list_checkpoints,
-                                      load_module, load_policy, run_episodes)
+                                      load_module, load_policy, run_episodes, stored_eval_seed)
 
     run_dir = Path(run_dir)
     check((run_dir / "run.yaml").is_file(), str(run_dir), "not a run directory (no run.yaml)")
@@ -195,8 +195,7 @@ def support_of_run(run_dir: str | Path, episodes: int, step: int | None = None) 
     with np.load(ckpt / "replay.npz") as replay:  # PrioritizedReplay.get_state: the filled rows only
         states, automaton = replay["data/state"], replay["data/automaton"]
     size = len(states)
-    eval_seed = np.random.SeedSequence(meta["eval_seed"]["entropy"], spawn_key=tuple(meta["eval_seed"]["spawn_key"]))
-    seeds = evaluation_seeds(eval_seed, int(meta["step"]), episodes)
+    seeds = evaluation_seeds(stored_eval_seed(meta), int(meta["step"]), episodes)
     env = make_env(level.env, level.task, f"levels.{level.name}")
     members = ["active", "passive"] if load_module(ckpt).members == 2 else ["output"]
     results = []

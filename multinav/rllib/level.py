@@ -98,6 +98,11 @@ def evaluation_seeds(eval_seed: np.random.SeedSequence, step: int, episodes: int
     return [int(s) for s in child_seed(eval_seed, step).generate_state(episodes)]
 
 
+def stored_eval_seed(meta: dict) -> np.random.SeedSequence:
+    """The evaluation stream a checkpoint's ``meta.json`` holds (see the module docstring)."""
+    return np.random.SeedSequence(meta["eval_seed"]["entropy"], spawn_key=tuple(meta["eval_seed"]["spawn_key"]))
+
+
 def obs_batch(obs: dict) -> dict:
     """A single product observation as an RLlib batch of one row."""
     return {"obs": {"state": torch.as_tensor(np.asarray(obs["state"], dtype=np.float32)).view(1, -1),
@@ -779,13 +784,12 @@ def test_episodes(run_level_cfg: LevelConfig, checkpoint: str | Path, episodes: 
     step = int(meta["step"])
     if episodes is None:
         episodes = int(meta["evaluation"]["episodes"])
-    stored_key = tuple(meta["eval_seed"]["spawn_key"])
     if seed is None:
-        eval_seed = np.random.SeedSequence(meta["eval_seed"]["entropy"], spawn_key=stored_key)
+        eval_seed = stored_eval_seed(meta)
     elif isinstance(seed, np.random.SeedSequence):
         eval_seed = child_seed(seed, SEED_EVAL)
     else:
-        eval_seed = np.random.SeedSequence(int(seed), spawn_key=stored_key)
+        eval_seed = np.random.SeedSequence(int(seed), spawn_key=tuple(meta["eval_seed"]["spawn_key"]))
     env = make_env(run_level_cfg.env, run_level_cfg.task, f"levels.{run_level_cfg.name}",
                    render_mode="ansi" if render else None)
     policy = load_policy(ckpt, member)
