@@ -20,9 +20,9 @@ the upper level's γ):
   the exact V* has none).
 
 ``support``: whether each member's greedy policy stays where its replay buffer has data. At a deep run's newest
-checkpoint (or the one of ``--step``), each member (active and passive with shaping, the single one without) plays the greedy episodes of the
-evaluation at that step (``--episodes`` of them, the logged ones first, as ``test``); for every state it visits, the
-replay rows of the same automaton state within ``SUPPORT_RADIUS`` cells (x, y) are counted. The passive learner of
+checkpoint (or the one of ``--step``), each member (active and passive with shaping, the single one without) plays
+the greedy episodes of the evaluation at that step (``--episodes`` of them, the logged ones first, as ``test``); for
+every state it visits, the replay rows of the same automaton state within ``SUPPORT_RADIUS`` cells (x, y) are counted. The passive learner of
 Algorithm 1 learns off-policy from the active one's transitions, so nothing corrects its values of actions the
 active learner rarely takes: a greedy route that leaves the data's support (few rows near it) is that extrapolation
 error at work; the active learner's own route is covered by construction.
@@ -178,7 +178,7 @@ def support_of_run(run_dir: str | Path, episodes: int, step: int | None = None) 
     from multinav.envs.registration import make_env
     from multinav.hierarchy import load_experiment
     from multinav.rllib.level import (CHECKPOINT_PREFIX, evaluation_seeds, latest_checkpoint, list_checkpoints,
-                                      load_module, load_policy, run_episodes, stored_eval_seed)
+                                      load_policy, run_episodes, stored_eval_seed)
 
     run_dir = Path(run_dir)
     check((run_dir / "run.yaml").is_file(), str(run_dir), "not a run directory (no run.yaml)")
@@ -194,10 +194,9 @@ def support_of_run(run_dir: str | Path, episodes: int, step: int | None = None) 
     meta = json.loads((ckpt / "meta.json").read_text())
     with np.load(ckpt / "replay.npz") as replay:  # PrioritizedReplay.get_state: the filled rows only
         states, automaton = replay["data/state"], replay["data/automaton"]
-    size = len(states)
     seeds = evaluation_seeds(stored_eval_seed(meta), int(meta["step"]), episodes)
     env = make_env(level.env, level.task, f"levels.{level.name}")
-    members = ["active", "passive"] if load_module(ckpt).members == 2 else ["output"]
+    members = ["active", "passive"] if meta["members"] == 2 else ["output"]
     results = []
     for member in members:
         policy = load_policy(ckpt, member)
@@ -218,7 +217,7 @@ def support_of_run(run_dir: str | Path, episodes: int, step: int | None = None) 
                 ended.append(counts[-1])
         near = np.concatenate(near)
         results.append({"run": f"{run_dir.parent.name}/{run_dir.name}", "step": int(meta["step"]),
-                        "member": "single" if member == "output" else member, "replay_rows": size,
+                        "member": "single" if member == "output" else member,
                         "success": successes / len(seeds), "episodes": len(seeds),
                         "sparse_share": float((near < SPARSE_ROWS).mean()), "median_rows": float(np.median(near)),
                         "failed_end_rows": float(np.median(ended)) if ended else None})
