@@ -35,12 +35,20 @@ class ExperimentConfig:
     seeds: list[int] | None = None  # explicit seeds (overrides runs and seed)
     out: str = "outputs"  # output root directory
     max_concurrent: int | None = None  # runs (Tune trials) at once; null = one per CPU of the machine or cluster
-    # Default 3, measured here (CPU time, office task at the paper's ratio, the C++ Q-net kernels, env steps/s per
-    # seed with 1/2/3/5 seeds per batch: shaped 176/140/116/90, plain 218/175/155/126): a 5-seed deep experiment alone
-    # on 2 cores is 2 trials of 3 + 2 seeds at once, 1.7 h projected for 700k shaped steps (5 trials of 1: 3.3 h;
-    # 2 + 2 + 1: 2.5 h; one of 5: 2.2 h). Fig. 6's two arms together are faster with 5 (one trial per arm and core:
-    # 2.2 h; with 3: 3.0 h): its files say so.
-    batch_seeds: int = 3  # deep experiments: seeds trained together per trial (one process, one stacked module)
+    # Deep experiments: seeds trained together per trial (one process, one stacked module); null: 3 if the deep
+    # levels update on env steps, 1 if on episodes (:attr:`seeds_per_trial`). Measured here, CPU time, office task:
+    # * at the paper's ratio (`update_on: steps`, the C++ Q-net kernels), env steps/s per seed with 1/2/3/5 seeds
+    #   per batch: shaped 176/140/116/90, plain 218/175/155/126; a 5-seed deep experiment alone on 2 cores is 2
+    #   trials of 3 + 2 seeds at once, 1.7 h projected for 700k shaped steps (5 trials of 1: 3.3 h; 2 + 2 + 1:
+    #   2.5 h; one of 5: 2.2 h). Fig. 6's two arms together are faster with 5 (one trial per arm and core: 2.2 h;
+    #   with 3: 3.0 h): its files say so.
+    # * at the reference's ratio (`update_on: episodes`), batching is slower: the same 4 runs (the ablation
+    #   shaped-reference-network-exact-epsilon, level steps 580k-600k, 2 trials at once) trained at 196-198 env
+    #   steps/s per seed 2 seeds to a trial and at 435-498 alone. An update follows a seed's own episode end, and
+    #   once the seeds learn their episodes end at different steps, so most updates are of one seed's members;
+    #   those cost 1.4-1.9x a lone seed's (its weights selected by copy, the full stacked gradients zeroed and
+    #   clipped), and acting for all seeds in one pass saves little at 16 SGD steps per episode.
+    batch_seeds: int | None = None
     overrides: list[str] = field(default_factory=list)  # the --set assignments that made this config from its file
     provenance: dict | None = None  # written into run.yaml (commit, diff, versions, map hashes); informative only
 
@@ -60,7 +68,7 @@ class ExperimentConfig:
                   "be its first and runs its length (or give seed and runs without seeds)")
         check(self.max_concurrent is None or self.max_concurrent > 0, f"{where}max_concurrent",
               f"must be > 0 or null, got {self.max_concurrent}")
-        check(0 < self.batch_seeds <= MAX_RUNS, f"{where}batch_seeds",
+        check(self.batch_seeds is None or 0 < self.batch_seeds <= MAX_RUNS, f"{where}batch_seeds",
               f"must be in [1, {MAX_RUNS}], got {self.batch_seeds}")
         names = [level.name for level in self.levels]
         for i, level in enumerate(self.levels):
@@ -74,6 +82,15 @@ class ExperimentConfig:
                       f"level {level.shaping.source!r} is not above this level")
                 check(Path(level.shaping.source).is_dir(), f"levels.{level.name}.shaping.from",
                       f"{level.shaping.source!r} is neither an upper level nor a run directory")
+
+    @property
+    def seeds_per_trial(self) -> int:
+        """``batch_seeds``, or its default for this experiment's deep levels (see the field's comment)."""
+        if self.batch_seeds is not None:
+            return self.batch_seeds
+        on_episodes = any(level.algorithm.kind == "dqn" and level.algorithm.update_on == "episodes"
+                          for level in self.levels)
+        return 1 if on_episodes else 3
 
     @property
     def run_seeds(self) -> list[int]:

@@ -239,16 +239,16 @@ def _is_deep(exp: ExperimentConfig) -> bool:
 
 
 def group_runs(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int) -> list[list[tuple]]:
-    """Trials: the seeds of a deep experiment in batches of its ``batch_seeds`` (hours; trained together in one
-    process and one stacked module, each seed with its own checkpoints); tabular runs in groups of at least 3, at most
-    4 groups per concurrent slot, which keeps the slots busy to the end while paying the trial start-up a handful of
-    times."""
+    """Trials: the seeds of a deep experiment in batches of its ``seeds_per_trial`` (``batch_seeds`` or its default;
+    hours; trained together in one process and one stacked module, each seed with its own checkpoints); tabular runs
+    in groups of at least 3, at most 4 groups per concurrent slot, which keeps the slots busy to the end while paying
+    the trial start-up a handful of times."""
     deep: dict[int, list[tuple]] = {}
     for item in pending:
         if _is_deep(item[0]):
             deep.setdefault(id(item[0]), []).append(item)
-    batches = [items[i:i + items[0][0].batch_seeds] for items in deep.values()
-               for i in range(0, len(items), items[0][0].batch_seeds)]
+    batches = [items[i:i + items[0][0].seeds_per_trial] for items in deep.values()
+               for i in range(0, len(items), items[0][0].seeds_per_trial)]
     tabular = [item for item in pending if not _is_deep(item[0])]
     n_groups = min(4 * max_concurrent, -(-len(tabular) // 3))
     return batches + [tabular[g::n_groups] for g in range(n_groups)]

@@ -184,3 +184,28 @@ def test_seeds_batch_into_trials_and_batching_is_not_identity(tmp_path):
 
     with pytest.raises(ConfigError, match="batch_seeds: must be in"):
         load_experiment(str(write_experiment(tmp_path, batch_seeds=0)))
+
+
+def test_batch_seeds_default_is_3_on_steps_and_1_on_episodes(tmp_path):
+    """Without ``batch_seeds``, seeds share trials of 3 when the deep level updates on env steps, and train alone
+    when it updates on episodes (where batching was measured slower: hierarchy.py's comment)."""
+    import yaml
+
+    from multinav.hierarchy import load_experiment
+    from multinav.runs import group_runs
+    from test_deep_runs import write_experiment
+
+    def trials(path):
+        exp = load_experiment(str(path))
+        return [[s for _, s in trial] for trial in group_runs([(exp, s) for s in exp.run_seeds], 2)]
+
+    on_steps = write_experiment(tmp_path, runs=5)
+    assert trials(on_steps) == [[0, 1, 2], [3, 4]]
+    raw = yaml.safe_load(on_steps.read_text())
+    raw["levels"][0]["algorithm"].update(update_on="episodes", updates_per_episode=16)
+    on_episodes = tmp_path / "episodes.yaml"
+    on_episodes.write_text(yaml.safe_dump(raw))
+    assert trials(on_episodes) == [[0], [1], [2], [3], [4]]
+    raw["batch_seeds"] = 2  # given, it is kept
+    on_episodes.write_text(yaml.safe_dump(raw))
+    assert trials(on_episodes) == [[0, 1], [2, 3], [4]]
