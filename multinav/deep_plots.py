@@ -36,8 +36,8 @@ from multinav.evaluation import atomic_write_text, read_csv
 from multinav.plots import SUCCESS_CRITERION, band
 
 #: Members as logged: (name in the table, prefix of the evaluation.csv columns, member of final.csv).
-MEMBERS = {"shaped": [("active", "active_", "active"), ("passive", "", "passive")],
-           "plain": [("single", "", "single")]}
+MEMBERS = {"pair": [("active", "active_", "active"), ("passive", "", "passive")],
+           "single": [("single", "", "single")]}
 #: The deep-level figures: Fig. 6 at the paper's stated replay ratio, at the reference's realised one, and the
 #: ablations of the shaped arm at the reference's ratio.
 DEEP_FIGURES = ("fig6", "fig6-reference", "fig6-ablations")
@@ -64,7 +64,7 @@ class Arm:
 
     name: str
     label: str
-    shaped: bool
+    pair: bool  # an active and a passive member: Algorithm 1's (shaped), or a tandem's (algorithm.tandem)
     time_limit: int
     episodes: int  # greedy episodes per evaluation
     runs: list[DeepRun]
@@ -98,9 +98,11 @@ def load_arm(exp, runs: str = "all") -> Arm | None:
                               int(evaluation[0]["total_step"] - evaluation[0]["step"])))
     if not loaded:
         return None
-    shaped = level.shaping is not None and getattr(level.algorithm, "passive", False)
-    label = ("DQN + our RS" if shaped else "Dueling DQN") + f" ({exp.name}, {len(loaded)} seeds)"
-    return Arm(exp.name, label, shaped, level.env.time_limit, level.evaluation.episodes, loaded)
+    shaped = level.shaping is not None
+    pair = getattr(level.algorithm, "passive" if shaped else "tandem", False)
+    kind = "DQN + our RS" if shaped else "Dueling DQN + a passive DQN (tandem)" if pair else "Dueling DQN"
+    return Arm(exp.name, f"{kind} ({exp.name}, {len(loaded)} seeds)", pair, level.env.time_limit,
+               level.evaluation.episodes, loaded)
 
 
 def _stack(arm: Arm, column: str) -> tuple[np.ndarray, np.ndarray]:
@@ -148,7 +150,7 @@ def table_rows(arms: list[Arm]) -> list[dict]:
     rows = []
     common = common_step(arms)
     for arm in arms:
-        for member, prefix, final_member in MEMBERS["shaped" if arm.shaped else "plain"]:
+        for member, prefix, final_member in MEMBERS["pair" if arm.pair else "single"]:
             steps, success = _stack(arm, f"{prefix}success_rate")
             finals = [next((r["success_rate"] for r in run.final if r["member"] == final_member), None)
                       for run in arm.runs]
@@ -197,7 +199,8 @@ def table_markdown(rows: list[dict]) -> str:
              else "none yet (no run has finished)")
     lines.append(f"Success criterion: greedy success rate ≥ {SUCCESS_CRITERION:.0%} (per evaluation: the config's "
                  f"episodes); final success: {final}. Members: active = the shaped learner that acts (the paper's plotted "
-                 "ρ̂^{b*}_0), passive = Algorithm 1's output, single = plain DQN.")
+                 "ρ̂^{b*}_0; in a tandem, on the true reward), passive = Algorithm 1's output (a tandem's passive learner), "
+                 "single = plain DQN.")
     return "\n".join(lines) + "\n"
 
 

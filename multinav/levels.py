@@ -68,6 +68,9 @@ class LevelConfig:
             raise ConfigError(f"{where}.algorithm.kind", "dqn needs a continuous_rooms level")
         if not tabular and not deep:
             raise ConfigError(f"{where}.algorithm.kind", f"{self.algorithm.kind} needs a tabular level")
+        if deep and self.algorithm.tandem:
+            check(self.shaping is None, f"{where}.algorithm.tandem", "is for a level without shaping (with shaping "
+                  "the passive learner is Algorithm 1's: algorithm.passive)")
         evaluations = self.algorithm.total_steps // self.evaluation.interval + 1
         check(evaluations <= MAX_EVALUATIONS, f"{where}.evaluation.interval",
               f"total_steps {self.algorithm.total_steps} / interval {self.evaluation.interval} = {evaluations} "

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from multinav.config import ConfigError, EnvConfig, EvaluationConfig, ShapingConfig, TaskConfig, from_dict
+from multinav.config import ConfigError, EnvConfig, EvaluationConfig, ShapingConfig, TaskConfig, from_dict, to_dict
 from multinav.envs.registration import make_env
 from multinav.evaluation import read_csv
 from multinav.levels import LevelConfig, LevelContext
@@ -274,6 +274,33 @@ def test_checkpoint_restore_gives_identical_greedy_actions(tmp_path):
         with torch.no_grad():
             torch.testing.assert_close(policy.module.q_values(deep.obs_batch(obs)["obs"]),
                                        trainer.module.q_values(deep.obs_batch(obs)["obs"]), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("tandem", [True, False])
+def test_a_tandem_trains_its_passive_learner_on_the_acting_ones_reward(tmp_path, tandem):
+    """``tandem`` (no shaping): two members on the true reward, so a passive member made equal to the active one
+    stays equal through further updates (same minibatches, same reward, same maths); with shaping (Algorithm 1's
+    pair, the control) the active member's reward is r + F and the copies part."""
+    level = corridor_level(400, shaped=not tandem, learning_starts=100, updates_per_step=1, tandem=tandem)
+    trainer = deep.DeepLevelTrainer(context(level, tmp_path))
+    assert trainer.members == 2 and trainer.reward_columns == (["rewards", "rewards"] if tandem else
+                                                               ["shaped_rewards", "rewards"])
+    trainer.train_until(150)
+    optimizer, = trainer.learner._named_optimizers.values()
+    with torch.no_grad():
+        for net in (trainer.module.qnet, trainer.module.target_qnet):
+            for param in net.parameters():
+                param[1] = param[0]
+        for state in optimizer.state.values():
+            for key in ("exp_avg", "exp_avg_sq", "step"):
+                state[key][1] = state[key][0]
+    updates = trainer.learner.num_sgd_steps[0]
+    trainer.train_until(250)
+    assert trainer.learner.num_sgd_steps[0] == updates + 100  # 4 SGD steps every 4 env steps
+    same = [torch.equal(param[0], param[1]) for param in trainer.module.qnet.parameters()]
+    assert all(same) if tandem else not all(same)
+    with pytest.raises(ConfigError, match="tandem: is for a level without shaping"):
+        from_dict(LevelConfig, {**to_dict(corridor_level(400, shaped=True, tandem=True))}, "levels.continuous")
 
 
 def test_unloadable_module_class_is_an_error(tmp_path):

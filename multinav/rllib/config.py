@@ -10,7 +10,8 @@ from multinav.config import check
 
 @dataclass
 class DQNConfig:
-    """Dueling Double DQN with prioritised replay; with shaping, the active/passive pair of Algorithm 1.
+    """Dueling Double DQN with prioritised replay; with shaping, the active/passive pair of Algorithm 1 (without
+    shaping, with ``tandem``, the same pair on the true reward).
 
     Defaults are the paper's (appendix, Fig. 6) and the reference's RLlib 1.13 settings (facts §3.6), except where a
     field's comment says otherwise.
@@ -42,6 +43,10 @@ class DQNConfig:
     hiddens: list[int] = field(default_factory=lambda: [64, 64])  # shared dense layers on the 6-d state (ReLU)
     block_units: int = 64  # units of the per-automaton-state block selected by the automaton state (ReLU)
     passive: bool = True  # with shaping: train a passive learner on the true reward and output it (Algorithm 1)
+    # Without shaping: a passive learner beside the acting one, both on the true reward, the passive one the
+    # output. A control for Algorithm 1's pair: the passive learner's difficulty without shaping's behaviour (the
+    # "tandem" setting of Ostrovski et al. 2021, where a passive DQN trained on an active one's replay falls behind).
+    tandem: bool = False
     network: Literal["paper", "reference"] = "paper"  # the paper's net, or the reference's graph (facts §3.6)
     timeout_terminal: bool = False  # treat time-limit truncations as terminal (no bootstrap), as RLlib 1.13 did
     checkpoint_interval: int = 20_000  # env steps between checkpoints (and one at the end)

@@ -30,9 +30,9 @@ itself, after that step's update), whatever the schedule. Timeouts are truncatio
 ``timeout_terminal``; the goal is terminal.
 
 Evaluation, at step 0 and every ``evaluation.interval`` steps (and at the end): ``evaluation.episodes`` greedy
-episodes of the output member (passive with shaping) and, on the same episode seeds, of the acting member (the
-active one, whose greedy policy ρ̂^{b*}_0 is the curve the paper plots for "DQN + our RS"; without shaping the one
-member is both), on a separate unshaped env. After training, ``evaluation.final_episodes`` greedy episodes per member
+episodes of the output member (passive with shaping, or in a ``tandem``) and, on the same episode seeds, of the
+acting member (the active one, whose greedy policy ρ̂^{b*}_0 is the curve the paper plots for "DQN + our RS"; with
+one member, it is both), on a separate unshaped env. After training, ``evaluation.final_episodes`` greedy episodes per member
 go to ``final.csv``. **Evaluation seeds**: the episodes of the
 evaluation at step s are reset with the seeds ``SeedSequence(E.entropy, spawn_key=E.spawn_key + (s,))
 .generate_state(episodes)``, where E is the level's evaluation stream (child 4 of the level's SeedSequence). They
@@ -309,9 +309,9 @@ class DeepLevelTrainer:
         for ctx in ctxs[1:]:
             if to_dict(ctx.level) != to_dict(self.level) or (ctx.potential is not None) != self.shaped:
                 raise ValueError("the seeds of a batch must train the same level with the same shaping setting")
-        self.members = 2 if self.shaped and cfg.passive else 1
-        if self.members == 2:
-            self.reward_columns = ["shaped_rewards", "rewards"]
+        self.members = 2 if (cfg.passive if self.shaped else cfg.tandem) else 1
+        if self.members == 2:  # active, passive (the same reward, r, in a tandem)
+            self.reward_columns = ["shaped_rewards" if self.shaped else "rewards", "rewards"]
         else:
             self.reward_columns = ["shaped_rewards" if self.shaped else "rewards"]
         self.runs = [SeedRun(self, ctx, group) for group, ctx in enumerate(ctxs)]

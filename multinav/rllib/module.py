@@ -24,8 +24,8 @@ pitfalls of RLlib #61961. Initialisation as the reference's Keras layers: Glorot
 
 **Members** sit on the leading axis of every parameter, in *groups*: a group is one seed's members, ``ACTIVE`` (trained
 on the shaped reward, acts: ``forward_exploration``) and ``PASSIVE`` (true reward, the output: ``forward_inference``,
-evaluation, restored policies) with shaping (Algorithm 1), or a single one that acts and is the output without
-(plain DQN). The members share nothing but the tensors' leading axis: every layer is one batched matmul over it, so a
+evaluation, restored policies) with shaping (Algorithm 1; in a ``tandem`` control both on the true reward), or a
+single one that acts and is the output (plain DQN). The members share nothing but the tensors' leading axis: every layer is one batched matmul over it, so a
 step of many costs far less than many steps of one. A module for a batch of seeds (``model_config["seeds"]``) holds
 one group per seed, each initialised from that seed's own generator exactly as the module of that seed alone
 (``model_config["seed"]``), so group g is, weight for weight, the solo module of seed g; the rows of a group are that
