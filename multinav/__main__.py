@@ -108,7 +108,7 @@ def cmd_plot(args) -> int:
     if args.out is not None:
         check_writable_dir(args.out, "--out")
     return plot_command(args.targets, args.out, args.ci, args.tolerance, args.outputs, args.together,
-                        args.in_progress)
+                        args.in_progress, args.deep)
 
 
 def cmd_tune(args) -> int:

@@ -26,10 +26,11 @@ import csv
 import io
 import sys
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from multinav.config import ConfigError, check
 from multinav.evaluation import atomic_write_text, read_csv
@@ -76,19 +77,20 @@ def read_final(path: Path) -> list[dict]:
         return [{k: v if k == "member" else float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
-def load_arm(exp, runs: str = "all") -> Arm | None:
+def load_arm(exp, runs: str = "all", directory: Path | None = None) -> Arm | None:
     """The runs of a deep experiment: ``all`` finished (a missing one is an error naming the command that trains
     it), the ``finished`` ones only, or every ``started`` one (an evaluation logged at its deep level, finished or
-    not); None if there is none."""
+    not); None if there is none. ``directory``: where its runs are (``seed<S>/``), if not ``exp.run_dir``'s."""
     check(runs in ("all", "finished", "started"), "runs", f"must be all, finished or started, got {runs!r}")
     level = exp.levels[-1]
     loaded = []
     for seed in exp.run_seeds:
-        logs = exp.run_dir(seed) / "logs" / level.name
-        finished = (exp.run_dir(seed) / "finished.json").is_file()
+        run_dir = exp.run_dir(seed) if directory is None else directory / f"seed{seed}"
+        logs = run_dir / "logs" / level.name
+        finished = (run_dir / "finished.json").is_file()
         if runs == "all":
-            check(finished, str(exp.run_dir(seed)),
-                  "not finished: run `python -m multinav reproduce <figure>` (it resumes what is missing)")
+            check(finished, str(run_dir), "not finished: run `python -m multinav reproduce <figure>` (it resumes "
+                  "what is missing)" if directory is None else "not finished (--in-progress draws it as it is)")
         elif not (finished or (runs == "started" and (logs / "evaluation.csv").is_file())):
             continue
         evaluation = read_csv(logs / "evaluation.csv")
@@ -274,10 +276,33 @@ def plot_deep_figure(figure: str, experiments: list, destination: Path, in_progr
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    rows = table_rows(arms)
-    draw(name, arms, Path(destination))
-    markdown = table_markdown(rows)
-    atomic_write_text(Path(destination) / f"{name}-table.md", markdown)
-    atomic_write_text(Path(destination) / f"{name}-table.csv", table_csv(rows))
-    print(f"{name}: {Path(destination) / name}.png, .pdf\n{markdown}")
+    write_deep_figure(name, arms, Path(destination))
     return 0
+
+
+def directory_experiment(directory: Path):
+    """The experiment whose runs an output directory holds (every ``seed*/`` in it, each with its run.yaml), for
+    those seeds; None if its runs' bottom level is not deep (or it holds no runs)."""
+    from multinav.hierarchy import load_experiment
+    from multinav.plots import seed_runs
+
+    runs = seed_runs(directory, None)
+    record = runs[0] / "run.yaml" if runs else None
+    if record is None or not record.is_file():  # not runs: plots.py's reading of the directory says what is wrong
+        return None
+    levels = (yaml.safe_load(record.read_text()) or {}).get("levels") or [{}]
+    if ((levels[-1] or {}).get("algorithm") or {}).get("kind") != "dqn":
+        return None
+    exp = load_experiment(str(record))
+    seeds = [int(run.name[4:]) for run in runs]
+    return replace(exp, seeds=seeds, seed=seeds[0], runs=len(seeds))
+
+
+def write_deep_figure(name: str, arms: list[Arm], destination: Path) -> None:
+    """``<destination>/<name>.png``, ``.pdf`` and its table (``-table.md``, ``-table.csv``)."""
+    rows = table_rows(arms)
+    draw(name, arms, destination)
+    markdown = table_markdown(rows)
+    atomic_write_text(destination / f"{name}-table.md", markdown)
+    atomic_write_text(destination / f"{name}-table.csv", table_csv(rows))
+    print(f"{name}: {destination / name}.png, .pdf\n{markdown}")

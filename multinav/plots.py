@@ -5,7 +5,9 @@ A target is a figure name (``fig2a``, ``fig2b``, ``fig3``, ``fig4``) or an exper
 ``experiments/<figure>/*.yaml``: it needs every run of each (``<outputs>/<the yaml's name>/seed<S>/`` finished, for
 the yaml's seeds), and names the command that trains the missing ones (``python -m multinav reproduce <figure>``).
 The directories among the targets are overlaid in one figure (every ``seed*/`` each holds), ``--together NAME``
-draws all targets in one figure.
+draws all targets in one figure. With ``--deep`` directories of deep runs make a figure like Fig. 6's instead
+(:mod:`multinav.deep_plots`: both members of an active/passive pair, the training episodes), of every seed each
+holds.
 
 A curve is the bottom level's greedy evaluation (``length_mean`` of ``logs/<last level of run.yaml>/evaluation.csv``)
 against ``total_step``, which already counts the upper levels' steps (the paper's shifted curves), as the mean over
@@ -365,24 +367,36 @@ def draw(name: str, curves: list[Curve], ci: str, out: Path) -> None:
 
 # ====================================================================================================== command
 def plot_command(targets: list[str], out: str | None, ci: str = "bootstrap", tolerance: float = 0.05,
-                 outputs_root: str = "outputs", together: str | None = None, in_progress: bool = False) -> int:
+                 outputs_root: str = "outputs", together: str | None = None, in_progress: bool = False,
+                 deep_figure: bool = False) -> int:
     """A figure and table per figure name, one of all the directories among the targets (or one figure
     ``together`` of everything); everything is read and checked before the first file is written. A deep-level
     figure (fig6, ...) is drawn alone, by :func:`multinav.deep_plots.plot_deep_figure` (``in_progress``: from the
-    runs still training too)."""
-    from multinav.deep_plots import DEEP_FIGURES, figure_experiments, plot_deep_figure
+    runs still training too); ``deep_figure``: the directories (deep runs only) as such a figure."""
+    from multinav.deep_plots import (DEEP_FIGURES, directory_experiment, figure_experiments, load_arm,
+                                     plot_deep_figure, write_deep_figure)
 
     deep = [t for t in targets if t in DEEP_FIGURES]
     check(not deep or len(targets) == 1, "plot", f"a deep-level figure ({', '.join(deep)}) is plotted alone")
-    check(not in_progress or bool(deep), "--in-progress", f"only for a deep-level figure ({', '.join(DEEP_FIGURES)})")
+    destination = Path(out) if out is not None else Path(outputs_root) / "figures"
     if deep:
-        experiments = figure_experiments(deep[0], outputs_root)
-        destination = Path(out) if out is not None else Path(outputs_root) / "figures"
-        return plot_deep_figure(deep[0], experiments, destination, in_progress)
-    check(ci in ("std", "bootstrap"), "--ci", f"must be std or bootstrap, got {ci!r}")
-    check(tolerance >= 0.0, "--tolerance", f"must be ≥ 0, got {tolerance}")
+        return plot_deep_figure(deep[0], figure_experiments(deep[0], outputs_root), destination, in_progress)
     check(together is None or ("/" not in together and bool(together)), "--together",
           f"must be a plain figure name, got {together!r}")
+    if deep_figure:  # output directories of deep runs as one figure like fig6's (both members of a pair)
+        experiments = {}
+        for target in targets:
+            experiments[Path(target)] = exp = directory_experiment(Path(target)) if Path(target).is_dir() else None
+            check(exp is not None, target, "not an output directory of a deep level's runs (--deep)")
+        arms = [load_arm(exp, "started" if in_progress else "all", path) for path, exp in experiments.items()]
+        check(any(arms), "plot", "no run has logged an evaluation yet")
+        name = together or "_vs_".join(path.resolve().name for path in experiments)
+        write_deep_figure(f"{name}-progress" if in_progress else name, [a for a in arms if a], destination)
+        return 0
+    check(not in_progress, "--in-progress", f"only for a deep-level figure ({', '.join(DEEP_FIGURES)}, or "
+          "--deep)")
+    check(ci in ("std", "bootstrap"), "--ci", f"must be std or bootstrap, got {ci!r}")
+    check(tolerance >= 0.0, "--tolerance", f"must be ≥ 0, got {tolerance}")
     figures, overlaid = [], []
     for target in targets:
         if target in FIGURES:
@@ -399,14 +413,13 @@ def plot_command(targets: list[str], out: str | None, ci: str = "bootstrap", tol
         figures.append(("_vs_".join(c.name for c in overlaid), overlaid))
     if together is not None:
         figures = [(together, [curve for _, curves in figures for curve in curves])]
-    out_dir = Path(out) if out is not None else Path(outputs_root) / "figures"
     for name, curves in figures:
         rows = [summarize(curve, tolerance) for curve in curves]
-        draw(name, curves, ci, out_dir)
+        draw(name, curves, ci, destination)
         markdown = table_markdown(rows, tolerance)
-        atomic_write_text(out_dir / f"{name}-table.csv", table_csv(rows))
-        atomic_write_text(out_dir / f"{name}-table.md", markdown)
-        print(f"{name}: {out_dir / name}.png, .pdf\n{markdown}")
+        atomic_write_text(destination / f"{name}-table.csv", table_csv(rows))
+        atomic_write_text(destination / f"{name}-table.md", markdown)
+        print(f"{name}: {destination / name}.png, .pdf\n{markdown}")
     return 0
 
 
@@ -425,8 +438,12 @@ def add_plot_arguments(parser: argparse.ArgumentParser) -> None:
                         help="relative gap to the exact optimum counted as converged, for the table (default 0.05)")
     parser.add_argument("--together", metavar="NAME", help="draw every target's curves in one figure NAME (e.g. "
                         "fig6 from outputs/office-dqn-shaped outputs/office-dqn)")
+    parser.add_argument("--deep", action="store_true",
+                        help="the targets (output directories of deep runs) as one figure like fig6's: both members "
+                        "of an active/passive pair, training episode lengths, its table (--together names it)")
     parser.add_argument("--in-progress", action="store_true",
-                        help="a deep-level figure from the runs still training too, as <figure>-progress (the table "
+                        help="a deep-level figure (or --deep) from the runs still training too, as "
+                        "<figure>-progress (the table "
                         "says up to which total_step every seed has evaluations)")
     parser.add_argument("--outputs", default="outputs", metavar="DIR",
                         help="root of the run outputs, where a figure's experiments are found (default outputs)")

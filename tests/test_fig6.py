@@ -30,7 +30,9 @@ def write_figure(root):
     shaped = {"name": "tiny-dqn-shaped", "runs": 2,
               "levels": [GRID, {**CONTINUOUS, "shaping": {"from": "grid"}}]}
     upper = {"name": "tiny-grid", "runs": 2, "levels": [GRID]}  # as fig6's upper levels: trained, not an arm
-    for exp in (plain, shaped, upper):
+    tandem = {"name": "tiny-dqn-tandem", "runs": 1,  # a passive DQN beside plain DQN's acting one
+              "levels": [{**CONTINUOUS, "algorithm": {**CONTINUOUS["algorithm"], "tandem": True}}]}
+    for exp in (plain, shaped, upper, tandem):
         (folder / f"{exp['name']}.yaml").write_text(yaml.safe_dump(exp, sort_keys=False))
 
 
@@ -39,7 +41,7 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     monkeypatch.chdir(tmp_path)
     assert main(["reproduce", "fig6-reference", "--out", "runs"]) == 0
     out = capsys.readouterr().out
-    assert "6 runs" in out and "done [6/6 runs]" in out
+    assert "7 runs" in out and "done [7/7 runs]" in out
     assert "env steps/s, ETA" in out  # the progress line of a deep run
     figures = tmp_path / "runs" / "figures"
     assert (figures / "fig6-reference.png").is_file() and (figures / "fig6-reference.pdf").is_file()
@@ -47,6 +49,7 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     assert table[0].startswith("experiment,member,seeds,evaluated_to,first_mean_success_95")
     rows = [line.split(",") for line in table[1:]]
     assert [(r[0], r[1]) for r in rows] == [("tiny-dqn-shaped", "active"), ("tiny-dqn-shaped", "passive"),
+                                            ("tiny-dqn-tandem", "active"), ("tiny-dqn-tandem", "passive"),
                                             ("tiny-dqn", "single")]
     run = tmp_path / "runs" / "tiny-dqn-shaped" / "seed0"
     # The late success column: each seed's evaluations after step 0 (fewer than LATE_EVALUATIONS here), per member.
@@ -54,7 +57,8 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     for line in table[1:]:
         row = dict(zip(header, line.split(",")))
         column = "active_success_rate" if row["member"] == "active" else "success_rate"
-        logs = [read_csv(tmp_path / f"runs/{row['experiment']}/seed{s}/logs/continuous/evaluation.csv") for s in (0, 1)]
+        logs = [read_csv(tmp_path / f"runs/{row['experiment']}/seed{s}/logs/continuous/evaluation.csv")
+                for s in range(int(row["seeds"]))]
         assert row["late_success_per_seed"] == " ".join(
             f"{np.mean([r[column] for r in log if r['step'] > 0]):.2f}" for log in logs)
     final = (run / "logs/continuous/final.csv").read_text().splitlines()
@@ -64,7 +68,7 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     assert evaluation[-3:] == ["active_length_mean", "active_success_rate", "active_return_mean"]
 
     assert main(["reproduce", "fig6-reference", "--out", "runs"]) == 0
-    assert capsys.readouterr().out.count("finished earlier, skipped") == 6
+    assert capsys.readouterr().out.count("finished earlier, skipped") == 7
 
     # `test --member`: each member's greedy policy from the final checkpoint reproduces its logged evaluation.
     last = read_csv(run / "logs/continuous/evaluation.csv")[-1]
@@ -118,19 +122,31 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     progress = (figures / "fig6-reference-progress-table.csv").read_text().splitlines()
     assert [line.split(",")[:4] for line in progress[1:]] == [  # shaped: shifted by the grid's 3000 steps
         ["tiny-dqn-shaped", "active", "2", "4500"], ["tiny-dqn-shaped", "passive", "2", "4500"],
+        ["tiny-dqn-tandem", "active", "1", "1500"], ["tiny-dqn-tandem", "passive", "1", "1500"],
         ["tiny-dqn", "single", "2", "1500"]]
     # Training successes compared at the level step every run got to (the unfinished seed's last episode).
     header = progress[0].split(",")
+    arms = {"tiny-dqn-shaped": 2, "tiny-dqn-tandem": 1, "tiny-dqn": 2}  # seeds
     common = min(read_csv(tmp_path / f"runs/{name}/seed{seed}/logs/continuous/episodes.csv")[-1]["step"]
-                 for name in ("tiny-dqn-shaped", "tiny-dqn") for seed in (0, 1))
-    for line, name in zip(progress[1:], ("tiny-dqn-shaped", "tiny-dqn-shaped", "tiny-dqn")):
+                 for name, seeds in arms.items() for seed in range(seeds))
+    for line, name in zip(progress[1:], ("tiny-dqn-shaped", "tiny-dqn-shaped", "tiny-dqn-tandem", "tiny-dqn-tandem",
+                                         "tiny-dqn")):
         row = dict(zip(header, line.split(",")))
         assert int(row["common_step"]) == common
         assert row["training_goal_by_common_step"] == " ".join(
             str(sum(int(e["success"]) for e in read_csv(tmp_path / f"runs/{name}/seed{seed}/logs/continuous/"
                                                                "episodes.csv") if e["step"] <= common))
-            for seed in (0, 1))
+            for seed in range(arms[name]))
     assert (figures / "fig6-reference-progress.png").is_file()
+    # The same arms from their output directories: the same figure and table, under the --together name.
+    assert main(["plot", "runs/tiny-dqn-shaped", "runs/tiny-dqn-tandem", "runs/tiny-dqn", "--deep", "--together",
+                 "arms", "--in-progress", "--out", "runs/figures"]) == 0
+    assert (figures / "arms-progress-table.csv").read_text() == "\n".join(progress) + "\n"
+    assert (figures / "arms-progress.png").is_file()
+    assert main(["plot", "runs/tiny-dqn-shaped", "runs/tiny-dqn", "--deep", "--out", "runs/figures"]) == 2
+    assert "runs/tiny-dqn/seed1: not finished (--in-progress draws it as it is)" in capsys.readouterr().err
+    assert main(["plot", "runs/tiny-dqn-shaped", "runs/tiny-grid", "--deep", "--in-progress"]) == 2
+    assert "runs/tiny-grid: not an output directory of a deep level's runs (--deep)" in capsys.readouterr().err
     assert main(["plot", "fig2a", "--in-progress"]) == 2
     assert "--in-progress: only for a deep-level figure" in capsys.readouterr().err
 
