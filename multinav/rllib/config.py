@@ -91,6 +91,10 @@ class DQNConfig:
         check(self.hiddens[-1] % 4 == 0, f"{where}.hiddens", f"the last size must be a multiple of 4, got {self.hiddens}")
         check(self.block_units % 4 == 0, f"{where}.block_units", f"must be a multiple of 4, got {self.block_units}")
 
+    def members(self, shaped: bool) -> int:
+        """Learners per seed: 2 (active, passive) with shaping and ``passive``, or without shaping and ``tandem``."""
+        return 2 if (self.passive if shaped else self.tandem) else 1
+
     @property
     def decay_steps(self) -> int:
         return self.epsilon_decay_steps or self.total_steps

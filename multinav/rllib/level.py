@@ -309,7 +309,7 @@ class DeepLevelTrainer:
         for ctx in ctxs[1:]:
             if to_dict(ctx.level) != to_dict(self.level) or (ctx.potential is not None) != self.shaped:
                 raise ValueError("the seeds of a batch must train the same level with the same shaping setting")
-        self.members = 2 if (cfg.passive if self.shaped else cfg.tandem) else 1
+        self.members = cfg.members(self.shaped)
         if self.members == 2:  # active, passive (the same reward, r, in a tandem)
             self.reward_columns = ["shaped_rewards" if self.shaped else "rewards", "rewards"]
         else:
