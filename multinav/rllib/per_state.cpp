@@ -14,7 +14,19 @@
 
 namespace {
 
-constexpr int VW = 16;  // floats per vector: one AVX-512 register (GCC/Clang split it where vectors are narrower)
+// The micro-kernel's tile, RMAX rows x CVMAX vectors of VW floats, is held in registers: RMAX * CVMAX accumulators,
+// CVMAX loads and a broadcast must fit the register file, or the tile spills to memory on every k. One AVX-512
+// tile on an AVX2 machine is 32 accumulators for 16 registers: measured 15x slower there (10 members x 64 rows,
+// forward 3.64 ms, backward 6.96 ms, against 0.25 and 0.47 with the AVX2 tile; AMD EPYC, znver3).
+#if defined(__AVX512F__)
+constexpr int VW = 16, CVMAX = 4, RMAX = 4;  // 32 zmm registers (measured on an AVX-512 Xeon in earlier sessions)
+#elif defined(__AVX__)
+// 16 ymm registers. Measured here (fwd / bwd ms, 10 members x 64 rows): 2 x 6 0.25 / 0.47, 4 x 2 0.26 / 0.55,
+// 8 x 1 0.23 / 0.68, 2 x 4 0.32 / 0.69, 1 x 8 0.30 / 0.55 (CVMAX x RMAX).
+constexpr int VW = 8, CVMAX = 2, RMAX = 6;
+#else
+constexpr int VW = 4, CVMAX = 2, RMAX = 6;  // 128-bit vectors (SSE: 16 registers; NEON: 32)
+#endif
 typedef float vf __attribute__((vector_size(VW * sizeof(float))));
 
 inline vf load(const float* p) { vf v; memcpy(&v, p, sizeof v); return v; }
@@ -31,7 +43,7 @@ inline void micro(int64_t K, const float* A, int64_t ar, int64_t ak, const float
     vf b[CV];
     for (int v = 0; v < CV; v++) b[v] = load(B + k * ldb + v * VW);
     for (int r = 0; r < R; r++) {
-      vf a = vf{} + A[r * ar + k * ak];
+      vf a = A[r * ar + k * ak] - vf{};  // a broadcast (x - 0 is x, folded; x + 0 is not: -0)
       for (int v = 0; v < CV; v++) c[r][v] += a * b[v];
     }
   }
@@ -43,7 +55,7 @@ template <int CV>
 inline void rows_of(int64_t M, int64_t K, const float* A, int64_t ar, int64_t ak, const float* B, int64_t ldb,
                     float* C, int64_t ldc, bool accumulate) {
   int64_t i = 0;
-  for (; i + 4 <= M; i += 4) micro<4, CV>(K, A + i * ar, ar, ak, B, ldb, C + i * ldc, ldc, accumulate);
+  for (; i + RMAX <= M; i += RMAX) micro<RMAX, CV>(K, A + i * ar, ar, ak, B, ldb, C + i * ldc, ldc, accumulate);
   for (; i < M; i++) micro<1, CV>(K, A + i * ar, ar, ak, B, ldb, C + i * ldc, ldc, accumulate);
 }
 
@@ -51,7 +63,7 @@ inline void rows_of(int64_t M, int64_t K, const float* A, int64_t ar, int64_t ak
 void gemm(int64_t M, int64_t N, int64_t K, const float* A, int64_t ar, int64_t ak, const float* B, int64_t ldb,
           float* C, int64_t ldc, bool accumulate) {
   int64_t j = 0;
-  for (; j + 4 * VW <= N; j += 4 * VW) rows_of<4>(M, K, A, ar, ak, B + j, ldb, C + j, ldc, accumulate);
+  for (; j + CVMAX * VW <= N; j += CVMAX * VW) rows_of<CVMAX>(M, K, A, ar, ak, B + j, ldb, C + j, ldc, accumulate);
   for (; j + VW <= N; j += VW) rows_of<1>(M, K, A, ar, ak, B + j, ldb, C + j, ldc, accumulate);
   for (; j < N; j++)
     for (int64_t i = 0; i < M; i++) {
