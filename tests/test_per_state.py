@@ -1,9 +1,11 @@
 """The C++ kernels of the deep level's Q-nets (multinav/rllib/per_state.cpp): the same values and gradients as torch's
-ops, the cases their loops split (row blocks of 4, column blocks of 64 and 16, a scalar tail, a kernel serving
-several runs), the same floats for a member alone or batched, and torch's ops when the kernels cannot be built."""
+ops, the cases their loops split (the register tile's row and column blocks, a scalar tail, a kernel serving several
+runs), the same floats for a member alone or batched, the whole SGD step in one call equal to the autograd step (and
+skipping a seed whose gradient is not finite), and torch's ops when the kernels cannot be built."""
 
 import logging
 
+import numpy as np
 import pytest
 import torch
 
@@ -133,3 +135,64 @@ def test_whole_net_kernel_matches_the_torch_ops(hiddens, block_units, shared_row
             torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
         with torch.no_grad():
             torch.testing.assert_close(net(*args, members), reference.detach(), rtol=1e-5, atol=1e-5)
+
+
+def _stepped_trainers(tmp_path, monkeypatch, shaped, grad_clip):
+    """Two batches of seeds 3 and 4 from the same state, 8 SGD steps each: one with the whole step in C++, one on
+    the autograd path (loss in torch, backward, clipping, MemberAdam)."""
+    from multinav.rllib import level as deep
+    from test_dqn import context, corridor_level
+
+    level = corridor_level(1000, shaped=shaped, learning_starts=300, updates_per_step=2, grad_clip=grad_clip)
+    pair = [deep.DeepLevelTrainer([context(level, tmp_path / f"{kind}{s}", seed=s) for s in (3, 4)])
+            for kind in ("whole", "autograd")]
+    for trainer in pair:
+        trainer.train_until(299)
+    real, calls = per_state.WholeSGDStep.__call__, []
+    monkeypatch.setattr(per_state.WholeSGDStep, "__call__", lambda *a, **k: calls.append(1) or real(*a, **k))
+    pair[0].update(pair[0].runs, 8)
+    monkeypatch.setattr(per_state.WholeSGDStep, "build", classmethod(lambda *a: None))
+    pair[1].update(pair[1].runs, 8)
+    assert len(calls) == 8 and pair[1].learner._whole_step is False
+    return pair
+
+
+@pytest.mark.skipif(per_state.library() is None, reason="no C++ compiler")
+@pytest.mark.parametrize("shaped, grad_clip", [(True, 40.0), (False, 40.0), (True, 1e-3)])  # 1e-3: every step clips
+def test_the_whole_sgd_step_in_one_call_is_the_autograd_step(tmp_path, monkeypatch, shaped, grad_clip):
+    from test_batched_seeds import member_state
+
+    whole, autograd = _stepped_trainers(tmp_path, monkeypatch, shaped, grad_clip)
+    for g in (0, 1):
+        expected = member_state(autograd, g)
+        got = member_state(whole, g)
+        assert got.keys() == expected.keys()
+        for key, value in expected.items():
+            torch.testing.assert_close(got[key], value, rtol=1e-4, atol=1e-6)  # float rounding only
+        np.testing.assert_allclose(whole.runs[g].replay.sum_tree, autograd.runs[g].replay.sum_tree, rtol=1e-4, atol=1e-5)
+    assert whole.learner.num_sgd_steps == autograd.learner.num_sgd_steps == [8, 8]
+    # The step did something: the online nets moved away from the targets (not synced within 8 steps).
+    online = dict(whole.module.qnet.named_parameters())
+    target = dict(whole.module.target_qnet.named_parameters())
+    assert all(not torch.equal(online[k], target[k]) for k in ("head_w", "weights.0"))
+
+
+@pytest.mark.skipif(per_state.library() is None, reason="no C++ compiler")
+def test_the_whole_sgd_step_skips_a_seed_whose_gradient_is_not_finite(tmp_path):
+    from multinav.rllib import level as deep
+    from test_batched_seeds import member_state
+    from test_dqn import context, corridor_level
+
+    level = corridor_level(1000, shaped=True, learning_starts=300, updates_per_step=2)
+    batch = deep.DeepLevelTrainer([context(level, tmp_path / f"s{s}", seed=s) for s in (3, 4)])
+    batch.train_until(299)
+    with torch.no_grad():
+        batch.module.qnet.head_b[3] = float("nan")  # the passive member of seed 4
+    before = [member_state(batch, g) for g in (0, 1)]
+    batch.update(batch.runs, 4)
+    assert batch.learner.num_sgd_steps == [4, 4] and batch.learner.num_skipped_steps == [0, 4]
+    after = [member_state(batch, g) for g in (0, 1)]
+    for key, value in before[1].items():  # seed 4: nothing stepped
+        torch.testing.assert_close(after[1][key], value, rtol=0, atol=0, equal_nan=True)
+    assert not torch.equal(after[0]["qnet.head_w"], before[0]["qnet.head_w"])  # seed 3 stepped
+    assert after[0]["adam.0.step"].tolist() == [4, 4] and after[1]["adam.0.step"].tolist() == [0, 0]

@@ -133,7 +133,7 @@ class Floor:
     def __init__(self, trainer, minibatches: int = 32):
         import torch
 
-        from multinav.rllib.per_state import dueling_q, per_state_relu
+        from multinav.rllib.per_state import WholeSGDStep, dueling_q, per_state_relu
 
         self.torch, self.per_state_relu, self.dueling_q = torch, per_state_relu, dueling_q
         cfg = trainer.cfg
@@ -146,6 +146,16 @@ class Floor:
         self.opt = torch.optim.Adam(self.params, lr=cfg.learning_rate, eps=cfg.adam_eps, fused=True)
         self.batches = [self._prepare(trainer) for _ in range(minibatches)]
         self.updates = 0
+        # The whole step in one call: the kernels' parameter order, Adam's state, one minibatch per seed.
+        self.lr, self.eps, self.delta, self.group = cfg.learning_rate, cfg.adam_eps, cfg.huber_delta, trainer.members
+        self.member_index = list(range(self.m))
+        self.kernel_params = [state[n].clone() for n in names[0:4:2] + names[1:4:2] + names[4:]]
+        self.kernel_target = [t.clone() for t in self.kernel_params]
+        self.whole_step = WholeSGDStep.build(self.kernel_params, self.kernel_target,
+                                             [torch.zeros_like(t) for t in self.kernel_params],
+                                             [torch.zeros_like(t) for t in self.kernel_params],
+                                             [torch.zeros(self.m) for _ in self.kernel_params])
+        self.whole = None if self.whole_step is None else [self._prepare_whole(trainer) for _ in range(minibatches)]
 
     def _prepare(self, trainer):
         """One minibatch of 64 rows of each seed's replay, per member, sorted by automaton state, routed."""
@@ -164,6 +174,21 @@ class Floor:
         q2 = q2.gather(1, order2)
         return (s, q, s2, q2, order2.argsort(dim=1), take(col["action"]), take(reward), take(col["terminated"]),
                 torch.ones_like(reward))
+
+    def _prepare_whole(self, trainer):
+        """One minibatch of 64 rows of each seed's replay, shared by its members, sorted by automaton state."""
+        torch = self.torch
+        rows = [run.replay.gather(run.replay.sample(1, trainer.cfg.batch_size, run.replay_rng)[0])
+                for run in trainer.runs]
+        col = {k: torch.from_numpy(np.stack([r[k] for r in rows])) for k in rows[0]}
+        order = col["automaton"].argsort(dim=1, stable=True)
+        take = lambda x: x.gather(1, order if x.dim() == 2 else order.unsqueeze(-1).expand_as(x))  # noqa: E731
+        columns = {k: take(v) for k, v in col.items()}
+        reward = torch.stack([columns["shaped_reward" if trainer.reward_columns[i % self.group] == "shaped_rewards"
+                                      else "reward"][i // self.group] for i in range(self.m)])
+        return (columns["state"], columns["automaton"], columns["next_state"], columns["next_automaton"],
+                columns["action"], reward, columns["terminated"], torch.ones_like(columns["terminated"],
+                                                                                  dtype=torch.float32))
 
     def _route(self, q):
         torch = self.torch
@@ -189,28 +214,23 @@ class Floor:
         return q if q is not None else self._q(p, x, self._route(automaton))  # without the C++ kernels
 
     def update(self, n: int) -> None:
-        torch = self.torch
+        """``n`` SGD steps of every member: one whole-step C++ call each, else torch's ops (without the kernels)."""
+        if self.whole is None:
+            self._update_with_torch(n)
+            return
         for _ in range(n):
-            s, q, s2, q2, back, action, reward, terminated, weights = self.batches[self.updates % len(self.batches)]
-            with torch.no_grad():
-                best = self._net(self.params, s2, q2).argmax(dim=-1, keepdim=True)
-                value = self._net(self.target, s2, q2).gather(-1, best).squeeze(-1).gather(1, back)
-                target = reward + self.gamma * (1 - terminated) * value
-            q = self._net(self.params, s, q).gather(-1, action.unsqueeze(-1)).squeeze(-1)
-            loss = (weights * torch.nn.functional.huber_loss(q, target, reduction="none")).mean(dim=1)
-            self.opt.zero_grad(set_to_none=True)
-            loss.sum().backward()
-            grads = [p.grad for p in self.params]
-            norm = torch.stack([torch.linalg.vector_norm(g.reshape(self.m, -1), dim=1) for g in grads]).norm(dim=0)
-            scale = (self.clip / (norm + 1e-6)).clamp(max=1.0)
-            if bool((scale < 1).any()):
-                torch._foreach_mul_(grads, [scale.view((self.m,) + (1,) * (g.dim() - 1)) for g in grads])
-            self.opt.step()
+            x, automaton, x2, automaton2, action, reward, terminated, weights = self.whole[self.updates % len(
+                self.whole)]
+            self.whole_step(self.member_index, self.group, x, automaton, x2, automaton2, action, reward, terminated,
+                            weights, gamma=self.gamma, huber_delta=self.delta, grad_clip=self.clip, lr=self.lr,
+                            betas=(0.9, 0.999), eps=self.eps)
             self.updates += 1
             if self.updates % 250 == 0:  # a target sync every 1000 env steps at 4 updates per step
-                torch._foreach_copy_(self.target, [p.detach() for p in self.params])
+                torch = self.torch
+                torch._foreach_copy_(self.kernel_target, self.kernel_params)
 
-
+    def _update_with_torch(self, n: int) -> None:
+        torch = self.torch
 def adam_with_denormals(trainer, share: float = 0.2, steps: int = 20) -> dict[bool, float]:
     """ms per Adam step of ``trainer``'s optimiser, flush-to-zero off and on, with ``share`` of its moments set to a
     denormal value, as long runs leave them (17-22% in finished 700k office runs: moments of units whose gradient

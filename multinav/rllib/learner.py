@@ -40,7 +40,8 @@ from ray.rllib.utils.metrics import (
     NUM_MODULE_STEPS_TRAINED_LIFETIME,
 )
 
-from multinav.rllib.module import legacy_block_layout
+from multinav.rllib.module import NEXT_OBS, StackedDuelingQNet, _groups_first, _split_obs, legacy_block_layout
+from multinav.rllib.per_state import WholeSGDStep
 
 logger = logging.getLogger(__name__)
 
@@ -216,6 +217,7 @@ class ActivePassiveDQNLearner(TorchLearner):
         groups = self.qmodule.groups
         self.num_target_updates, self.num_sgd_steps, self.num_skipped_steps = ([0] * groups for _ in COUNTERS)
         self._members_ok: list[bool] = []
+        self._whole_step: WholeSGDStep | None | bool = None  # False: no kernels (the autograd path)
 
     # --------------------------------------------------------------------------------------------- optimiser
     def configure_optimizers_for_module(self, module_id, config=None) -> None:
@@ -240,6 +242,71 @@ class ActivePassiveDQNLearner(TorchLearner):
     def _trained_groups(self) -> list[int]:
         groups = self.qmodule.train_groups
         return list(range(self.qmodule.groups)) if groups is None else list(groups)
+
+    def _uncompiled_update(self, batch: dict, **kwargs):
+        """One SGD step on a minibatch. The paper's net with the C++ kernels: the whole step in one call
+        (:class:`~multinav.rllib.per_state.WholeSGDStep`: the maths of the loss, clipping and Adam below, member after
+        member while its weights are in cache); otherwise TorchLearner's forward, loss, backward and step.
+        Measured (``bench dqn``, AVX2, 5 shaped seeds batched): 0.23 ms per member-update against 0.46 on the
+        autograd path with the kernels' passes; one seed 0.37 against 1.01."""
+        if isinstance(self.qmodule.qnet, StackedDuelingQNet) and list(batch) == [self.module_id]:
+            loss = self._whole_sgd_step(batch[self.module_id])
+            if loss is not None:
+                return {}, {self.module_id: loss}, {}
+        return super()._uncompiled_update(batch, **kwargs)
+
+    def _whole_sgd_step(self, columns) -> torch.Tensor | None:
+        qmodule, members = self.qmodule, self.qmodule.members
+        groups = self._trained_groups()
+        state, automaton = _groups_first(*_split_obs(columns[Columns.OBS]))
+        next_state, next_automaton = _groups_first(*_split_obs(columns[NEXT_OBS]))
+        if state.dim() == 2:  # one seed: a batch of one group
+            state, automaton, next_state, next_automaton = (t.unsqueeze(0) for t in (state, automaton, next_state,
+                                                                                      next_automaton))
+        rewards = torch.stack([_by_group(columns[c]) for c in self.reward_columns], dim=1)  # [g, members, n]
+        (optimizer,) = self._named_optimizers.values()
+        step = self._whole_step
+        if step is False:  # no kernels
+            return None
+        if step is None or step.tensors[2][0] is not optimizer.state[step.tensors[0][0]].get("exp_avg"):
+            step = self._whole_step = self._make_whole_step(optimizer)  # first use, or Adam's state was replaced
+            if step is None:
+                self._whole_step = False
+                return None
+        hp = optimizer.param_groups[0]
+        td_abs, losses, norms, stepped = step(
+            [g * members + j for g in groups for j in range(members)], members, state, automaton, next_state,
+            next_automaton, _by_group(columns[Columns.ACTIONS]), rewards.reshape(-1, rewards.shape[-1]),
+            _by_group(columns[TERMINATEDS]), _by_group(columns[WEIGHTS]), gamma=self.gamma,
+            huber_delta=self.huber_delta, grad_clip=self.grad_clip, lr=hp["lr"], betas=hp["betas"], eps=hp["eps"])
+        self.td_errors.append(td_abs)
+        self._last_losses, self._last_grad_norm = losses, norms
+        if self._count_sgd_step(groups, stepped) != groups:
+            optimizer._same_step = False  # (MemberAdam's own record: members stepped apart)
+        return losses.sum()
+
+    def _make_whole_step(self, optimizer) -> WholeSGDStep | None:
+        online = self.qmodule.qnet._take(None)  # block_w, block_b, head_w, head_b, hidden weights, hidden biases
+        target = self.qmodule.target_qnet._take(None)
+        online, target = online[4:] + online[:4], target[4:] + target[:4]  # the kernels' order: hidden layers first
+        for p in online:
+            optimizer._member_views(p)  # Adam's state, made on first use
+        adam = [optimizer.state[p] for p in online]
+        return WholeSGDStep.build(online, target, *([s[k] for s in adam] for k in ("exp_avg", "exp_avg_sq", "step")))
+
+    def _count_sgd_step(self, groups: list[int], finite: list[bool]) -> list[int]:
+        """Count an SGD step of ``groups``; a seed whose gradient is not finite (``finite``) skips it. Returns the
+        seeds stepped."""
+        stepped = []
+        for g, ok in zip(groups, finite):
+            self.num_sgd_steps[g] += 1
+            if ok:
+                stepped.append(g)
+            else:
+                self.num_skipped_steps[g] += 1
+                logger.warning("non-finite gradient: skipping this SGD step of seed index %d (%d so far)", g,
+                               self.num_skipped_steps[g])
+        return stepped
 
     # --------------------------------------------------------------------------------------------- loss
     def compute_loss_for_module(self, *, module_id, config, batch: dict[str, Any], fwd_out: dict[str, Any]):
@@ -269,15 +336,9 @@ class ActivePassiveDQNLearner(TorchLearner):
         """Step the members of the trained seeds, except a seed with a non-finite gradient (its step is skipped
         and counted, as a lone seed's whole step would be)."""
         members = self.qmodule.members
-        stepped = []
-        for g in self._trained_groups():
-            self.num_sgd_steps[g] += 1
-            if all(self._members_ok[g * members:(g + 1) * members]):
-                stepped.append(g)
-            else:
-                self.num_skipped_steps[g] += 1
-                logger.warning("non-finite gradient: skipping this SGD step of seed index %d (%d so far)", g,
-                               self.num_skipped_steps[g])
+        groups = self._trained_groups()
+        ok = self._members_ok
+        stepped = self._count_sgd_step(groups, [all(ok[g * members:(g + 1) * members]) for g in groups])
         if not stepped:
             return
         chosen = None if len(stepped) == self.qmodule.groups else [g * members + j for g in stepped

@@ -275,4 +275,125 @@ void dueling_q_backward(int64_t members, int64_t share, int64_t rows, const floa
   }
 }
 
+// One SGD step of the paper's Dueling DQN (double Q, importance-weighted Huber loss, global-norm clipping per member,
+// Adam per member) for the members in `member_index` (n_groups groups of `group` members: a seed's members share its
+// minibatch, batch b of x, automaton, next_x, next_automaton, actions, terminated, weights [n_groups, rows, ...]),
+// member after member: its three passes (s with activations kept, s' online, s' target), the loss and dL/dQ, the
+// backward into a scratch gradient, the norm; then, if every member of the group has a finite norm, the clipped Adam
+// step of each (else the group's step is skipped, stepped[b] = 0). A member's weights, its Adam state and its
+// gradient stay in cache from its first pass to its step, instead of each pass and the optimiser streaming over all
+// members. `params` / `target`: (hidden_w[l]..., hidden_b[l]..., block_w, block_b, head_w, head_b), member axis first
+// (as dueling_q_forward); exp_avg, exp_avg_sq the same shapes, steps[p] [members] (MemberAdam's state). rewards
+// [n_groups * group, rows]: each member's own column (shaped or true). Adam as torch's fused CPU kernel: m += (1 -
+// beta1)(g - m), v = beta2 v + (1 - beta2) g^2, p -= (lr / (1 - beta1^t)) m / (sqrt(v) / sqrt(1 - beta2^t) + eps).
+// Out: td_abs [n_groups * group, rows] (|Q(s, a) - target|), loss [n_groups * group], norm [n_groups * group].
+void dqn_sgd_step(int64_t n_groups, int64_t group, const int64_t* member_index, int64_t rows, int64_t d_in,
+                  const float* x, const int64_t* automaton, const float* next_x, const int64_t* next_automaton,
+                  const int64_t* actions, const float* rewards, const float* terminated, const float* weights,
+                  int64_t n_hidden, const int64_t* widths, int64_t n_automaton, int64_t units, int64_t n_actions,
+                  float* const* params, const float* const* target, float* const* exp_avg, float* const* exp_avg_sq,
+                  float* const* steps, float gamma, float delta, float max_norm, float lr, float beta1, float beta2,
+                  float eps, float* td_abs, float* loss, float* norm, uint8_t* stepped) {
+  const int64_t n_params = 2 * n_hidden + 4, n_head = 1 + n_actions;
+  std::vector<int64_t> size(n_params);  // floats per member of each parameter
+  int64_t in = d_in, total = units, per_member = 0;
+  for (int64_t l = 0; l < n_hidden; l++) {
+    size[l] = in * widths[l];
+    size[n_hidden + l] = widths[l];
+    total += widths[l];
+    in = widths[l];
+  }
+  size[2 * n_hidden] = n_automaton * in * units;
+  size[2 * n_hidden + 1] = n_automaton * units;
+  size[2 * n_hidden + 2] = units * n_head;
+  size[2 * n_hidden + 3] = n_head;
+  for (int64_t p = 0; p < n_params; p++) per_member += size[p];
+  std::vector<float> grad(group * per_member), saved(rows * total), q(rows * n_actions), q_next(rows * n_actions),
+      q_target(rows * n_actions), grad_q(rows * n_actions);
+  std::vector<const float*> net(n_params);
+  std::vector<float*> g_ptr(n_params);
+  auto member_net = [&](const float* const* stack, int64_t m) {
+    for (int64_t p = 0; p < n_params; p++) net[p] = stack[p] + m * size[p];
+  };
+  auto pass = [&](const float* const* stack, int64_t m, const float* xb, const int64_t* ab, float* out, float* keep) {
+    member_net(stack, m);
+    dueling_q_forward(1, 1, rows, xb, d_in, n_hidden, widths, net.data(), net.data() + n_hidden, net[2 * n_hidden],
+                      net[2 * n_hidden + 1], n_automaton, units, ab, net[2 * n_hidden + 2], net[2 * n_hidden + 3],
+                      n_actions, out, keep);
+  };
+  for (int64_t b = 0; b < n_groups; b++) {
+    const float *xb = x + b * rows * d_in, *nxb = next_x + b * rows * d_in;
+    const int64_t *ab = automaton + b * rows, *nab = next_automaton + b * rows, *act = actions + b * rows;
+    const float *term = terminated + b * rows, *w = weights + b * rows;
+    memset(grad.data(), 0, grad.size() * sizeof(float));
+    bool finite = true;
+    for (int64_t j = 0; j < group; j++) {
+      const int64_t i = b * group + j, m = member_index[i];
+      pass(params, m, xb, ab, q.data(), saved.data());
+      pass(params, m, nxb, nab, q_next.data(), nullptr);
+      pass(target, m, nxb, nab, q_target.data(), nullptr);
+      const float* r = rewards + i * rows;
+      float sum = 0.0f;
+      memset(grad_q.data(), 0, grad_q.size() * sizeof(float));
+      for (int64_t k = 0; k < rows; k++) {  // double Q: the online net picks a*, the target net values it
+        const float* qn = q_next.data() + k * n_actions;
+        int64_t best = 0;
+        for (int64_t a = 1; a < n_actions; a++)
+          if (qn[a] > qn[best]) best = a;  // the first of equal maxima, as argmax
+        const float y = r[k] + gamma * (1.0f - term[k]) * q_target[k * n_actions + best];
+        const float diff = q[k * n_actions + act[k]] - y, size_diff = diff < 0 ? -diff : diff;
+        td_abs[i * rows + k] = size_diff;
+        sum += w[k] * (size_diff < delta ? 0.5f * diff * diff : delta * (size_diff - 0.5f * delta));
+        grad_q[k * n_actions + act[k]] = w[k] * (diff > delta ? delta : diff < -delta ? -delta : diff) / (float)rows;
+      }
+      loss[i] = sum / (float)rows;
+      float* gm = grad.data() + j * per_member;
+      for (int64_t p = 0; p < n_params; p++) {
+        g_ptr[p] = gm;
+        gm += size[p];
+      }
+      member_net(params, m);
+      dueling_q_backward(1, 1, rows, xb, d_in, n_hidden, widths, net.data(), net[2 * n_hidden], n_automaton, units, ab,
+                         net[2 * n_hidden + 2], n_actions, saved.data(), grad_q.data(), g_ptr.data(),
+                         g_ptr.data() + n_hidden, g_ptr[2 * n_hidden], g_ptr[2 * n_hidden + 1], g_ptr[2 * n_hidden + 2],
+                         g_ptr[2 * n_hidden + 3]);
+      const float* g = grad.data() + j * per_member;
+      vf acc = vf{};
+      int64_t e = 0;
+      for (; e + VW <= per_member; e += VW) {
+        const vf v = load(g + e);
+        acc += v * v;
+      }
+      float squares = 0.0f;
+      for (int k = 0; k < VW; k++) squares += acc[k];
+      for (; e < per_member; e++) squares += g[e] * g[e];
+      norm[i] = __builtin_sqrtf(squares);
+      finite = finite && __builtin_isfinite(norm[i]);
+    }
+    stepped[b] = finite;
+    if (!finite) continue;
+    for (int64_t j = 0; j < group; j++) {
+      const int64_t i = b * group + j, m = member_index[i];
+      const float scale = max_norm / (norm[i] + 1e-6f);
+      const float* __restrict g = grad.data() + j * per_member;
+      for (int64_t p = 0; p < n_params; p++) {
+        const double t = (steps[p][m] += 1.0f);
+        const float step_size = (float)(lr / (1.0 - __builtin_pow(beta1, t)));
+        const float bc2_sqrt = (float)__builtin_sqrt(1.0 - __builtin_pow(beta2, t));
+        float* __restrict pm = params[p] + m * size[p];
+        float* __restrict mm = exp_avg[p] + m * size[p];
+        float* __restrict vm = exp_avg_sq[p] + m * size[p];
+        const bool clip = scale < 1.0f;  // a scale of 1 leaves the gradient as it is
+        for (int64_t e = 0; e < size[p]; e++) {
+          const float ge = clip ? g[e] * scale : g[e];
+          mm[e] = mm[e] + (1.0f - beta1) * (ge - mm[e]);
+          vm[e] = vm[e] * beta2 + (1.0f - beta2) * ge * ge;
+          pm[e] = pm[e] - step_size * mm[e] / (__builtin_sqrtf(vm[e]) / bc2_sqrt + eps);
+        }
+        g += size[p];
+      }
+    }
+  }
+}
+
 }  // extern "C"

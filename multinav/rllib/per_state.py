@@ -41,7 +41,8 @@ from torch.nn import functional as F
 logger = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("per_state.cpp")
-FLAGS = ["-O3", "-march=native", "-std=c++17", "-shared", "-fPIC"]
+# -fno-math-errno: sqrt need not set errno (never read), so Adam's loop vectorises (same results).
+FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-std=c++17", "-shared", "-fPIC"]
 _P, _I = ctypes.c_void_p, ctypes.c_int64
 _library: ctypes.CDLL | None | bool = False  # False: not tried yet; None: unavailable (torch path)
 
@@ -96,6 +97,8 @@ def library() -> ctypes.CDLL | None:
                                                   _I, _P, _P]
                 lib.dueling_q_backward.argtypes = [_I, _I, _I, _P, _I, _I, _P, _P, _P, _I, _I, _P, _P, _I, _P, _P,
                                                    _P, _P, _P, _P, _P, _P]
+                lib.dqn_sgd_step.argtypes = [_I, _I, _P, _I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _I, _P, _I, _I, _I,
+                                             _P, _P, _P, _P, _P, *[ctypes.c_float] * 7, _P, _P, _P, _P]
                 _library = lib
         if reason is not None:
             logger.warning("multinav: the deep level's Q-nets run on torch's ops, not the C++ kernels (%s); same "
@@ -209,3 +212,56 @@ def dueling_q(x: torch.Tensor, automaton: torch.Tensor, hidden_w: list[torch.Ten
         return None
     params = [t.contiguous() for t in (*hidden_w, *hidden_b, block_w, block_b, head_w, head_b)]
     return _DuelingQ.apply(x.contiguous(), automaton.long().contiguous(), share, len(hidden_w), *params)
+
+
+class WholeSGDStep:
+    """One whole SGD step of stacked paper Dueling nets in one C++ call (``dqn_sgd_step`` of ``per_state.cpp``):
+    double-Q Huber loss, backward, per-member global-norm clipping and Adam, member after member, in place on
+    ``params`` (hidden_w..., hidden_b..., block_w, block_b, head_w, head_b; member axis first) and the Adam state
+    (``exp_avg``, ``exp_avg_sq`` as the parameters, ``steps[p]`` [members]), reading ``target``. Made once for these
+    tensors (:meth:`build`; their addresses are read then): a new one is needed when any is replaced (Adam's state
+    on a restore)."""
+
+    def __init__(self, params, target, exp_avg, exp_avg_sq, steps):
+        tensors = (params, target, exp_avg, exp_avg_sq, steps)
+        if not all(t.is_contiguous() and t.dtype == torch.float32 for ts in tensors for t in ts):
+            raise ValueError("the whole SGD step updates in place: parameters and Adam state must be contiguous "
+                             "float32")
+        self.tensors = tensors  # held: the pointer arrays below point into them
+        self.pointers = [_pointers(ts) for ts in tensors]
+        self.n_hidden = n_hidden = (len(params) - 4) // 2
+        self.widths = (ctypes.c_int64 * max(1, n_hidden))(*[w.shape[-1] for w in params[:n_hidden]])
+        block_w, head_w = params[2 * n_hidden], params[2 * n_hidden + 2]
+        self.n_automaton, self.units, self.n_actions = block_w.shape[1], block_w.shape[-1], head_w.shape[-1] - 1
+        self._indices: dict[tuple, torch.Tensor] = {}
+
+    @classmethod
+    def build(cls, params, target, exp_avg, exp_avg_sq, steps) -> WholeSGDStep | None:
+        """The step for these tensors, or None without the kernels (the caller runs the autograd path: the same
+        maths)."""
+        return None if library() is None else cls(params, target, exp_avg, exp_avg_sq, steps)
+
+    def __call__(self, member_index: list[int], group: int, x: torch.Tensor, automaton: torch.Tensor,
+                 next_x: torch.Tensor, next_automaton: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor,
+                 terminated: torch.Tensor, weights: torch.Tensor, *, gamma: float, huber_delta: float,
+                 grad_clip: float, lr: float, betas: tuple[float, float],
+                 eps: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[bool]]:
+        """Step ``member_index``, ``group`` consecutive members to a seed whose minibatch is batch b of ``x``
+        [b, n, d], ``automaton`` [b, n] and the other columns [b, n]; ``rewards`` [b * group, n], each member's own.
+        Returns (|TD errors| [b * group, n], losses, gradient norms [b * group], whether each seed was stepped: a
+        non-finite norm skips its whole step)."""
+        batches, rows, d_in = x.shape
+        n = batches * group
+        td, loss, norm = torch.empty(n, rows), torch.empty(n), torch.empty(n)
+        stepped = (ctypes.c_uint8 * batches)()
+        columns = [t.contiguous() for t in (x, automaton.long(), next_x, next_automaton.long(), actions.long(),
+                                            rewards, terminated.float(), weights)]
+        key = tuple(member_index)
+        index = self._indices.get(key)
+        if index is None:
+            index = self._indices[key] = torch.tensor(member_index, dtype=torch.int64)
+        library().dqn_sgd_step(batches, group, index.data_ptr(), rows, d_in, *[c.data_ptr() for c in columns],
+                               self.n_hidden, self.widths, self.n_automaton, self.units, self.n_actions,
+                               *self.pointers, gamma, huber_delta, grad_clip, lr, betas[0], betas[1], eps,
+                               td.data_ptr(), loss.data_ptr(), norm.data_ptr(), stepped)
+        return td, loss, norm, [bool(v) for v in stepped]
