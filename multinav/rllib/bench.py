@@ -11,15 +11,17 @@ with ``--replay RUN_DIR``, the replay of that run's latest checkpoint of the sam
 in training a minibatch spans more automaton states, and the per-state block layer runs more, smaller matmuls.
 
 **Floor**: the fastest correct implementation of the same update found here, for the 10 members of 5 shaped seeds:
-the same network maths (dense [64, 64] → the selected 64-unit automaton block → dueling heads), double-Q Huber loss,
-per-member gradient clipping and Adam, on minibatches of the trainer's replay prepared before timing (rows sorted by
-automaton state), every pass of the net as one call of the C++ kernels ours uses (:func:`multinav.rllib.per_state.
-dueling_q`, its backward too: 1.5x faster in our loop than torch's ops), torch's fused Adam over the whole stacked
-tensors (one step count for all members; ours steps as one tensor only what rounds every member as it would alone),
-no RLlib, no env, no replay. Measured alternatives that were not faster here, with torch's ops: a hand-written
-backward (0.99× the time of autograd), all 10 blocks computed then one gathered (1.5× the time with 3 automaton states
-in a minibatch, the same with all 10; see module.py), the block kernels' gradient only for the gathered blocks (a
-sparse leaf; 1.16x faster than a dense one in the floor, 3-7% slower in our loop).
+the same maths (dense [64, 64] → the selected 64-unit automaton block → dueling heads, double-Q Huber loss,
+per-member gradient clipping and Adam), each SGD step one call of the C++ whole step ours trains with
+(:class:`multinav.rllib.per_state.WholeSGDStep`) on minibatches of the trainer's replay prepared before timing (rows
+sorted by automaton state, 32 of them cycled, so they stay in cache), no Python between steps, no RLlib, no env, no
+replay. Its share therefore measures everything around the update in our loop (RLlib's update path, the env, acting,
+replay sampling and priorities, minibatches fresh from the replay). Without the kernels it is the autograd loop of
+torch's ops. Measured alternatives that were slower here: the passes as C++ calls with torch's loss, autograd and
+fused Adam between them (0.31 ms per member-update against 0.16 for the whole step in one call, AVX2); with torch's
+ops, a hand-written backward (0.99× the time of autograd), all 10 blocks computed then one gathered (1.5× the time
+with 3 automaton states in a minibatch, the same with all 10; see module.py), the block kernels' gradient only for
+the gathered blocks (a sparse leaf; 1.16x faster than a dense one in the floor, 3-7% slower in our loop).
 
 Times are the CPU time of this process (``time.thread_time``): the machine is shared (the lead's runs hold both
 cores), and wall time would count the other processes' share of them; the configurations are interleaved in rounds,

@@ -8,7 +8,8 @@ Architecture of each member (the paper's "[64, 64, 64·|D|]" network with per-au
 
 Only the selected block of each row is computed. A pass of the paper's net is one C++ call, its backward another
 (:func:`multinav.rllib.per_state.dueling_q`): each member's rows go through its net, runs of equal automaton states
-(the sampler sorts its minibatches) through their state's block. The reference network, and the paper's where the
+(the sampler sorts its minibatches) through their state's block. Training steps the paper's net in one C++ call per
+SGD step (:class:`~multinav.rllib.per_state.WholeSGDStep`, from the learner), the same maths as the passes here. The reference network, and the paper's where the
 kernels cannot be built, run torch's ops: :class:`Routing` groups the rows of every member into runs of one state, and
 a per-state layer is one call over all (member, state) runs (:func:`~multinav.rllib.per_state.per_state_relu`, C++
 or torch's grouped matmul). Computing all |D| blocks with one batched matmul and keeping one throws away 90% of the

@@ -1,6 +1,15 @@
-"""C++ kernels of the deep level's Q-nets (``per_state.cpp``): the paper net's whole pass, forward and backward
-(:func:`dueling_q`), and the per-automaton-state layer ``relu(x @ W[g] + b[g])`` over runs of rows that select kernel
-g, forward and backward in one call per pass (:func:`per_state_relu`, the reference network's block layers).
+"""C++ kernels of the deep level's Q-nets (``per_state.cpp``): a whole SGD step of the paper's net, every member's
+three passes, loss, backward, clipping and Adam in one call (:class:`WholeSGDStep`, what training runs), the paper
+net's whole pass, forward and backward (:func:`dueling_q`: acting, evaluation, and the autograd path), and the
+per-automaton-state layer ``relu(x @ W[g] + b[g])`` over runs of rows that select kernel g, forward and backward in one
+call per pass (:func:`per_state_relu`, the reference network's block layers).
+
+Why the whole step in one call. Stepped pass by pass, each pass and the optimiser stream over all members' weights
+(10 members of the paper's net: 1.9 MB of weights, 7.5 MB with Adam's moments and the gradients, against 512 KB of L2
+per core here), and every step pays a dozen torch ops, autograd, clipping and Adam's per-tensor calls; member after
+member, one member's weights, moments and gradient stay in cache from its first pass to its Adam step. Measured
+(``bench dqn``, AMD EPYC with AVX2, idle, ms per member-update): 5 shaped seeds batched 0.25 against 0.46 on the
+autograd path with these kernels' passes, one seed 0.33 against 1.01; the whole call alone (the floor) 0.16.
 
 Why kernels of our own. On CPU ``torch.nn.functional.grouped_mm`` is a loop of ATen matmuls (a dispatch, views and a
 host read of the offsets per group), and the selected kernels must first be gathered into a new tensor. Measured here
