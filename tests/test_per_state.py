@@ -137,9 +137,10 @@ def test_whole_net_kernel_matches_the_torch_ops(hiddens, block_units, shared_row
             torch.testing.assert_close(net(*args, members), reference.detach(), rtol=1e-5, atol=1e-5)
 
 
-def _stepped_trainers(tmp_path, monkeypatch, shaped, grad_clip):
+def _stepped_trainers(tmp_path, monkeypatch, shaped, grad_clip, restore=False):
     """Two batches of seeds 3 and 4 from the same state, 8 SGD steps each: one with the whole step in C++, one on
-    the autograd path (loss in torch, backward, clipping, MemberAdam)."""
+    the autograd path (loss in torch, backward, clipping, MemberAdam); with ``restore``, each learner's state is
+    set from its own saved state after 4 steps (Adam's state becomes new tensors, as on a restore)."""
     from multinav.rllib import level as deep
     from test_dqn import context, corridor_level
 
@@ -148,21 +149,31 @@ def _stepped_trainers(tmp_path, monkeypatch, shaped, grad_clip):
             for kind in ("whole", "autograd")]
     for trainer in pair:
         trainer.train_until(299)
+    def steps(trainer):
+        trainer.update(trainer.runs, 4)
+        if restore:
+            trainer.learner.set_state(trainer.learner.get_state(not_components="metrics_logger"))
+        trainer.update(trainer.runs, 4)
+
     real, calls = per_state.WholeSGDStep.__call__, []
     monkeypatch.setattr(per_state.WholeSGDStep, "__call__", lambda *a, **k: calls.append(1) or real(*a, **k))
-    pair[0].update(pair[0].runs, 8)
+    steps(pair[0])
     monkeypatch.setattr(per_state.WholeSGDStep, "build", classmethod(lambda *a: None))
-    pair[1].update(pair[1].runs, 8)
+    steps(pair[1])
     assert len(calls) == 8 and pair[1].learner._whole_step is False
     return pair
 
 
 @pytest.mark.skipif(per_state.library() is None, reason="no C++ compiler")
-@pytest.mark.parametrize("shaped, grad_clip", [(True, 40.0), (False, 40.0), (True, 1e-3)])  # 1e-3: every step clips
-def test_the_whole_sgd_step_in_one_call_is_the_autograd_step(tmp_path, monkeypatch, shaped, grad_clip):
+@pytest.mark.parametrize("shaped, grad_clip, restore", [
+    (True, 40.0, False), (False, 40.0, False),
+    (True, 1e-3, False),  # every step clips
+    (True, 40.0, True),  # the step must follow Adam's state into its new tensors, not update the old ones
+])
+def test_the_whole_sgd_step_in_one_call_is_the_autograd_step(tmp_path, monkeypatch, shaped, grad_clip, restore):
     from test_batched_seeds import member_state
 
-    whole, autograd = _stepped_trainers(tmp_path, monkeypatch, shaped, grad_clip)
+    whole, autograd = _stepped_trainers(tmp_path, monkeypatch, shaped, grad_clip, restore)
     for g in (0, 1):
         expected = member_state(autograd, g)
         got = member_state(whole, g)
