@@ -37,11 +37,14 @@ class ExperimentConfig:
     max_concurrent: int | None = None  # runs (Tune trials) at once; null = one per CPU of the machine or cluster
     # Deep experiments: seeds trained together per trial (one process, one stacked module); null: 3 if the deep
     # levels update on env steps, 1 if on episodes (:attr:`seeds_per_trial`). Measured here, CPU time, office task:
-    # * at the paper's ratio (`update_on: steps`, the C++ Q-net kernels), env steps/s per seed with 1/2/3/5 seeds
-    #   per batch: shaped 176/140/116/90, plain 218/175/155/126; a 5-seed deep experiment alone on 2 cores is 2
-    #   trials of 3 + 2 seeds at once, 1.7 h projected for 700k shaped steps (5 trials of 1: 3.3 h; 2 + 2 + 1:
-    #   2.5 h; one of 5: 2.2 h). Fig. 6's two arms together are faster with 5 (one trial per arm and core: 2.2 h;
-    #   with 3: 3.0 h): its files say so.
+    # * at the paper's ratio (`update_on: steps`, the C++ Q-net kernels; an AVX-512 machine, before the whole SGD
+    #   step in one call), env steps/s per seed with 1/2/3/5 seeds per batch: shaped 176/140/116/90, plain
+    #   218/175/155/126; a 5-seed deep experiment alone on 2 cores is 2 trials of 3 + 2 seeds at once, 1.7 h
+    #   projected for 700k shaped steps (5 trials of 1: 3.3 h; 2 + 2 + 1: 2.5 h; one of 5: 2.2 h). Fig. 6's two
+    #   arms together are faster with 5 (one trial per arm and core: 2.2 h; with 3: 3.0 h): its files say so.
+    #   With the whole step in one call (AVX2 machine, `bench dqn`) batching gains less, shaped 320-360 alone and
+    #   86-109 per seed 5 to a batch, since the cost it shares, a step's fixed part, is now ≈ 0.3 ms of ≈ 0.8
+    #   (one seed); by that model 3 + 2 still beats 1 per trial (1.3 h against 1.9 h for 700k shaped steps).
     # * at the reference's ratio (`update_on: episodes`), batching is slower: the same 4 runs (the ablation
     #   shaped-reference-network-exact-epsilon, level steps 580k-600k, 2 trials at once) trained at 196-198 env
     #   steps/s per seed 2 seeds to a trial and at 435-498 alone. An update follows a seed's own episode end, and

@@ -156,11 +156,12 @@ def _stepped_trainers(tmp_path, monkeypatch, shaped, grad_clip, restore=False):
         trainer.update(trainer.runs, 4)
 
     real, calls = per_state.WholeSGDStep.__call__, []
-    monkeypatch.setattr(per_state.WholeSGDStep, "__call__", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(per_state.WholeSGDStep, "__call__",  # SGD steps per call: an update call's 4 in one
+                        lambda self, *a, **k: calls.append(a[2].shape[1] // k["rows_per_step"]) or real(self, *a, **k))
     steps(pair[0])
     monkeypatch.setattr(per_state.WholeSGDStep, "build", classmethod(lambda *a: None))
     steps(pair[1])
-    assert len(calls) == 8 and pair[1].learner._whole_step is False
+    assert calls == [4, 4] and pair[1].learner._whole_step is False
     return pair
 
 

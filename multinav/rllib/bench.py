@@ -40,6 +40,8 @@ SEEDS = 5
 #: Fig. 6 at the paper's ratio: (label, seeds, env steps per seed, shaped).
 FIG6 = [("shaped", 5, 700_000, True), ("plain", 5, 840_000, False)]
 CORES = 2
+#: SGD steps per update call of the trainer at the paper's ratio (16 minibatches every 4 env steps).
+CALL = 16
 
 
 def _office_level(shaped: bool):
@@ -157,7 +159,10 @@ class Floor:
                                              [torch.zeros_like(t) for t in self.kernel_params],
                                              [torch.zeros_like(t) for t in self.kernel_params],
                                              [torch.zeros(self.m) for _ in self.kernel_params])
-        self.whole = None if self.whole_step is None else [self._prepare_whole(trainer) for _ in range(minibatches)]
+        self.rows = cfg.batch_size
+        whole = None if self.whole_step is None else [self._prepare_whole(trainer) for _ in range(minibatches)]
+        self.whole = None if whole is None else [  # CALL minibatches in a row, as one update call hands them over
+            [torch.cat(columns, dim=1) for columns in zip(*whole[i:i + CALL])] for i in range(0, minibatches, CALL)]
 
     def _prepare(self, trainer):
         """One minibatch of 64 rows of each seed's replay, per member, sorted by automaton state, routed."""
@@ -216,19 +221,22 @@ class Floor:
         return q if q is not None else self._q(p, x, self._route(automaton))  # without the C++ kernels
 
     def update(self, n: int) -> None:
-        """``n`` SGD steps of every member: one whole-step C++ call each, else torch's ops (without the kernels)."""
+        """``n`` SGD steps of every member: ``CALL`` of them to a whole-step C++ call (as the trainer's update
+        calls), else torch's ops (without the kernels)."""
         if self.whole is None:
             self._update_with_torch(n)
             return
-        for _ in range(n):
-            x, automaton, x2, automaton2, action, reward, terminated, weights = self.whole[self.updates % len(
-                self.whole)]
+        torch = self.torch
+        for first in range(0, n, CALL):
+            steps = min(CALL, n - first)
+            rows = slice(0, steps * self.rows)
+            x, automaton, x2, automaton2, action, reward, terminated, weights = (
+                t[:, rows] for t in self.whole[(self.updates // CALL) % len(self.whole)])
             self.whole_step(self.member_index, self.group, x, automaton, x2, automaton2, action, reward, terminated,
-                            weights, gamma=self.gamma, huber_delta=self.delta, grad_clip=self.clip, lr=self.lr,
-                            betas=(0.9, 0.999), eps=self.eps)
-            self.updates += 1
-            if self.updates % 250 == 0:  # a target sync every 1000 env steps at 4 updates per step
-                torch = self.torch
+                            weights, rows_per_step=self.rows, gamma=self.gamma, huber_delta=self.delta,
+                            grad_clip=self.clip, lr=self.lr, betas=(0.9, 0.999), eps=self.eps)
+            self.updates += steps
+            if self.updates % (16 * CALL) == 0:  # a target sync every 1024 env steps at 4 updates per step
                 torch._foreach_copy_(self.kernel_target, self.kernel_params)
 
     def _update_with_torch(self, n: int) -> None:

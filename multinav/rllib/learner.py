@@ -218,6 +218,7 @@ class ActivePassiveDQNLearner(TorchLearner):
         self.num_target_updates, self.num_sgd_steps, self.num_skipped_steps = ([0] * groups for _ in COUNTERS)
         self._members_ok: list[bool] = []
         self._whole_step: WholeSGDStep | None | bool = None  # False: no kernels (the autograd path)
+        self._rows_per_step: int | None = None  # rows of an SGD step in a whole-step batch (None: all its rows)
 
     # --------------------------------------------------------------------------------------------- optimiser
     def configure_optimizers_for_module(self, module_id, config=None) -> None:
@@ -244,19 +245,30 @@ class ActivePassiveDQNLearner(TorchLearner):
         return list(range(self.qmodule.groups)) if groups is None else list(groups)
 
     def _uncompiled_update(self, batch: dict, **kwargs):
-        """One SGD step on a minibatch. The paper's net with the C++ kernels: the whole step in one call
-        (:class:`~multinav.rllib.per_state.WholeSGDStep`: the maths of the loss, clipping and Adam below, member after
-        member while its weights are in cache); otherwise TorchLearner's forward, loss, backward and step.
-        Measured (``bench dqn``, AVX2, 5 shaped seeds batched): 0.23 ms per member-update against 0.46 on the
-        autograd path with the kernels' passes; one seed 0.37 against 1.01."""
-        if isinstance(self.qmodule.qnet, StackedDuelingQNet) and list(batch) == [self.module_id]:
-            loss = self._whole_sgd_step(batch[self.module_id])
-            if loss is not None:
-                return {}, {self.module_id: loss}, {}
+        """SGD steps on a minibatch. The paper's net with the C++ kernels: every SGD step of the update call in one
+        call (:class:`~multinav.rllib.per_state.WholeSGDStep`: the maths of the loss, clipping and Adam below, member
+        after member while its weights are in cache; our iterator hands over the call's minibatches as one batch,
+        ``_rows_per_step`` rows to a step); otherwise TorchLearner's forward, loss, backward and step. Measured
+        (``bench dqn``, AVX2, 5 shaped seeds batched, ms per member-update): 0.46 on the autograd path with the
+        kernels' passes, 0.25 with one call per SGD step; one seed 1.01 and 0.33."""
+        step = self._whole_step_for_update()
+        if step is not None and list(batch) == [self.module_id]:
+            return {}, {self.module_id: self._whole_sgd_steps(step, batch[self.module_id])}, {}
         return super()._uncompiled_update(batch, **kwargs)
 
-    def _whole_sgd_step(self, columns) -> torch.Tensor | None:
-        qmodule, members = self.qmodule, self.qmodule.members
+    def _whole_step_for_update(self) -> WholeSGDStep | None:
+        """The whole-step call for the current tensors (made on first use, again if Adam's state was replaced, as
+        on a restore), or None: the autograd path (the reference network, no kernels)."""
+        if self._whole_step is False or not isinstance(self.qmodule.qnet, StackedDuelingQNet):
+            return None
+        (optimizer,) = self._named_optimizers.values()
+        step = self._whole_step
+        if step is None or step.tensors[2][0] is not optimizer.state[step.tensors[0][0]].get("exp_avg"):
+            step = self._whole_step = self._make_whole_step(optimizer) or False
+        return step or None
+
+    def _whole_sgd_steps(self, step: WholeSGDStep, columns) -> torch.Tensor:
+        members = self.qmodule.members
         groups = self._trained_groups()
         state, automaton = _groups_first(*_split_obs(columns[Columns.OBS]))
         next_state, next_automaton = _groups_first(*_split_obs(columns[NEXT_OBS]))
@@ -265,25 +277,19 @@ class ActivePassiveDQNLearner(TorchLearner):
                                                                                       next_automaton))
         rewards = torch.stack([_by_group(columns[c]) for c in self.reward_columns], dim=1)  # [g, members, n]
         (optimizer,) = self._named_optimizers.values()
-        step = self._whole_step
-        if step is False:  # no kernels
-            return None
-        if step is None or step.tensors[2][0] is not optimizer.state[step.tensors[0][0]].get("exp_avg"):
-            step = self._whole_step = self._make_whole_step(optimizer)  # first use, or Adam's state was replaced
-            if step is None:
-                self._whole_step = False
-                return None
         hp = optimizer.param_groups[0]
         td_abs, losses, norms, stepped = step(
             [g * members + j for g in groups for j in range(members)], members, state, automaton, next_state,
             next_automaton, _by_group(columns[Columns.ACTIONS]), rewards.reshape(-1, rewards.shape[-1]),
-            _by_group(columns[TERMINATEDS]), _by_group(columns[WEIGHTS]), gamma=self.gamma,
-            huber_delta=self.huber_delta, grad_clip=self.grad_clip, lr=hp["lr"], betas=hp["betas"], eps=hp["eps"])
+            _by_group(columns[TERMINATEDS]), _by_group(columns[WEIGHTS]),
+            rows_per_step=self._rows_per_step or state.shape[1], gamma=self.gamma, huber_delta=self.huber_delta,
+            grad_clip=self.grad_clip, lr=hp["lr"], betas=hp["betas"], eps=hp["eps"])
         self.td_errors.append(td_abs)
-        self._last_losses, self._last_grad_norm = losses, norms
-        if self._count_sgd_step(groups, stepped) != groups:
-            optimizer._same_step = False  # (MemberAdam's own record: members stepped apart)
-        return losses.sum()
+        self._last_losses, self._last_grad_norm = losses[-1], norms[-1]
+        for finite in stepped:
+            if self._count_sgd_step(groups, finite) != groups:
+                optimizer._same_step = False  # (MemberAdam's own record: members stepped apart)
+        return losses[-1].sum()
 
     def _make_whole_step(self, optimizer) -> WholeSGDStep | None:
         online = self.qmodule.qnet._take(None)  # block_w, block_b, head_w, head_b, hidden weights, hidden biases
@@ -359,7 +365,11 @@ class ActivePassiveDQNLearner(TorchLearner):
             rows = len(columns[Columns.ACTIONS])
             if module_id in self.module and rows and rows % minibatch_size == 0 and all(
                     isinstance(v, (torch.Tensor, dict)) for v in columns.values()):
-                return _InOrderMinibatches(module_id, dict(columns), rows, minibatch_size)
+                # The whole-step call takes all of them at once, minibatch after minibatch (_uncompiled_update).
+                whole = module_id == self.module_id and self._whole_step_for_update() is not None
+                self._rows_per_step = minibatch_size if whole else None
+                return _InOrderMinibatches(module_id, dict(columns), rows, rows if whole else minibatch_size)
+        self._rows_per_step = None  # RLlib's minibatches: one SGD step each
         return super()._create_iterator_if_necessary(
             training_data=training_data, num_total_minibatches=num_total_minibatches, num_epochs=num_epochs,
             minibatch_size=minibatch_size, shuffle_batch_per_epoch=shuffle_batch_per_epoch, **kwargs)

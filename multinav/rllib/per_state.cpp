@@ -275,9 +275,10 @@ void dueling_q_backward(int64_t members, int64_t share, int64_t rows, const floa
   }
 }
 
-// One SGD step of the paper's Dueling DQN (double Q, importance-weighted Huber loss, global-norm clipping per member,
-// Adam per member) for the members in `member_index` (n_groups groups of `group` members: a seed's members share its
-// minibatch, batch b of x, automaton, next_x, next_automaton, actions, terminated, weights [n_groups, rows, ...]),
+// n_steps consecutive SGD steps of the paper's Dueling DQN (double Q, importance-weighted Huber loss, global-norm
+// clipping per member, Adam per member) for the members in `member_index` (n_groups groups of `group` members: a
+// seed's members share its minibatches; step k's minibatch of group b is rows [k * rows, (k + 1) * rows) of batch b
+// of x, automaton, next_x, next_automaton, actions, terminated, weights [n_groups, n_steps * rows, ...]). Each step,
 // member after member: its three passes (s with activations kept, s' online, s' target), the loss and dL/dQ, the
 // backward into a scratch gradient, the norm; then, if every member of the group has a finite norm, the clipped Adam
 // step of each (else the group's step is skipped, stepped[b] = 0). A member's weights, its Adam state and its
@@ -286,8 +287,10 @@ void dueling_q_backward(int64_t members, int64_t share, int64_t rows, const floa
 // (as dueling_q_forward); exp_avg, exp_avg_sq the same shapes, steps[p] [members] (MemberAdam's state). rewards
 // [n_groups * group, rows]: each member's own column (shaped or true). Adam as torch's fused CPU kernel: m += (1 -
 // beta1)(g - m), v = beta2 v + (1 - beta2) g^2, p -= (lr / (1 - beta1^t)) m / (sqrt(v) / sqrt(1 - beta2^t) + eps).
-// Out: td_abs [n_groups * group, rows] (|Q(s, a) - target|), loss [n_groups * group], norm [n_groups * group].
-void dqn_sgd_step(int64_t n_groups, int64_t group, const int64_t* member_index, int64_t rows, int64_t d_in,
+// Out: td_abs [n_groups * group, n_steps * rows] (|Q(s, a) - target|), loss and norm [n_steps, n_groups * group],
+// stepped [n_steps, n_groups].
+void dqn_sgd_step(int64_t n_steps, int64_t n_groups, int64_t group, const int64_t* member_index, int64_t rows,
+                  int64_t d_in,
                   const float* x, const int64_t* automaton, const float* next_x, const int64_t* next_automaton,
                   const int64_t* actions, const float* rewards, const float* terminated, const float* weights,
                   int64_t n_hidden, const int64_t* widths, int64_t n_automaton, int64_t units, int64_t n_actions,
@@ -321,10 +324,14 @@ void dqn_sgd_step(int64_t n_groups, int64_t group, const int64_t* member_index, 
                       net[2 * n_hidden + 1], n_automaton, units, ab, net[2 * n_hidden + 2], net[2 * n_hidden + 3],
                       n_actions, out, keep);
   };
+  const int64_t stride = n_steps * rows;  // rows of a group's batch
+  const int64_t n_members = n_groups * group;
+  for (int64_t step = 0; step < n_steps; step++)
   for (int64_t b = 0; b < n_groups; b++) {
-    const float *xb = x + b * rows * d_in, *nxb = next_x + b * rows * d_in;
-    const int64_t *ab = automaton + b * rows, *nab = next_automaton + b * rows, *act = actions + b * rows;
-    const float *term = terminated + b * rows, *w = weights + b * rows;
+    const int64_t first = b * stride + step * rows;  // this step's minibatch of group b
+    const float *xb = x + first * d_in, *nxb = next_x + first * d_in;
+    const int64_t *ab = automaton + first, *nab = next_automaton + first, *act = actions + first;
+    const float *term = terminated + first, *w = weights + first;
     memset(grad.data(), 0, grad.size() * sizeof(float));
     bool finite = true;
     for (int64_t j = 0; j < group; j++) {
@@ -332,7 +339,8 @@ void dqn_sgd_step(int64_t n_groups, int64_t group, const int64_t* member_index, 
       pass(params, m, xb, ab, q.data(), saved.data());
       pass(params, m, nxb, nab, q_next.data(), nullptr);
       pass(target, m, nxb, nab, q_target.data(), nullptr);
-      const float* r = rewards + i * rows;
+      const float* r = rewards + i * stride + step * rows;
+      float* td = td_abs + i * stride + step * rows;
       float sum = 0.0f;
       memset(grad_q.data(), 0, grad_q.size() * sizeof(float));
       for (int64_t k = 0; k < rows; k++) {  // double Q: the online net picks a*, the target net values it
@@ -342,11 +350,11 @@ void dqn_sgd_step(int64_t n_groups, int64_t group, const int64_t* member_index, 
           if (qn[a] > qn[best]) best = a;  // the first of equal maxima, as argmax
         const float y = r[k] + gamma * (1.0f - term[k]) * q_target[k * n_actions + best];
         const float diff = q[k * n_actions + act[k]] - y, size_diff = diff < 0 ? -diff : diff;
-        td_abs[i * rows + k] = size_diff;
+        td[k] = size_diff;
         sum += w[k] * (size_diff < delta ? 0.5f * diff * diff : delta * (size_diff - 0.5f * delta));
         grad_q[k * n_actions + act[k]] = w[k] * (diff > delta ? delta : diff < -delta ? -delta : diff) / (float)rows;
       }
-      loss[i] = sum / (float)rows;
+      loss[step * n_members + i] = sum / (float)rows;
       float* gm = grad.data() + j * per_member;
       for (int64_t p = 0; p < n_params; p++) {
         g_ptr[p] = gm;
@@ -367,14 +375,14 @@ void dqn_sgd_step(int64_t n_groups, int64_t group, const int64_t* member_index, 
       float squares = 0.0f;
       for (int k = 0; k < VW; k++) squares += acc[k];
       for (; e < per_member; e++) squares += g[e] * g[e];
-      norm[i] = __builtin_sqrtf(squares);
-      finite = finite && __builtin_isfinite(norm[i]);
+      norm[step * n_members + i] = __builtin_sqrtf(squares);
+      finite = finite && __builtin_isfinite(norm[step * n_members + i]);
     }
-    stepped[b] = finite;
+    stepped[step * n_groups + b] = finite;
     if (!finite) continue;
     for (int64_t j = 0; j < group; j++) {
       const int64_t i = b * group + j, m = member_index[i];
-      const float scale = max_norm / (norm[i] + 1e-6f);
+      const float scale = max_norm / (norm[step * n_members + i] + 1e-6f);
       const float* __restrict g = grad.data() + j * per_member;
       for (int64_t p = 0; p < n_params; p++) {
         const double t = (steps[p][m] += 1.0f);

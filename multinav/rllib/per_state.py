@@ -106,7 +106,7 @@ def library() -> ctypes.CDLL | None:
                                                   _I, _P, _P]
                 lib.dueling_q_backward.argtypes = [_I, _I, _I, _P, _I, _I, _P, _P, _P, _I, _I, _P, _P, _I, _P, _P,
                                                    _P, _P, _P, _P, _P, _P]
-                lib.dqn_sgd_step.argtypes = [_I, _I, _P, _I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _I, _P, _I, _I, _I,
+                lib.dqn_sgd_step.argtypes = [_I, _I, _I, _P, _I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _I, _P, _I, _I, _I,
                                              _P, _P, _P, _P, _P, *[ctypes.c_float] * 7, _P, _P, _P, _P]
                 _library = lib
         if reason is not None:
@@ -224,8 +224,9 @@ def dueling_q(x: torch.Tensor, automaton: torch.Tensor, hidden_w: list[torch.Ten
 
 
 class WholeSGDStep:
-    """One whole SGD step of stacked paper Dueling nets in one C++ call (``dqn_sgd_step`` of ``per_state.cpp``):
-    double-Q Huber loss, backward, per-member global-norm clipping and Adam, member after member, in place on
+    """Whole SGD steps of stacked paper Dueling nets, consecutive ones in one C++ call (``dqn_sgd_step`` of
+    ``per_state.cpp``): double-Q Huber loss, backward, per-member global-norm clipping and Adam, member after member,
+    in place on
     ``params`` (hidden_w..., hidden_b..., block_w, block_b, head_w, head_b; member axis first) and the Adam state
     (``exp_avg``, ``exp_avg_sq`` as the parameters, ``steps[p]`` [members]), reading ``target``. Made once for these
     tensors (:meth:`build`; their addresses are read then): a new one is needed when any is replaced (Adam's state
@@ -252,25 +253,30 @@ class WholeSGDStep:
 
     def __call__(self, member_index: list[int], group: int, x: torch.Tensor, automaton: torch.Tensor,
                  next_x: torch.Tensor, next_automaton: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor,
-                 terminated: torch.Tensor, weights: torch.Tensor, *, gamma: float, huber_delta: float,
-                 grad_clip: float, lr: float, betas: tuple[float, float],
-                 eps: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[bool]]:
-        """Step ``member_index``, ``group`` consecutive members to a seed whose minibatch is batch b of ``x``
-        [b, n, d], ``automaton`` [b, n] and the other columns [b, n]; ``rewards`` [b * group, n], each member's own.
-        Returns (|TD errors| [b * group, n], losses, gradient norms [b * group], whether each seed was stepped: a
-        non-finite norm skips its whole step)."""
-        batches, rows, d_in = x.shape
+                 terminated: torch.Tensor, weights: torch.Tensor, *, rows_per_step: int, gamma: float,
+                 huber_delta: float, grad_clip: float, lr: float, betas: tuple[float, float],
+                 eps: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[list[bool]]]:
+        """Step ``member_index``, ``group`` consecutive members to a seed whose rows are batch b of ``x``
+        [b, n, d], ``automaton`` [b, n] and the other columns [b, n]; ``rewards`` [b * group, n], each member's own:
+        n / ``rows_per_step`` SGD steps, on consecutive minibatches of ``rows_per_step`` rows. Returns (|TD errors|
+        [b * group, n], losses and gradient norms [steps, b * group], whether each seed was stepped [steps][b]: a
+        non-finite norm skips the seed's whole step)."""
+        batches, total_rows, d_in = x.shape
+        steps, rest = divmod(total_rows, rows_per_step)
+        if rest or not steps:
+            raise ValueError(f"{total_rows} rows are not whole minibatches of {rows_per_step}")
         n = batches * group
-        td, loss, norm = torch.empty(n, rows), torch.empty(n), torch.empty(n)
-        stepped = (ctypes.c_uint8 * batches)()
+        td, loss, norm = torch.empty(n, total_rows), torch.empty(steps, n), torch.empty(steps, n)
+        stepped = (ctypes.c_uint8 * (steps * batches))()
         columns = [t.contiguous() for t in (x, automaton.long(), next_x, next_automaton.long(), actions.long(),
                                             rewards, terminated.float(), weights)]
         key = tuple(member_index)
         index = self._indices.get(key)
         if index is None:
             index = self._indices[key] = torch.tensor(member_index, dtype=torch.int64)
-        library().dqn_sgd_step(batches, group, index.data_ptr(), rows, d_in, *[c.data_ptr() for c in columns],
+        library().dqn_sgd_step(steps, batches, group, index.data_ptr(), rows_per_step, d_in,
+                               *[c.data_ptr() for c in columns],
                                self.n_hidden, self.widths, self.n_automaton, self.units, self.n_actions,
                                *self.pointers, gamma, huber_delta, grad_clip, lr, betas[0], betas[1], eps,
                                td.data_ptr(), loss.data_ptr(), norm.data_ptr(), stepped)
-        return td, loss, norm, [bool(v) for v in stepped]
+        return td, loss, norm, [[bool(v) for v in stepped[k * batches:(k + 1) * batches]] for k in range(steps)]
