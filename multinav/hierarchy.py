@@ -50,7 +50,9 @@ class ExperimentConfig:
     #   steps/s per seed 2 seeds to a trial and at 435-498 alone. An update follows a seed's own episode end, and
     #   once the seeds learn their episodes end at different steps, so most updates are of one seed's members;
     #   those cost 1.4-1.9x a lone seed's (its weights selected by copy, the full stacked gradients zeroed and
-    #   clipped), and acting for all seeds in one pass saves little at 16 SGD steps per episode.
+    #   clipped), and acting for all seeds in one pass saves little at 16 SGD steps per episode. (Measured before the
+    #   whole SGD step in one C++ call, which steps only the chosen seeds' members of the paper's net; the
+    #   reference network still takes the torch path.)
     batch_seeds: int | None = None
     overrides: list[str] = field(default_factory=list)  # the --set assignments that made this config from its file
     provenance: dict | None = None  # written into run.yaml (commit, diff, versions, map hashes); informative only

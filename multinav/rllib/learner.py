@@ -14,6 +14,10 @@ by row as RLlib does), and :meth:`ActivePassiveDQNLearner.update_groups` trains 
 seed whose update is due while the others' are not: ``update_on: episodes``, or a seed catching up after a resume).
 Counters (SGD steps, skipped steps, target syncs) are per seed.
 
+With the paper's network and the C++ kernels the same maths runs outside torch: an update call's SGD steps, in
+order, in one call of :class:`~multinav.rllib.per_state.WholeSGDStep` (:meth:`ActivePassiveDQNLearner.
+_uncompiled_update`); the torch path above runs for the reference network, or without a C++ compiler.
+
 The target nets are synced by the sampler (:meth:`ActivePassiveDQNLearner.sync_target_networks`) every
 ``target_update_interval`` env steps: the sampler knows the env steps, and with SGD steps once per episode a check
 after each update call would sync at episode ends instead.
