@@ -19,8 +19,9 @@
 #
 # Full run: python -m multinav train --params experiments/fig6/office-dqn-shaped.yaml
 #   (the upper levels take seconds, per seed; the 5 seeds' continuous levels train together in one trial,
-#   batch_seeds 5 below: with the C++ Q-net kernels `python -m multinav bench dqn` measures ≈90 env steps/s per
-#   seed early and ≈80 on late replay (`--replay`), ≈2.4 h; before them `reproduce fig6` took 6.75 h at ≈33 → 26).
+#   batch_seeds 5 below: with the whole SGD step in one C++ call, `reproduce fig6` ran ≈85 env steps/s per seed
+#   over its first 350k steps on a 2-core AVX2 machine, ≈2.3 h for the figure (REPRODUCTION.md, Cost); before the
+#   C++ kernels it took 6.75 h at ≈33 → 26).
 # Short profile for this machine (≈20 min per run at level 0):
 #   python -m multinav train --params experiments/fig6/office-dqn-shaped.yaml \
 #     --set levels.continuous.algorithm.total_steps=100000
@@ -28,8 +29,9 @@
 name: office-dqn-shaped
 runs: 5
 seed: 0
-# The two arms of Fig. 6 together run fastest with each arm's 5 seeds in one trial (one per core): 2.2 h projected
-# against 3.0 h with the default 3 (multinav/hierarchy.py, measured with multinav/rllib/bench.py's configurations).
+# The two arms of Fig. 6 together: each arm's 5 seeds in one trial, one per core (with the per-pass kernels 2.2 h
+# projected against 3.0 h with the default 3; with the whole step in one call batching gains little, 1.14x, and
+# one trial per arm keeps the two arms on the two cores: multinav/hierarchy.py, multinav/rllib/bench.py).
 batch_seeds: 5
 out: outputs
 levels:

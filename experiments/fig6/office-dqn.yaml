@@ -22,9 +22,9 @@
 #   * evaluation every 5000 env steps exactly, with its own seeded env (not RLlib's iteration-based schedule).
 #
 # Full run: python -m multinav train --params experiments/fig6/office-dqn.yaml
-#   (the 5 seeds train together in one trial, batch_seeds 5 below: with the C++ Q-net kernels `python -m multinav
-#   bench dqn` measures ≈126 env steps/s per seed early and ≈110 on late replay (`--replay`), ≈2.1 h; before them
-#   `reproduce fig6` took 6.0 h at ≈47 → 36).
+#   (the 5 seeds train together in one trial, batch_seeds 5 below: with the whole SGD step in one C++ call,
+#   `reproduce fig6` ran ≈140 env steps/s per seed over its first 580k steps on a 2-core AVX2 machine, ≈1.75 h;
+#   before the C++ kernels it took 6.0 h at ≈47 → 36).
 # Short profile for this machine (≈25 min per run; ε decay scaled to 5/6 of the steps as in the paper):
 #   python -m multinav train --params experiments/fig6/office-dqn.yaml \
 #     --set levels.continuous.algorithm.total_steps=120000 \
@@ -32,8 +32,9 @@
 name: office-dqn
 runs: 5
 seed: 0
-# The two arms of Fig. 6 together run fastest with each arm's 5 seeds in one trial (one per core): 2.2 h projected
-# against 3.0 h with the default 3 (multinav/hierarchy.py, measured with multinav/rllib/bench.py's configurations).
+# The two arms of Fig. 6 together: each arm's 5 seeds in one trial, one per core (with the per-pass kernels 2.2 h
+# projected against 3.0 h with the default 3; with the whole step in one call batching gains little, 1.14x, and
+# one trial per arm keeps the two arms on the two cores: multinav/hierarchy.py, multinav/rllib/bench.py).
 batch_seeds: 5
 out: outputs
 levels:
