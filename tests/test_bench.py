@@ -1,4 +1,5 @@
-"""bench dqn on a run's replay (``--replay``): which checkpoints it takes, and that it trains on exactly their rows."""
+"""bench dqn on a run's replay (``--replay``): which checkpoints it takes, and that it trains on exactly their rows;
+the floor trains every member, with the kernels and on torch's ops."""
 
 import os
 
@@ -48,3 +49,23 @@ def test_a_directory_without_an_intact_checkpoint_is_refused_naming_the_flag(tmp
     with pytest.raises(ConfigError) as err:
         bench.replay_checkpoints(tmp_path)
     assert err.value.where == "--replay" and "no intact checkpoint" in err.value.what
+
+
+@pytest.mark.parametrize("kernels", [True, False])
+def test_the_floor_steps_every_member(tmp_path, monkeypatch, kernels):
+    from multinav.rllib import per_state
+
+    trainer = bench._trainer(True, 2, tmp_path)
+    if not kernels:
+        monkeypatch.setattr(per_state, "_library", None)
+    elif per_state.library() is None:
+        pytest.skip("no C++ compiler")
+    floor = bench.Floor(trainer, minibatches=16)
+    assert (floor.whole is None) == (not kernels)
+    params = floor.kernel_params if kernels else floor.params
+    before = [p.detach().clone() for p in params]
+    floor.update(bench.CALL + 3)  # a whole call and a part of one
+    assert floor.updates == bench.CALL + 3
+    for b, p in zip(before, params):
+        moved = (p.detach() - b).reshape(floor.m, -1).abs().amax(dim=1)
+        assert bool((moved > 0).all()), "every member's every parameter moves (dense Adam)"

@@ -241,6 +241,27 @@ class Floor:
 
     def _update_with_torch(self, n: int) -> None:
         torch = self.torch
+        for _ in range(n):
+            s, q, s2, q2, back, action, reward, terminated, weights = self.batches[self.updates % len(self.batches)]
+            with torch.no_grad():
+                best = self._net(self.params, s2, q2).argmax(dim=-1, keepdim=True)
+                value = self._net(self.target, s2, q2).gather(-1, best).squeeze(-1).gather(1, back)
+                target = reward + self.gamma * (1 - terminated) * value
+            q = self._net(self.params, s, q).gather(-1, action.unsqueeze(-1)).squeeze(-1)
+            loss = (weights * torch.nn.functional.huber_loss(q, target, reduction="none")).mean(dim=1)
+            self.opt.zero_grad(set_to_none=True)
+            loss.sum().backward()
+            grads = [p.grad for p in self.params]
+            norm = torch.stack([torch.linalg.vector_norm(g.reshape(self.m, -1), dim=1) for g in grads]).norm(dim=0)
+            scale = (self.clip / (norm + 1e-6)).clamp(max=1.0)
+            if bool((scale < 1).any()):
+                torch._foreach_mul_(grads, [scale.view((self.m,) + (1,) * (g.dim() - 1)) for g in grads])
+            self.opt.step()
+            self.updates += 1
+            if self.updates % 250 == 0:  # a target sync every 1000 env steps at 4 updates per step
+                torch._foreach_copy_(self.target, [p.detach() for p in self.params])
+
+
 def adam_with_denormals(trainer, share: float = 0.2, steps: int = 20) -> dict[bool, float]:
     """ms per Adam step of ``trainer``'s optimiser, flush-to-zero off and on, with ``share`` of its moments set to a
     denormal value, as long runs leave them (17-22% in finished 700k office runs: moments of units whose gradient
