@@ -12,8 +12,8 @@ in training a minibatch spans more automaton states, and the per-state block lay
 
 **Floor**: the fastest correct implementation of the same update found here, for the 10 members of 5 shaped seeds:
 the same maths (dense [64, 64] → the selected 64-unit automaton block → dueling heads, double-Q Huber loss,
-per-member gradient clipping and Adam), each SGD step one call of the C++ whole step ours trains with
-(:class:`multinav.rllib.per_state.WholeSGDStep`) on minibatches of the trainer's replay prepared before timing (rows
+per-member gradient clipping and Adam), 16 SGD steps (an update call's) to one call of the C++ whole step ours
+trains with (:class:`multinav.rllib.per_state.WholeSGDStep`) on minibatches of the trainer's replay prepared before timing (rows
 sorted by automaton state, 32 of them cycled, so they stay in cache), no Python between steps, no RLlib, no env, no
 replay. Its share therefore measures everything around the update in our loop (RLlib's update path, the env, acting,
 replay sampling and priorities, minibatches fresh from the replay). Without the kernels it is the autograd loop of
@@ -145,10 +145,6 @@ class Floor:
         self.m, self.d, self.gamma, self.clip = net.members, net.n_automaton, cfg.gamma, cfg.grad_clip
         names = ["weights.0", "biases.0", "weights.1", "biases.1", "block_w", "block_b", "head_w", "head_b"]
         state = net.state_dict()
-        self.params = [state[n].clone().requires_grad_(True) for n in names]
-        self.target = [t.detach().clone() for t in self.params]
-        self.opt = torch.optim.Adam(self.params, lr=cfg.learning_rate, eps=cfg.adam_eps, fused=True)
-        self.batches = [self._prepare(trainer) for _ in range(minibatches)]
         self.updates = 0
         # The whole step in one call: the kernels' parameter order, Adam's state, one minibatch per seed.
         self.lr, self.eps, self.delta, self.group = cfg.learning_rate, cfg.adam_eps, cfg.huber_delta, trainer.members
@@ -159,10 +155,16 @@ class Floor:
                                              [torch.zeros_like(t) for t in self.kernel_params],
                                              [torch.zeros_like(t) for t in self.kernel_params],
                                              [torch.zeros(self.m) for _ in self.kernel_params])
-        self.rows = cfg.batch_size
-        whole = None if self.whole_step is None else [self._prepare_whole(trainer) for _ in range(minibatches)]
-        self.whole = None if whole is None else [  # CALL minibatches in a row, as one update call hands them over
-            [torch.cat(columns, dim=1) for columns in zip(*whole[i:i + CALL])] for i in range(0, minibatches, CALL)]
+        self.rows, self.whole = cfg.batch_size, None
+        if self.whole_step is not None:  # CALL minibatches in a row, as one update call hands them over
+            whole = [self._prepare_whole(trainer) for _ in range(minibatches)]
+            self.whole = [[torch.cat(columns, dim=1) for columns in zip(*whole[i:i + CALL])]
+                          for i in range(0, minibatches, CALL)]
+        else:  # without the kernels: the autograd loop of torch's ops
+            self.params = [state[n].clone().requires_grad_(True) for n in names]
+            self.target = [t.detach().clone() for t in self.params]
+            self.opt = torch.optim.Adam(self.params, lr=cfg.learning_rate, eps=cfg.adam_eps, fused=True)
+            self.batches = [self._prepare(trainer) for _ in range(minibatches)]
 
     def _prepare(self, trainer):
         """One minibatch of 64 rows of each seed's replay, per member, sorted by automaton state, routed."""
