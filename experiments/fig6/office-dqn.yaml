@@ -32,10 +32,13 @@
 name: office-dqn
 runs: 5
 seed: 0
-# The two arms of Fig. 6 together: each arm's 5 seeds in one trial, one per core (with the per-pass kernels 2.2 h
-# projected against 3.0 h with the default 3; with the whole step in one call batching gains little, 1.14x, and
-# one trial per arm keeps the two arms on the two cores: multinav/hierarchy.py, multinav/rllib/bench.py).
-batch_seeds: 5
+# Seeds per trial: 3 (trials of 3 + 2 seeds per arm). With the whole SGD step in one C++ call batching gains little
+# (1.14x, `bench dqn`), so what decides is how the trials pack onto 2 cores. The shaped arm is 5 x 700k steps x 2
+# members = 7.0 M member-steps, the plain arm 5 x 840k x 1 = 4.2 M. One trial per arm (batch_seeds 5) leaves a core
+# idle once the plain arm ends: 7.0 units of wall. Trials of 3 + 2 seeds per arm run shaped 4.2 + plain 1.7 on one
+# core and shaped 2.8 + plain 2.5 on the other: 5.9 units, 16% less (with the per-pass kernels, when batching
+# gained more, 5 was faster: multinav/hierarchy.py).
+batch_seeds: 3
 out: outputs
 levels:
   - name: continuous
