@@ -18,10 +18,10 @@
 #     paper's plotted ρ̂^{b*}_0) in active_length_mean/active_success_rate, on the same episodes.
 #
 # Full run: python -m multinav train --params experiments/fig6/office-dqn-shaped.yaml
-#   (the upper levels take seconds, per seed; the 5 seeds' continuous levels train together in one trial,
-#   batch_seeds 5 below: with the whole SGD step in one C++ call, `reproduce fig6` ran ≈85 env steps/s per seed
-#   over its first 350k steps on a 2-core AVX2 machine, ≈2.3 h for the figure (REPRODUCTION.md, Cost); before the
-#   C++ kernels it took 6.75 h at ≈33 → 26).
+#   (the upper levels take seconds, per seed; the continuous levels train 3 + 2 seeds to a trial, batch_seeds
+#   below: `reproduce fig6` took 2.4 h on a 2-core AVX2 machine with the whole SGD step in one C++ call, one trial
+#   per arm for its first 1.7 h (shaped ≈63-87 env steps/s per seed), then 3 + 2 (108-184) (REPRODUCTION.md,
+#   Fig. 6, the third sample); before the C++ kernels it took 6.75 h at ≈33 → 26).
 # Short profile for this machine (≈20 min per run at level 0):
 #   python -m multinav train --params experiments/fig6/office-dqn-shaped.yaml \
 #     --set levels.continuous.algorithm.total_steps=100000

@@ -22,8 +22,8 @@
 #   * evaluation every 5000 env steps exactly, with its own seeded env (not RLlib's iteration-based schedule).
 #
 # Full run: python -m multinav train --params experiments/fig6/office-dqn.yaml
-#   (the 5 seeds train together in one trial, batch_seeds 5 below: with the whole SGD step in one C++ call,
-#   `reproduce fig6` ran ≈140 env steps/s per seed over its first 580k steps on a 2-core AVX2 machine, ≈1.75 h;
+#   (3 + 2 seeds to a trial, batch_seeds below: with the whole SGD step in one C++ call `reproduce fig6` ran
+#   98-157 env steps/s per seed with the 5 seeds in one trial on a 2-core AVX2 machine, 760k steps in 1.7 h;
 #   before the C++ kernels it took 6.0 h at ≈47 → 36).
 # Short profile for this machine (≈25 min per run; ε decay scaled to 5/6 of the steps as in the paper):
 #   python -m multinav train --params experiments/fig6/office-dqn.yaml \
