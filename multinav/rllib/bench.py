@@ -10,18 +10,18 @@ configurations: shaped (active + passive members, a constant-per-state potential
 with ``--replay RUN_DIR``, the replay of that run's latest checkpoint of the same seed (:func:`load_replays`): late
 in training a minibatch spans more automaton states, and the per-state block layer runs more, smaller matmuls.
 
-**Floor**: the fastest correct implementation of the same update found here, for the 10 members of 5 shaped seeds:
-the same maths (dense [64, 64] → the selected 64-unit automaton block → dueling heads, double-Q Huber loss,
-per-member gradient clipping and Adam), 16 SGD steps (an update call's) to one call of the C++ whole step ours
-trains with (:class:`multinav.rllib.per_state.WholeSGDStep`) on minibatches of the trainer's replay prepared before timing (rows
+**Floor**: the fastest correct implementation of the same update found here, for the 10 members of 5 shaped seeds: the
+same maths (dense [64, 64] → the selected 64-unit automaton block → dueling heads, double-Q Huber loss, per-member
+gradient clipping and Adam), 16 SGD steps (an update call's) to one call of the C++ whole step ours trains with
+(:class:`multinav.rllib.per_state.WholeSGDStep`) on minibatches of the trainer's replay prepared before timing (rows
 sorted by automaton state, 32 of them cycled, so they stay in cache), no Python between steps, no RLlib, no env, no
 replay. Its share therefore measures everything around the update in our loop (RLlib's update path, the env, acting,
 replay sampling and priorities, minibatches fresh from the replay). Without the kernels it is the autograd loop of
-torch's ops. Measured alternatives that were slower here: the passes as C++ calls with torch's loss, autograd and
-fused Adam between them (0.31 ms per member-update against 0.16 for the whole step in one call, AVX2); with torch's
-ops, a hand-written backward (0.99× the time of autograd), all 10 blocks computed then one gathered (1.5× the time
-with 3 automaton states in a minibatch, the same with all 10; see module.py), the block kernels' gradient only for
-the gathered blocks (a sparse leaf; 1.16x faster than a dense one in the floor, 3-7% slower in our loop).
+torch's ops. Measured alternatives that were slower here: the passes as C++ calls with torch's loss, autograd and fused
+Adam between them (0.31 ms per member-update against 0.16 for the whole step in one call, AVX2); with torch's ops, a
+hand-written backward (0.99× the time of autograd), all 10 blocks computed then one gathered (1.5× the time with 3
+automaton states in a minibatch, the same with all 10; see module.py), the block kernels' gradient only for the gathered
+blocks (a sparse leaf; 1.16x faster than a dense one in the floor, 3-7% slower in our loop).
 
 Times are the CPU time of this process (``time.thread_time``): the machine is shared (the lead's runs hold both
 cores), and wall time would count the other processes' share of them; the configurations are interleaved in rounds,
