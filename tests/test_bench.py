@@ -1,5 +1,6 @@
 """bench dqn on a run's replay (``--replay``): which checkpoints it takes, and that it trains on exactly their rows;
-the floor trains every member, with the kernels and on torch's ops."""
+the floor trains every member, with the kernels and on torch's ops; the projection of Fig. 6 schedules the trials
+``reproduce fig6`` queues, in its order."""
 
 import os
 
@@ -69,3 +70,15 @@ def test_the_floor_steps_every_member(tmp_path, monkeypatch, kernels):
     for b, p in zip(before, params):
         moved = (p.detach() - b).reshape(floor.m, -1).abs().amax(dim=1)
         assert bool((moved > 0).all()), "every member's every parameter moves (dense Adam)"
+
+
+def test_the_projection_of_fig6_schedules_the_trials_reproduce_queues():
+    # experiments/fig6 as committed: batch_seeds 3, the shaped arm's trials first (runs.group_runs).
+    assert bench.fig6_trials() == [(True, 3, 700_000), (True, 2, 700_000), (False, 3, 840_000), (False, 2, 840_000)]
+    assert bench.fig6_trials(5) == [(True, 5, 700_000), (False, 5, 840_000)]
+    assert bench.fig6_trials(1) == [(True, 1, 700_000)] * 5 + [(False, 1, 840_000)] * 5
+    rates = {(True, 3): 100.0, (True, 2): 140.0, (False, 3): 150.0, (False, 2): 180.0}
+    # 7000 s and 5000 s side by side; plain's 3 seeds (5600 s) on the core free at 5000 s, its 2 (4667 s) at 7000 s.
+    assert bench._fig6_hours(rates, bench.fig6_trials()) == pytest.approx((7000 + 840_000 / 180) / 3600)
+    # In queue order, not longest first: two short trials then a long one end at 400 s (longest first: 300 s).
+    assert bench._fig6_hours({(True, 1): 1.0}, [(True, 1, 100), (True, 1, 100), (True, 1, 300)]) == 400 / 3600

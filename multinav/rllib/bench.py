@@ -4,9 +4,11 @@ time of Fig. 6.
 
 **Ours**: the real training loop of :mod:`multinav.rllib.level` on the office task (10 automaton states) at level 0
 at the paper's replay ratio (16 SGD steps of 64 every 4 env steps) with prioritised replay: env stepping, ε-greedy
-acting, replay, RLlib ``Learner.update`` of the stacked module, checkpoints and evaluations excepted. Four
-configurations: shaped (active + passive members, a constant-per-state potential) and plain (one member), each for
-1 seed and for 5 seeds batched in one trainer (10 and 5 members). Each seed's replay holds its first 1000 steps, or,
+acting, replay, RLlib ``Learner.update`` of the stacked module, checkpoints and evaluations excepted. Shaped
+(active + passive members, a constant-per-state potential) and plain (one member), each for 1 seed, for 5 seeds
+batched in one trainer (10 and 5 members) and for every trial size ``experiments/fig6`` queues (``batch_seeds: 3``:
+trials of 3 and 2 seeds), so that the projection of Fig. 6's wall time schedules the trials a ``reproduce fig6`` runs,
+each at its own measured speed. Each seed's replay holds its first 1000 steps, or,
 with ``--replay RUN_DIR``, the replay of that run's latest checkpoint of the same seed (:func:`load_replays`): late
 in training a minibatch spans more automaton states, and the per-state block layer runs more, smaller matmuls.
 
@@ -37,8 +39,6 @@ from pathlib import Path
 import numpy as np
 
 SEEDS = 5
-#: Fig. 6 at the paper's ratio: (label, seeds, env steps per seed, shaped).
-FIG6 = [("shaped", 5, 700_000, True), ("plain", 5, 840_000, False)]
 CORES = 2
 #: SGD steps per update call of the trainer at the paper's ratio (16 minibatches every 4 env steps).
 CALL = 16
@@ -292,17 +292,35 @@ def adam_with_denormals(trainer, share: float = 0.2, steps: int = 20) -> dict[bo
     return ms
 
 
-def _fig6_hours(rates: dict[tuple[bool, int], float], batch: int) -> float:
-    """Wall time of Fig. 6 on ``CORES`` cores from env steps/s per seed (``rates[(shaped, seeds per trial)]``): its
-    trials (batches of ``batch`` seeds per arm) placed longest first on the least loaded core."""
+def fig6_trials(batch_seeds: int | None = None) -> list[tuple[bool, int, int]]:
+    """The deep trials of ``reproduce fig6`` in the order Tune starts them: (shaped, seeds trained together, env
+    steps per seed), from ``experiments/fig6/*.yaml`` as they are (their ``batch_seeds``) or with ``batch_seeds``.
+    Its tabular runs (seconds) are left out."""
+    from multinav.hierarchy import load_experiment
+    from multinav.plots import experiments_dir
+    from multinav.runs import group_runs
+
+    overrides = [] if batch_seeds is None else [f"batch_seeds={batch_seeds}"]
+    experiments = [load_experiment(str(path), overrides) for path in sorted(experiments_dir("fig6").glob("*.yaml"))]
     trials = []
-    for _, seeds, steps, shaped in FIG6:
-        for first in range(0, seeds, batch):
-            trials.append(steps / rates[(shaped, min(batch, seeds - first))])
+    for group in group_runs([(exp, seed) for exp in experiments for seed in exp.run_seeds], CORES):
+        deep = [level for level in group[0][0].levels if level.algorithm.kind == "dqn"]
+        if deep:
+            trials.append((deep[-1].shaping is not None, len(group), deep[-1].algorithm.total_steps))
+    return trials
+
+
+def _fig6_hours(rates: dict[tuple[bool, int], float], trials: list[tuple[bool, int, int]]) -> float:
+    """Wall time of Fig. 6 on ``CORES`` cores from env steps/s per seed (``rates[(shaped, seeds per trial)]``): the
+    ``trials`` (:func:`fig6_trials`) in their order, each on the core free first, as Tune's queue places them."""
     cores = [0.0] * CORES
-    for seconds in sorted(trials, reverse=True):
-        cores[cores.index(min(cores))] += seconds
+    for shaped, seeds, steps in trials:
+        cores[cores.index(min(cores))] += steps / rates[(shaped, seeds)]
     return max(cores) / 3600
+
+
+def _label(shaped: bool, seeds: int) -> str:
+    return f"ours, {seeds} {'' if shaped else 'plain '}seed{'s batched' if seeds > 1 else ''}"
 
 
 def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, replay: Path | None = None) -> dict:
@@ -318,8 +336,10 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     torch_setup()
     say = print if verbose else (lambda *a, **k: None)
     tmp = Path(tempfile.mkdtemp(prefix="multinav-bench-"))
-    configs = {("ours, 1 seed", True, 1): None, ("ours, 5 seeds batched", True, SEEDS): None,
-               ("ours, 1 plain seed", False, 1): None, ("ours, 5 plain seeds batched", False, SEEDS): None}
+    # Fig. 6 as its configs queue it, as one trial per arm and as one seed per trial: every trial size they need.
+    schedules = {"configs": fig6_trials(), "one trial per arm": fig6_trials(SEEDS), "one seed per trial": fig6_trials(1)}
+    sizes = sorted({seeds for trials in schedules.values() for _, seeds, _ in trials})
+    configs = {(_label(shaped, seeds), shaped, seeds): None for shaped in (True, False) for seeds in sizes}
     say("bench dqn: office task, paper's ratio (16 SGD steps of 64 every 4 env steps), CPU time of this process")
     for key in configs:
         start = time.perf_counter()
@@ -328,12 +348,13 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
             load_replays(configs[key], replays)
         say(f"  built {key[0]} ({configs[key].module.qnet.members} members, replay filled) in "
             f"{time.perf_counter() - start:.1f} s")
-    states = automaton_states_per_minibatch(configs[("ours, 5 seeds batched", True, SEEDS)])
+    solo, batched = (_label(True, 1), True, 1), (_label(True, SEEDS), True, SEEDS)
+    states = automaton_states_per_minibatch(configs[batched])
     source = "the first 1000 steps of each seed" if checkpoints is None else \
         f"{replay} ({', '.join(f'{c.parents[2].name} {c.name}' for c in checkpoints)})"
     say(f"  replay: {source}; {states:.1f} automaton states per minibatch")
     say(f"  Q-nets: {implementation()}")
-    floor = Floor(configs[("ours, 5 seeds batched", True, SEEDS)])
+    floor = Floor(configs[batched])
     totals = {key: [0.0, 0, 0] for key in [*configs, "floor"]}  # CPU seconds, env steps (per seed), member-updates
     per_round = max(env_steps // rounds, 4)
     for r in range(rounds):
@@ -356,11 +377,11 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
             f"per member-update")
     ms = {key: 1000 * t[0] / t[2] for key, t in totals.items()}
     rate = {key: t[1] / t[0] for key, t in totals.items() if key != "floor"}  # env steps/s per seed
-    solo, batched = ("ours, 1 seed", True, 1), ("ours, 5 seeds batched", True, SEEDS)
     speedup = rate[batched] * SEEDS / rate[solo]
     floor_share = ms["floor"] / ms[batched]
     rates = {(shaped, seeds): rate[key] for key in rate for _, shaped, seeds in [key]}
-    hours_batched, hours_solo = _fig6_hours(rates, SEEDS), _fig6_hours(rates, 1)
+    hours = {name: _fig6_hours(rates, trials) for name, trials in schedules.items()}
+    per_trial = " + ".join(str(seeds) for shaped, seeds, _ in schedules["configs"] if shaped)
     say("")
     for key in configs:
         seeds = key[2]
@@ -371,8 +392,9 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
         f"{ms[solo] / ms[batched]:.2f}x less time per member-update")
     say(f"ours batched / floor: {100 * floor_share:.0f}% of the floor's speed per member-update")
     say(f"Fig. 6 at the paper's ratio on {CORES} cores (5 x 700k shaped with 2 members + 5 x 840k plain), projected "
-        f"from this CPU time: {hours_batched:.1f} h batched (batch_seeds {SEEDS}: one trial per arm), "
-        f"{hours_solo:.1f} h one seed per trial")
+        f"from this CPU time: {hours['configs']:.1f} h as experiments/fig6 queues it (trials of {per_trial} seeds "
+        f"per arm), {hours['one trial per arm']:.1f} h with batch_seeds {SEEDS} (one trial per arm), "
+        f"{hours['one seed per trial']:.1f} h one seed per trial")
     adam = adam_with_denormals(configs[batched])
     say(f"Adam step of the 5 seeds batched with 20% of its moments denormal (as finished 700k runs leave them): "
         f"{adam[False]:.2f} ms without flushing denormals, {adam[True]:.2f} ms flushed (torch_setup)")
@@ -380,7 +402,7 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     say(f"ms per member-update (ours, batched): {ms[batched]:.3f}")
     return {"ms_per_member_update": ms, "env_steps_per_s_per_seed": rate, "speedup": speedup,
             "automaton_states_per_minibatch": states,
-            "floor_share": floor_share, "fig6_hours_batched": hours_batched, "fig6_hours_solo": hours_solo,
+            "floor_share": floor_share, "fig6_hours": hours,
             "adam_ms_denormal": adam}
 
 
