@@ -149,7 +149,7 @@ class Floor:
         # The whole step in one call: the kernels' parameter order, Adam's state, one minibatch per seed.
         self.lr, self.eps, self.delta, self.group = cfg.learning_rate, cfg.adam_eps, cfg.huber_delta, trainer.members
         self.member_index = list(range(self.m))
-        self.kernel_params = [state[n].clone() for n in names[0:4:2] + names[1:4:2] + names[4:]]
+        self.kernel_params = [p.detach().clone() for p in net.whole_step_parameters()]
         self.kernel_target = [t.clone() for t in self.kernel_params]
         self.whole_step = WholeSGDStep.build(self.kernel_params, self.kernel_target,
                                              [torch.zeros_like(t) for t in self.kernel_params],

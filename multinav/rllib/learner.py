@@ -297,9 +297,7 @@ class ActivePassiveDQNLearner(TorchLearner):
         return losses[-1].sum()
 
     def _make_whole_step(self, optimizer) -> WholeSGDStep | None:
-        online = self.qmodule.qnet._take(None)  # block_w, block_b, head_w, head_b, hidden weights, hidden biases
-        target = self.qmodule.target_qnet._take(None)
-        online, target = online[4:] + online[:4], target[4:] + target[:4]  # the kernels' order: hidden layers first
+        online, target = self.qmodule.qnet.whole_step_parameters(), self.qmodule.target_qnet.whole_step_parameters()
         for p in online:
             optimizer._member_views(p)  # Adam's state, made on first use
         adam = [optimizer.state[p] for p in online]

@@ -232,6 +232,12 @@ class StackedDuelingQNet(_StackedNet):
     def _parameter_list(self) -> list[torch.Tensor]:
         return [self.block_w, self.block_b, self.head_w, self.head_b, *self.weights, *self.biases]
 
+    def whole_step_parameters(self) -> list[torch.Tensor]:
+        """The parameters in the order of the C++ whole SGD step (:class:`per_state.WholeSGDStep`): the hidden
+        layers' weights and biases first, then block_w, block_b, head_w, head_b."""
+        params = self._take(None)
+        return params[4:] + params[:4]
+
     def forward(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None) -> torch.Tensor:
         block_w, block_b, head_w, head_b, *layers = self._take(members)  # one C++ call a pass, if they are built
         n = len(layers) // 2
