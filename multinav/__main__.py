@@ -56,6 +56,11 @@ def _check_outputs(out: str, where: str, address: str | None) -> None:
         check_address(address)
 
 
+def _check_seed(seed: int | None) -> None:
+    if seed is not None and not 0 <= seed < INT64_LIMIT:
+        raise ConfigError("--seed", f"must be in [0, 2**63), got {seed}")
+
+
 def _experiment_from_args(args):
     from multinav.hierarchy import load_experiment
 
@@ -65,8 +70,7 @@ def _experiment_from_args(args):
             raise ConfigError("--runs", f"must be > 0, got {args.runs}")
         overrides.append(f"runs={args.runs}")
     if args.seed is not None:
-        if not 0 <= args.seed < INT64_LIMIT:
-            raise ConfigError("--seed", f"must be in [0, 2**63), got {args.seed}")
+        _check_seed(args.seed)
         overrides.append(f"seed={args.seed}")
     if args.runs is not None or args.seed is not None:
         # --runs/--seed replace explicit seeds; --seed alone keeps their number (a run.yaml holds one seed).
@@ -107,8 +111,9 @@ def cmd_plot(args) -> int:
 
     if args.out is not None:
         check_writable_dir(args.out, "--out")
+    _check_seed(args.seed)
     return plot_command(args.targets, args.out, args.ci, args.tolerance, args.outputs, args.together,
-                        args.in_progress, args.deep)
+                        args.in_progress, args.deep, args.seed)
 
 
 def cmd_tune(args) -> int:
@@ -123,7 +128,8 @@ def cmd_reproduce(args) -> int:
     _check_outputs(args.out, "--out", args.address)
     if args.figures is not None:
         check_writable_dir(args.figures, "--figures")
-    return reproduce(args.figure, args.out, args.figures, args.address)
+    _check_seed(args.seed)
+    return reproduce(args.figure, args.out, args.figures, args.address, args.seed)
 
 
 def cmd_analyze(args) -> int:
@@ -227,6 +233,9 @@ def build_parser() -> argparse.ArgumentParser:
                            help="where figures and tables go (default: <out>/figures; the committed ones, shown by "
                            "REPRODUCTION.md, were made with --figures experiments/results)")
     reproduce.add_argument("--address", metavar="ADDR", help="an existing Ray cluster to run on")
+    reproduce.add_argument("--seed", type=int, metavar="S", help="every experiment's runs from seed S on, as many "
+                           "as it has: another sample of the figure (the same seeds give the same runs; default: "
+                           "the configs' seeds)")
     reproduce.set_defaults(func=cmd_reproduce)
 
     automaton = sub.add_parser("automaton", help="compile an LTLf or LDLf task formula and print its minimal DFA")

@@ -250,22 +250,18 @@ def draw(name: str, arms: list[Arm], out: Path) -> None:
         fig.savefig(out / f"{name}.{suffix}", dpi=120, metadata={"CreationDate": None} if suffix == "pdf" else None)
 
 
-def figure_experiments(figure: str, out: str) -> list:
-    """The experiments of ``experiments/<figure>/*.yaml``, their runs under ``out``."""
-    from multinav.hierarchy import load_experiment
-    from multinav.plots import experiments_dir
-
-    return [load_experiment(str(p), [f"out={out}"]) for p in sorted(experiments_dir(figure).glob("*.yaml"))]
-
-
-def plot_deep_figure(figure: str, experiments: list, destination: Path, in_progress: bool = False) -> int:
+def plot_deep_figure(figure: str, experiments: list, destination: Path, in_progress: bool = False,
+                     seed: int | None = None) -> int:
     """Figure and table of a deep figure's experiments (plus, for ablations, their base figure's) into
     ``destination``; everything is read before anything is written. Every run must be finished, unless
     ``in_progress``: then the runs started so far are drawn, as ``<figure>-progress`` (the table says up to which
-    total_step; its final columns are empty for runs that are not finished)."""
+    total_step; its final columns are empty for runs that are not finished). ``seed``: the base figure's runs from
+    that seed on, as the experiments'."""
+    from multinav.plots import figure_experiments
+
     experiments = list(experiments)
     if figure in COMPARED:
-        experiments = figure_experiments(COMPARED[figure], experiments[0].out) + experiments
+        experiments = figure_experiments(COMPARED[figure], experiments[0].out, seed) + experiments
     name = f"{figure}-progress" if in_progress else figure
     # Only experiments whose bottom level is deep are arms (fig6 also holds its upper levels' tabular experiment).
     experiments = [exp for exp in experiments if exp.levels[-1].algorithm.kind == "dqn"]

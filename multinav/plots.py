@@ -94,24 +94,35 @@ def experiments_dir(figure: str) -> Path:
     return here if here.is_dir() else Path(__file__).resolve().parent.parent / "experiments" / figure
 
 
-def figure_sources(figure: str, outputs_root: str) -> list[Source]:
-    """The curves of a paper figure: one per ``experiments/<figure>/*.yaml``, with the seeds that yaml runs."""
+def figure_experiments(figure: str, out: str, seed: int | None = None) -> list:
+    """The experiments of ``experiments/<figure>/*.yaml``, their runs under ``out``; ``seed``: as many runs as each
+    has, from seed ``seed`` on (another sample of the figure: the same seeds give the same runs)."""
     from multinav.hierarchy import load_experiment
+
+    experiments = []
+    for path in sorted(experiments_dir(figure).glob("*.yaml")):
+        exp = load_experiment(str(path), [f"out={out}"])
+        if seed is not None:
+            exp = load_experiment(str(path), [f"out={out}", f"seed={seed}", f"runs={len(exp.run_seeds)}", "seeds=null"])
+        experiments.append(exp)
+    return experiments
+
+
+def figure_sources(figure: str, outputs_root: str, seed: int | None = None) -> list[Source]:
+    """The curves of a paper figure: one per ``experiments/<figure>/*.yaml``, with the seeds that yaml runs (from
+    ``seed`` on, if given: :func:`figure_experiments`)."""
     from multinav.runs import is_finished
 
     folder = experiments_dir(figure)
     files = sorted(folder.glob("*.yaml"))
     check(bool(files), figure, f"no experiment files experiments/{figure}/*.yaml in the working directory "
           f"or in {folder.parent.parent}")
-    sources = []
-    for file in files:
-        exp = load_experiment(str(file), [f"out={outputs_root}"])
-        sources.append(Source(exp.name, Path(outputs_root) / exp.name, file, exp.run_seeds,
-                              tuple(s for s in exp.run_seeds if not is_finished(exp, s))))
-    return sources
+    return [Source(exp.name, Path(outputs_root) / exp.name, file, exp.run_seeds,
+                   tuple(s for s in exp.run_seeds if not is_finished(exp, s)))
+            for file, exp in zip(files, figure_experiments(figure, outputs_root, seed))]
 
 
-def check_finished(figure: str, sources: list[Source], outputs_root: str) -> None:
+def check_finished(figure: str, sources: list[Source], outputs_root: str, seed: int | None = None) -> None:
     """Refuse a figure whose runs are not all finished, naming them and the command that trains them."""
     missing = []
     for source in sources:
@@ -120,6 +131,7 @@ def check_finished(figure: str, sources: list[Source], outputs_root: str) -> Non
             which = f"seed {seeds[0]}" if len(seeds) == 1 else f"{len(seeds)} seeds {seeds[0]}..{seeds[-1]}"
             missing.append(f"{source.directory} ({which} of {source.experiment})")
     out = "" if Path(outputs_root) == Path("outputs") else f" --out {outputs_root}"
+    out += "" if seed is None else f" --seed {seed}"
     check(not missing, figure, f"needs runs that are not finished: {'; '.join(missing)}. "
           f"`python -m multinav reproduce {figure}{out}` trains just those, then plots")
 
@@ -368,19 +380,20 @@ def draw(name: str, curves: list[Curve], ci: str, out: Path) -> None:
 # ====================================================================================================== command
 def plot_command(targets: list[str], out: str | None, ci: str = "bootstrap", tolerance: float = 0.05,
                  outputs_root: str = "outputs", together: str | None = None, in_progress: bool = False,
-                 deep_figure: bool = False) -> int:
+                 deep_figure: bool = False, seed: int | None = None) -> int:
     """A figure and table per figure name, one of all the directories among the targets (or one figure
     ``together`` of everything); everything is read and checked before the first file is written. A deep-level
     figure (fig6, ...) is drawn alone, by :func:`multinav.deep_plots.plot_deep_figure` (``in_progress``: from the
-    runs still training too); ``deep_figure``: the directories (deep runs only) as such a figure."""
-    from multinav.deep_plots import (DEEP_FIGURES, directory_experiment, figure_experiments, load_arm,
-                                     plot_deep_figure, write_deep_figure)
+    runs still training too); ``deep_figure``: the directories (deep runs only) as such a figure; ``seed``: a
+    figure's runs from that seed on (:func:`figure_experiments`)."""
+    from multinav.deep_plots import DEEP_FIGURES, directory_experiment, load_arm, plot_deep_figure, write_deep_figure
 
     deep = [t for t in targets if t in DEEP_FIGURES]
     check(not deep or len(targets) == 1, "plot", f"a deep-level figure ({', '.join(deep)}) is plotted alone")
     destination = Path(out) if out is not None else Path(outputs_root) / "figures"
     if deep:
-        return plot_deep_figure(deep[0], figure_experiments(deep[0], outputs_root), destination, in_progress)
+        return plot_deep_figure(deep[0], figure_experiments(deep[0], outputs_root, seed), destination, in_progress,
+                                seed)
     check(together is None or ("/" not in together and bool(together)), "--together",
           f"must be a plain figure name, got {together!r}")
     if deep_figure:  # output directories of deep runs as one figure like fig6's (both members of a pair)
@@ -400,8 +413,8 @@ def plot_command(targets: list[str], out: str | None, ci: str = "bootstrap", tol
     figures, overlaid = [], []
     for target in targets:
         if target in FIGURES:
-            sources = figure_sources(target, outputs_root)
-            check_finished(target, sources, outputs_root)
+            sources = figure_sources(target, outputs_root, seed)
+            check_finished(target, sources, outputs_root, seed)
             with_returns = target in RETURN_PANEL
             figures.append((target, [load_curve(source, target, with_returns) for source in sources]))
         else:
@@ -447,3 +460,5 @@ def add_plot_arguments(parser: argparse.ArgumentParser) -> None:
                         "says up to which total_step every seed has evaluations)")
     parser.add_argument("--outputs", default="outputs", metavar="DIR",
                         help="root of the run outputs, where a figure's experiments are found (default outputs)")
+    parser.add_argument("--seed", type=int, metavar="S", help="a figure's runs from seed S on, as many as each "
+                        "experiment has (the sample `reproduce FIGURE --seed S` trained; default: the configs' seeds)")

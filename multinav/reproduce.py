@@ -13,20 +13,21 @@ import time
 from pathlib import Path
 
 from multinav.deep_plots import DEEP_FIGURES
-from multinav.hierarchy import check_levels, load_experiment
-from multinav.plots import FIGURES, experiments_dir, plot_command
+from multinav.hierarchy import check_levels
+from multinav.plots import FIGURES, figure_experiments, plot_command
 from multinav.runs import run_experiments
 
 TABULAR = FIGURES  # the four tabular figures: fig2a, fig2b, fig3, fig4
 
 
-def reproduce(figure: str, out: str, figures_dir: str | None, address: str | None) -> int:
+def reproduce(figure: str, out: str, figures_dir: str | None, address: str | None, seed: int | None = None) -> int:
+    """``seed``: every experiment's runs from that seed on, as many as it has: another sample of the figure (the
+    same seeds give the same runs, bit for bit, deep ones too)."""
     start = time.time()
     figures = list(TABULAR) if figure == "tabular" else [figure]
     experiments = {}
     for fig in figures:
-        for path in sorted(experiments_dir(fig).glob("*.yaml")):
-            exp = load_experiment(str(path), [f"out={out}"])
+        for exp in figure_experiments(fig, out, seed):
             experiments.setdefault(exp.name, exp)
     for exp in experiments.values():
         check_levels(exp)
@@ -43,8 +44,8 @@ def reproduce(figure: str, out: str, figures_dir: str | None, address: str | Non
     if figure in DEEP_FIGURES:
         from multinav.deep_plots import plot_deep_figure
 
-        code = plot_deep_figure(figure, list(experiments.values()), destination)
+        code = plot_deep_figure(figure, list(experiments.values()), destination, seed=seed)
     else:
-        code = plot_command(figures, str(destination), outputs_root=out)
+        code = plot_command(figures, str(destination), outputs_root=out, seed=seed)
     print(f"reproduce {figure}: {time.time() - start:.1f} s wall, figures and tables in {destination}")
     return code

@@ -138,3 +138,16 @@ def test_reproduce_trains_what_is_missing_then_plots(tmp_path, capsys, monkeypat
     code, stdout, _ = run_cli(capsys, "reproduce", "fig2a", "--out", "runs", "--figures", "experiments/results")
     assert code == 0 and stdout.count("finished earlier, skipped") == 4
     assert (tmp_path / "experiments" / "results" / "fig2a-table.md").read_text() == table
+
+    # --seed: another sample, the same number of runs from that seed on, beside the first one's; plot finds it.
+    code, _, stderr = run_cli(capsys, "plot", "fig2a", "--outputs", "runs", "--seed", "7", "--out", "figs7")
+    assert code == 2 and "reproduce fig2a --out runs --seed 7` trains" in stderr and not (tmp_path / "figs7").exists()
+    code, stdout, _ = run_cli(capsys, "reproduce", "fig2a", "--out", "runs", "--seed", "7", "--figures", "sample7")
+    assert code == 0 and "4 runs" in stdout and "finished earlier" not in stdout
+    assert sorted(p.name for p in (tmp_path / "runs" / "rooms4-q").iterdir()) == ["seed0", "seed1", "seed7", "seed8"]
+    sample = (tmp_path / "sample7" / "fig2a-table.md").read_text()
+    assert sample != table and "| rooms4-shaped | Q-learning + RS (ours) |" in sample
+    assert run_cli(capsys, "plot", "fig2a", "--outputs", "runs", "--seed", "7", "--out", "figs7")[0] == 0
+    assert (tmp_path / "figs7" / "fig2a-table.md").read_text() == sample
+    assert run_cli(capsys, "plot", "fig2a", "--outputs", "runs", "--out", "figs0")[0] == 0
+    assert (tmp_path / "figs0" / "fig2a-table.md").read_text() == table

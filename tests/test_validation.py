@@ -135,6 +135,8 @@ CASES = [
      "--out", "is not a directory"),
     ("plot --out under a regular file", ["plot", "fig2a", "--out", "file/figs"], write("file", "x"),
      "--out", "is not a directory"),
+    ("reproduce --seed -1", ["reproduce", "fig2a", "--seed", "-1"], None, "--seed", "must be in [0, 2**63)"),
+    ("plot --seed 2**63", ["plot", "fig2a", "--seed", str(2**63)], None, "--seed", "must be in [0, 2**63)"),
     ("unreachable --address", train("--address", "127.0.0.1:1"), None, "--address", "no Ray cluster reachable"),
     ("test --load x.npy --level continuous", ["test", "--params", OFFICE, "--load", "x.npy", "--level", "continuous"],
      lambda tmp: np.save(tmp / "x.npy", np.zeros((3, 6))), "--load", "is a deep level"),
