@@ -337,7 +337,8 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     say = print if verbose else (lambda *a, **k: None)
     tmp = Path(tempfile.mkdtemp(prefix="multinav-bench-"))
     # Fig. 6 as its configs queue it, as one trial per arm and as one seed per trial: every trial size they need.
-    schedules = {"configs": fig6_trials(), "one trial per arm": fig6_trials(SEEDS), "one seed per trial": fig6_trials(1)}
+    schedules = {"configs": fig6_trials(), "one trial per arm": fig6_trials(SEEDS),
+                 "one seed per trial": fig6_trials(1)}
     sizes = sorted({seeds for trials in schedules.values() for _, seeds, _ in trials})
     configs = {(_label(shaped, seeds), shaped, seeds): None for shaped in (True, False) for seeds in sizes}
     say("bench dqn: office task, paper's ratio (16 SGD steps of 64 every 4 env steps), CPU time of this process")
