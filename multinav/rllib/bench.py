@@ -336,10 +336,11 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     torch_setup()
     say = print if verbose else (lambda *a, **k: None)
     tmp = Path(tempfile.mkdtemp(prefix="multinav-bench-"))
-    # Fig. 6 as its configs queue it, as one trial per arm and as one seed per trial: every trial size they need.
+    # Fig. 6 as its configs queue it, as one trial per arm and as one seed per trial: every trial size they need,
+    # and always 1 and 5 seeds (the speedup), whatever experiments/fig6 in the working directory says.
     schedules = {"configs": fig6_trials(), "one trial per arm": fig6_trials(SEEDS),
                  "one seed per trial": fig6_trials(1)}
-    sizes = sorted({seeds for trials in schedules.values() for _, seeds, _ in trials})
+    sizes = sorted({1, SEEDS} | {seeds for trials in schedules.values() for _, seeds, _ in trials})
     configs = {(_label(shaped, seeds), shaped, seeds): None for shaped in (True, False) for seeds in sizes}
     say("bench dqn: office task, paper's ratio (16 SGD steps of 64 every 4 env steps), CPU time of this process")
     for key in configs:
@@ -382,7 +383,7 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     floor_share = ms["floor"] / ms[batched]
     rates = {(shaped, seeds): rate[key] for key in rate for _, shaped, seeds in [key]}
     hours = {name: _fig6_hours(rates, trials) for name, trials in schedules.items()}
-    per_trial = " + ".join(str(seeds) for shaped, seeds, _ in schedules["configs"] if shaped)
+    per_trial = " + ".join(str(seeds) for shaped, seeds, _ in schedules["configs"] if shaped)  # the shaped arm's
     say("")
     for key in configs:
         seeds = key[2]
@@ -392,8 +393,10 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     say(f"ours batched / ours alone: {speedup:.2f}x env steps/s summed over seeds; "
         f"{ms[solo] / ms[batched]:.2f}x less time per member-update")
     say(f"ours batched / floor: {100 * floor_share:.0f}% of the floor's speed per member-update")
-    say(f"Fig. 6 at the paper's ratio on {CORES} cores (5 x 700k shaped with 2 members + 5 x 840k plain), projected "
-        f"from this CPU time: {hours['configs']:.1f} h as experiments/fig6 queues it (trials of {per_trial} seeds "
+    arms = " + ".join(f"{sum(n for sh, n, _ in schedules['configs'] if sh == shaped)} x {steps // 1000}k "
+                      f"{'shaped with 2 members' if shaped else 'plain'}"
+                      for shaped, steps in dict((sh, st) for sh, _, st in schedules["configs"]).items())
+    say(f"Fig. 6 at the paper's ratio on {CORES} cores ({arms}), projected from this CPU time: {hours['configs']:.1f} h as experiments/fig6 queues it (trials of {per_trial} seeds "
         f"per arm), {hours['one trial per arm']:.1f} h with batch_seeds {SEEDS} (one trial per arm), "
         f"{hours['one seed per trial']:.1f} h one seed per trial")
     adam = adam_with_denormals(configs[batched])
