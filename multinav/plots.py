@@ -97,15 +97,15 @@ def experiments_dir(figure: str) -> Path:
 def figure_experiments(figure: str, out: str, seed: int | None = None) -> list:
     """The experiments of ``experiments/<figure>/*.yaml``, their runs under ``out``; ``seed``: as many runs as each
     has, from seed ``seed`` on (another sample of the figure: the same seeds give the same runs)."""
+    from dataclasses import replace
+
     from multinav.hierarchy import load_experiment
 
-    experiments = []
-    for path in sorted(experiments_dir(figure).glob("*.yaml")):
-        exp = load_experiment(str(path), [f"out={out}"])
-        if seed is not None:
-            exp = load_experiment(str(path), [f"out={out}", f"seed={seed}", f"runs={len(exp.run_seeds)}", "seeds=null"])
-        experiments.append(exp)
-    return experiments
+    paths = sorted(experiments_dir(figure).glob("*.yaml"))
+    experiments = [load_experiment(str(path), [f"out={out}"]) for path in paths]
+    if seed is None:
+        return experiments
+    return [replace(exp, seed=seed, runs=len(exp.run_seeds), seeds=None) for exp in experiments]
 
 
 def figure_sources(figure: str, outputs_root: str, seed: int | None = None) -> list[Source]:

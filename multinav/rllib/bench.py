@@ -296,12 +296,13 @@ def fig6_trials(batch_seeds: int | None = None) -> list[tuple[bool, int, int]]:
     """The deep trials of ``reproduce fig6`` in the order Tune starts them: (shaped, seeds trained together, env
     steps per seed), from ``experiments/fig6/*.yaml`` as they are (their ``batch_seeds``) or with ``batch_seeds``.
     Its tabular runs (seconds) are left out."""
-    from multinav.hierarchy import load_experiment
-    from multinav.plots import experiments_dir
+    from dataclasses import replace
+
+    from multinav.plots import figure_experiments
     from multinav.runs import group_runs
 
-    overrides = [] if batch_seeds is None else [f"batch_seeds={batch_seeds}"]
-    experiments = [load_experiment(str(path), overrides) for path in sorted(experiments_dir("fig6").glob("*.yaml"))]
+    experiments = [exp if batch_seeds is None else replace(exp, batch_seeds=batch_seeds)
+                   for exp in figure_experiments("fig6", "outputs")]
     trials = []
     for group in group_runs([(exp, seed) for exp in experiments for seed in exp.run_seeds], CORES):
         deep = [level for level in group[0][0].levels if level.algorithm.kind == "dqn"]
@@ -396,7 +397,8 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     arms = " + ".join(f"{sum(n for sh, n, _ in schedules['configs'] if sh == shaped)} x {steps // 1000}k "
                       f"{'shaped with 2 members' if shaped else 'plain'}"
                       for shaped, steps in dict((sh, st) for sh, _, st in schedules["configs"]).items())
-    say(f"Fig. 6 at the paper's ratio on {CORES} cores ({arms}), projected from this CPU time: {hours['configs']:.1f} h as experiments/fig6 queues it (trials of {per_trial} seeds "
+    say(f"Fig. 6 at the paper's ratio on {CORES} cores ({arms}), projected from this CPU time: "
+        f"{hours['configs']:.1f} h as experiments/fig6 queues it (trials of {per_trial} seeds "
         f"per arm), {hours['one trial per arm']:.1f} h with batch_seeds {SEEDS} (one trial per arm), "
         f"{hours['one seed per trial']:.1f} h one seed per trial")
     adam = adam_with_denormals(configs[batched])
