@@ -20,7 +20,7 @@ from multinav.levels import LevelConfig, LevelContext
 from multinav.rllib import level as deep
 from multinav.rllib.config import DQNConfig
 from multinav.rllib.module import ActivePassiveQModule, StackedDuelingQNet
-from multinav.rllib.replay import PrioritizedReplay
+from multinav.rllib.replay import PrioritizedReplay, _find_leaves
 
 torch.set_num_threads(1)
 
@@ -203,6 +203,34 @@ def test_prioritized_replay_sampling_and_weights():
     other.set_state(state)
     np.testing.assert_array_equal(other.sample(5, 10, np.random.default_rng(1))[0],
                                   buf.sample(5, 10, np.random.default_rng(1))[0])
+
+
+
+def test_the_tree_walk_finds_the_leaf_whose_prefix_sum_first_exceeds_the_mass():
+    # Integer priorities: every sum is exact, so the leaf is the one np.searchsorted finds on the prefix sums, on the
+    # boundaries (a mass equal to a prefix sum belongs to the next non-empty leaf) and past empty leaves too.
+    buf = PrioritizedReplay(1000, 2, alpha=1.0)
+    rng = np.random.default_rng(3)
+    priority = rng.integers(0, 4, size=1000).astype(float)
+    buf.sum_tree[buf.leaves:buf.leaves + 1000] = priority
+    for level in range(buf.depth - 1, -1, -1):
+        nodes = np.arange(1 << level, 2 << level)
+        buf.sum_tree[nodes] = buf.sum_tree[2 * nodes] + buf.sum_tree[2 * nodes + 1]
+    prefix = np.cumsum(priority)
+    mass = np.r_[rng.random(3000) * prefix[-1], prefix[prefix < prefix[-1]], 0.0]
+    np.testing.assert_array_equal(_find_leaves(buf.sum_tree, mass, buf.depth) - buf.leaves,
+                                  np.searchsorted(prefix, mass, side="right"))
+
+
+def test_gathering_into_given_arrays_gives_the_rows_gather_returns():
+    buf = PrioritizedReplay(50, 3)
+    for i in range(50):
+        buf.add(np.full(3, i), i % 7, i % 5, 0.5 * i, -i, np.full(3, -i), (i + 1) % 7, float(i % 2))
+    indices = np.random.default_rng(0).integers(0, 50, size=40)
+    out = {name: np.empty((2, 40, *column.shape[1:]), dtype=column.dtype) for name, column in buf.data.items()}
+    buf.gather(indices, out={name: array[1] for name, array in out.items()})
+    for name, rows in buf.gather(indices).items():
+        np.testing.assert_array_equal(out[name][1], rows)
 
 
 # ================================================================================================== end to end

@@ -420,20 +420,26 @@ class DeepLevelTrainer:
         cfg = self.cfg
         samples = [self._by_automaton_state(run.replay, *run.replay.sample(n_minibatches, cfg.batch_size,
                                                                            run.replay_rng)) for run in due]
-        rows = [run.replay.gather(indices) for run, (indices, _) in zip(due, samples)]
+        n_rows = n_minibatches * cfg.batch_size
+        # Gathered seed after seed into one array per column, handed over rows-first (RLlib slices minibatches by
+        # row) as a view: the module's groups-first view of it is contiguous, so no copy is made on the way to the
+        # kernels (0.29 ms for 5 seeds' 1024 rows against 0.62 gathered then stacked rows-first).
+        seeds_first = {name: np.empty((len(due), n_rows, *data.shape[1:]), dtype=data.dtype)
+                       for name, data in due[0].replay.data.items()}
+        for i, (run, (indices, _)) in enumerate(zip(due, samples)):
+            run.replay.gather(indices, out={name: array[i] for name, array in seeds_first.items()})
 
         def column(name: str) -> torch.Tensor:  # rows-first, one column per seed
-            return torch.from_numpy(np.stack([r[name] for r in rows], axis=1))
+            return torch.from_numpy(seeds_first[name]).transpose(0, 1)
 
         batch = {
             "obs": {"state": column("state"), "automaton": column("automaton")},
             "new_obs": {"state": column("next_state"), "automaton": column("next_automaton")},
             "actions": column("action"), "rewards": column("reward"), "shaped_rewards": column("shaped_reward"),
             "terminateds": column("terminated"),
-            "weights": torch.from_numpy(np.stack([weights for _, weights in samples], axis=1)),
+            "weights": torch.from_numpy(np.stack([weights for _, weights in samples])).t(),
         }
         groups = None if len(due) == len(self.runs) else [run.group for run in due]
-        n_rows = n_minibatches * cfg.batch_size
         self.learner.update_groups(
             groups, batch=MultiAgentBatch({self.module_id: SampleBatch(batch)}, env_steps=n_rows),
             minibatch_size=cfg.batch_size, num_epochs=1,

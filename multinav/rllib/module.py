@@ -428,9 +428,16 @@ class ActivePassiveQModule(TorchRLModule, TargetNetworkAPI):
             q_target_next = self.target_qnet(next_state, next_automaton, members)
         return {"q": q, "q_next": q_next, "q_target_next": q_target_next}
 
+    # The module has no mode-dependent layer (no BatchNorm, no dropout): RLlib's eval()/train() around every pass,
+    # two walks over every submodule, would only cost time (86 µs a lockstep of 5 seeds, a third of acting).
+    def forward_exploration(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        return self._forward_exploration(batch, **kwargs)
+
+    def forward_inference(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        return self._forward_inference(batch, **kwargs)
+
     def train(self, mode: bool = True):
-        """RLlib sets the mode around every pass (a walk over every submodule); the module has no mode-dependent
-        layer (no BatchNorm, no dropout), so the walk is done only when the mode changes."""
+        """The walk over every submodule is done only when the mode changes (see above)."""
         if self.training != mode:
             super().train(mode)
         return self

@@ -38,6 +38,23 @@ def _set_leaves(sum_tree: np.ndarray, min_tree: np.ndarray, nodes: np.ndarray, v
             node >>= 1
 
 
+@numba.njit(cache=True)
+def _find_leaves(sum_tree: np.ndarray, mass: np.ndarray, depth: int) -> np.ndarray:
+    """The leaf node of each ``mass``: down from the root, left while the mass is below the left child's sum, else
+    right with that sum taken off. The nodes the level-by-level numpy walk found, float for float (``test_dqn``);
+    ``sample(16, 64)`` of an 80k-row buffer takes 0.33 ms with it against 0.62 with numpy's."""
+    nodes = np.ones(len(mass), dtype=np.int64)
+    left_over = mass.copy()
+    for _ in range(depth):  # level by level: the loads of one level are independent, so they overlap in memory
+        for i in range(len(nodes)):
+            node = 2 * nodes[i]
+            if left_over[i] >= sum_tree[node]:
+                left_over[i] -= sum_tree[node]
+                node += 1
+            nodes[i] = node
+    return nodes
+
+
 class PrioritizedReplay:
     """Fixed-capacity ring buffer of transitions; ``alpha = 0`` or ``prioritized=False`` gives uniform sampling."""
 
@@ -95,14 +112,7 @@ class PrioritizedReplay:
         offsets = np.tile(np.arange(batch_size) * segment, n_batches)
         mass = offsets + rng.random(n) * segment
         mass = np.minimum(mass, np.nextafter(total, 0))
-        nodes = np.ones(n, dtype=np.int64)
-        for _ in range(self.depth):
-            left = 2 * nodes
-            left_mass = self.sum_tree[left]
-            right = mass >= left_mass
-            mass = np.where(right, mass - left_mass, mass)
-            nodes = left + right
-        indices = nodes - self.leaves
+        indices = _find_leaves(self.sum_tree, mass, self.depth) - self.leaves
         # Float round-off can walk into an empty leaf past the end: fold those back onto filled rows.
         indices = np.minimum(indices, self.size - 1)
         prob = self.sum_tree[indices + self.leaves] / total
@@ -110,8 +120,13 @@ class PrioritizedReplay:
         weights = (prob * self.size) ** (-self.beta) / (min_prob * self.size) ** (-self.beta)
         return indices, weights.astype(np.float32)
 
-    def gather(self, indices: np.ndarray) -> dict[str, np.ndarray]:
-        return {name: column[indices] for name, column in self.data.items()}
+    def gather(self, indices: np.ndarray, out: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+        """Rows ``indices`` of every column, into ``out`` (column name -> array of their shape) if given."""
+        if out is None:
+            return {name: column[indices] for name, column in self.data.items()}
+        for name, column in self.data.items():
+            np.take(column, indices, axis=0, out=out[name])
+        return out
 
     # ------------------------------------------------------------------------------------------------- state
     def get_state(self) -> dict[str, np.ndarray]:
