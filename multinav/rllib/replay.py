@@ -4,8 +4,8 @@ Same semantics as RLlib 1.13's ``PrioritizedReplayBuffer`` used by the reference
 priority seen so far; a row's priority is (|δ| + ε)^α; sampling is proportional and stratified (the total mass is
 split into ``batch_size`` equal segments, one uniform draw in each); importance weights (N·P(i))^−β are normalised by
 the largest possible weight, that of the least likely row in the buffer. Sampling draws many minibatches at once and
-the tree walk is vectorised over all of them, which is what makes it ≈100× faster than RLlib 2's episode buffer per
-sampled row (rllib-notes).
+the tree walk is one compiled loop over all of them, which is what makes it ≈100× faster than RLlib 2's episode
+buffer per sampled row (rllib-notes).
 """
 
 from __future__ import annotations
@@ -42,8 +42,9 @@ def _set_leaves(sum_tree: np.ndarray, min_tree: np.ndarray, nodes: np.ndarray, v
 @numba.njit(cache=True)
 def _find_leaves(sum_tree: np.ndarray, mass: np.ndarray, depth: int) -> np.ndarray:
     """The leaf node of each ``mass``: down from the root, left while the mass is below the left child's sum, else
-    right with that sum taken off. The nodes the level-by-level numpy walk found, float for float (``test_dqn``);
-    ``sample(16, 64)`` of an 80k-row buffer takes 0.33 ms with it against 0.62 with numpy's."""
+    right with that sum taken off: the leaf whose prefix sum first exceeds the mass (``test_dqn``), the nodes the
+    numpy walk it replaced found, float for float. ``sample(16, 64)`` of an 80k-row buffer takes 0.33 ms with it,
+    0.62 with numpy's."""
     nodes = np.ones(len(mass), dtype=np.int64)
     left_over = mass.copy()
     for _ in range(depth):  # level by level: the loads of one level are independent, so they overlap in memory
