@@ -27,7 +27,9 @@ blocks (a sparse leaf; 1.16x faster than a dense one in the floor, 3-7% slower i
 
 Times are the CPU time of this process (``time.thread_time``): the machine is shared (the lead's runs hold both
 cores), and wall time would count the other processes' share of them; the configurations are interleaved in rounds,
-so that all see the same machine, and compared within one run.
+so that all see the same machine, and compared within one run. The floor is timed on both sides of ours batched in
+every round, and its share is the median over rounds of the ratio within a round: the machine's speed drifts over
+seconds, by more than separates the two.
 """
 
 from __future__ import annotations
@@ -324,7 +326,7 @@ def _label(shaped: bool, seeds: int) -> str:
     return f"ours, {seeds} {'' if shaped else 'plain '}seed{'s batched' if seeds > 1 else ''}"
 
 
-def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, replay: Path | None = None) -> dict:
+def bench_dqn(env_steps: int = 600, rounds: int = 5, verbose: bool = True, replay: Path | None = None) -> dict:
     """Measure ours (alone and 5 seeds batched, shaped and plain) and the floor; ``env_steps`` per configuration
     (lockstep steps for a batch), in ``rounds`` interleaved rounds. ``replay``: a deep run directory whose seeds'
     latest replay buffers every configuration trains on (:func:`load_replays`) instead of its first 1000 steps.
@@ -359,9 +361,21 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     say(f"  Q-nets: {implementation()}")
     floor = Floor(configs[batched])
     totals = {key: [0.0, 0, 0] for key in [*configs, "floor"]}  # CPU seconds, env steps (per seed), member-updates
+    paired = []  # per round: the floor's speed over ours batched, the floor timed on both sides of ours
+
+    def time_floor(n: int) -> float:
+        start = time.thread_time()
+        floor.update(n)
+        spent = time.thread_time() - start
+        totals["floor"][0] += spent
+        totals["floor"][2] += n * floor.m
+        return spent
+
     per_round = max(env_steps // rounds, 4)
     for r in range(rounds):
         for key, trainer in configs.items():
+            n = 4 * per_round  # the floor does the batched trainer's SGD steps of this round, half on either side
+            floor_spent = time_floor(n // 2) if key == batched else 0.0
             members = trainer.module.qnet.members
             sgd0, step0 = trainer.learner.num_sgd_steps[0], trainer.runs[0].step
             start = time.thread_time()
@@ -371,17 +385,19 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
             totals[key] = [totals[key][0] + spent, totals[key][1] + per_round, totals[key][2] + updates]
             say(f"  round {r + 1}/{rounds} {key[0]:<28} {per_round * len(trainer.runs) / spent:7.1f} env steps/s, "
                 f"{1000 * spent / updates:.3f} ms per member-update")
-        n = 4 * per_round  # the floor does the batched trainer's SGD steps of this round
-        start = time.thread_time()
-        floor.update(n)
-        spent = time.thread_time() - start
-        totals["floor"] = [totals["floor"][0] + spent, 0, totals["floor"][2] + n * floor.m]
-        say(f"  round {r + 1}/{rounds} {'floor (plain loop)':<28} {'':>22} {1000 * spent / (n * floor.m):.3f} ms "
-            f"per member-update")
+            if key == batched:
+                floor_spent += time_floor(n - n // 2)
+                paired.append((floor_spent / (n * floor.m)) / (spent / updates))
+                say(f"  round {r + 1}/{rounds} {'floor (plain loop)':<28} {'':>22} "
+                    f"{1000 * floor_spent / (n * floor.m):.3f} ms per member-update, timed on both sides: "
+                    f"{100 * paired[-1]:.0f}% of it for ours batched")
     ms = {key: 1000 * t[0] / t[2] for key, t in totals.items()}
     rate = {key: t[1] / t[0] for key, t in totals.items() if key != "floor"}  # env steps/s per seed
     speedup = rate[batched] * SEEDS / rate[solo]
-    floor_share = ms["floor"] / ms[batched]
+    # The share of the floor is the median over rounds of the ratio measured within a round: the machine's speed
+    # drifts over seconds by more than our loop and the floor differ (0.17-0.27 ms per member-update between the
+    # rounds of one run, idle), and the floor timed on both sides of ours sees the same machine as ours.
+    floor_share = float(np.median(paired))
     rates = {(shaped, seeds): rate[key] for key in rate for _, shaped, seeds in [key]}
     hours = {name: _fig6_hours(rates, trials) for name, trials in schedules.items()}
     per_trial = " + ".join(str(seeds) for shaped, seeds, _ in schedules["configs"] if shaped)  # the shaped arm's
@@ -393,7 +409,9 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     say(f"{'floor, plain loop':<28} ({floor.m:>2} members): {'':>39} {ms['floor']:.3f} ms per member-update")
     say(f"ours batched / ours alone: {speedup:.2f}x env steps/s summed over seeds; "
         f"{ms[solo] / ms[batched]:.2f}x less time per member-update")
-    say(f"ours batched / floor: {100 * floor_share:.0f}% of the floor's speed per member-update")
+    say(f"ours batched / floor: {100 * floor_share:.0f}% of the floor's speed per member-update (the median of "
+        f"{rounds} rounds, each timing the floor on both sides of ours: {100 * min(paired):.0f}-"
+        f"{100 * max(paired):.0f}%; {100 * ms['floor'] / ms[batched]:.0f}% from the totals)")
     arms = " + ".join(f"{sum(n for sh, n, _ in schedules['configs'] if sh == shaped)} x {steps // 1000}k "
                       f"{'shaped with 2 members' if shaped else 'plain'}"
                       for shaped, steps in dict((sh, st) for sh, _, st in schedules["configs"]).items())
@@ -408,7 +426,7 @@ def bench_dqn(env_steps: int = 600, rounds: int = 3, verbose: bool = True, repla
     say(f"ms per member-update (ours, batched): {ms[batched]:.3f}")
     return {"ms_per_member_update": ms, "env_steps_per_s_per_seed": rate, "speedup": speedup,
             "automaton_states_per_minibatch": states,
-            "floor_share": floor_share, "fig6_hours": hours,
+            "floor_share": floor_share, "floor_share_per_round": paired, "fig6_hours": hours,
             "adam_ms_denormal": adam}
 
 
