@@ -40,10 +40,10 @@ from multinav.plots import SUCCESS_CRITERION, band
 MEMBERS = {"pair": [("active", "active_", "active"), ("passive", "", "passive")],
            "single": [("single", "", "single")]}
 #: The deep-level figures: Fig. 6 at the paper's stated replay ratio, at the reference's realised one, and the
-#: ablations of the shaped arm at the reference's ratio.
-DEEP_FIGURES = ("fig6", "fig6-reference", "fig6-ablations")
+#: ablations of the shaped arm at each.
+DEEP_FIGURES = ("fig6", "fig6-reference", "fig6-ablations", "fig6-paper-ablations")
 #: Experiments whose runs a figure also draws, for comparison (the ablations are read against their base).
-COMPARED = {"fig6-ablations": "fig6-reference"}
+COMPARED = {"fig6-ablations": "fig6-reference", "fig6-paper-ablations": "fig6"}
 #: Evaluations per seed that the late success rate averages: Fig. 6's last 100k steps (every 5000, 2 episodes each).
 LATE_EVALUATIONS = 20
 

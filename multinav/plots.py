@@ -438,8 +438,8 @@ def plot_command(targets: list[str], out: str | None, ci: str = "bootstrap", tol
 
 def add_plot_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("targets", nargs="+", metavar="TARGET",
-                        help=f"figure names ({', '.join(FIGURES)}, or one of fig6, fig6-reference, fig6-ablations "
-                        "alone: one curve per experiments/<figure>/*.yaml; every "
+                        help=f"figure names ({', '.join(FIGURES)}, or one of fig6, fig6-reference, fig6-ablations, "
+                        "fig6-paper-ablations alone: one curve per experiments/<figure>/*.yaml; every "
                         "run of each must be finished in --outputs, else the error names the reproduce command that "
                         "trains them) or experiment output directories (e.g. outputs/rooms8-shaped outputs/rooms8-q: "
                         "overlaid in one figure)")
