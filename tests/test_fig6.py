@@ -184,3 +184,20 @@ def test_episode_windows_count_each_episode_in_the_window_of_the_step_it_ended_a
     # (0, 100]: 1 episode (sink); (100, 200]: 2, both goals; (200, 300] and (300, 400] empty; (400, 500]: 1.
     assert episode_windows(episodes, 100) == {0: (1, 0, 1), 1: (2, 2, 0), 4: (1, 0, 0)}
     assert episode_windows(episodes, 1000) == {0: (4, 2, 1)}
+
+
+def test_every_ablation_derives_from_the_figure_it_is_drawn_against():
+    # An ablation figure draws its base figure's arms beside it (deep_plots.COMPARED): an ablation of the other
+    # replay ratio put in its folder would be compared with the wrong arms.
+    from pathlib import Path
+
+    from multinav.deep_plots import COMPARED, DEEP_FIGURES
+
+    root = Path(__file__).resolve().parents[1] / "experiments"
+    assert set(COMPARED) | set(COMPARED.values()) <= set(DEEP_FIGURES)
+    for figure, base_figure in COMPARED.items():
+        files = sorted((root / figure).glob("*.yaml"))
+        assert files, figure
+        for path in files:
+            base = (path.parent / yaml.safe_load(path.read_text())["base"]).resolve()
+            assert base.parent == root / base_figure and base.is_file(), (path.name, base)
