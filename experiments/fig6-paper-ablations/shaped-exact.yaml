@@ -6,7 +6,8 @@
 # the start on average and 0 on most (cell, automaton state) pairs off the grid agent's route), or the regime
 # itself (network, ratio, budget)? With the reference's network at the reference's ratio the exact potential made
 # the acting member learn in 8 of 10 seeds where the learned one made it learn in none (fig6-ablations).
-# Cost: the base arm's (`reproduce fig6`: trials of 3 + 2 seeds, 84 and 60 min on 2 cores).
+# Measured (REPRODUCTION.md, Fig. 6, "With the exact potential at the paper's ratio"): no different from the
+# learned potential (final success 0.08 active, 0 passive); 79 min for the 5 seeds on 2 cores (trials of 3 + 2).
 base: ../fig6/office-dqn-shaped.yaml
 name: ablation-paper-ratio-shaped-exact
 runs: 5
