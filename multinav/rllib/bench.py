@@ -372,9 +372,9 @@ def bench_dqn(env_steps: int = 600, rounds: int = 5, verbose: bool = True, repla
         return spent
 
     per_round = max(env_steps // rounds, 4)
+    n = 4 * per_round  # the floor does the batched trainer's SGD steps of a round, half on either side of it
     for r in range(rounds):
         for key, trainer in configs.items():
-            n = 4 * per_round  # the floor does the batched trainer's SGD steps of this round, half on either side
             floor_spent = time_floor(n // 2) if key == batched else 0.0
             members = trainer.module.qnet.members
             sgd0, step0 = trainer.learner.num_sgd_steps[0], trainer.runs[0].step
