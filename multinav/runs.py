@@ -364,9 +364,10 @@ def _progress_callback(total: int, log):
                     f"success {result.get('success_rate', float('nan')):.2f}")
             if "env_steps_per_s" in result:  # deep levels: the active member, training successes, speed, time left
                 eta = result.get("eta_s")
-                line += (f" (active {result.get('active_success_rate', float('nan')):.2f}); training episodes "
-                         f"reaching the goal {result['train_successes']}/{result['train_episodes']}; "
-                         f"{result['env_steps_per_s']:.0f} env steps/s, ETA "
+                if result.get("members") == 2:  # with one member (plain DQN) the acting one is the output
+                    line += f" (active {result['active_success_rate']:.2f})"
+                line += (f"; training episodes reaching the goal {result['train_successes']}/"
+                         f"{result['train_episodes']}; {result['env_steps_per_s']:.0f} env steps/s, ETA "
                          f"{'?' if eta is None or eta != eta else time.strftime('%H:%M:%S', time.gmtime(eta))}")
             log(line)
 

@@ -43,6 +43,10 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
     out = capsys.readouterr().out
     assert "7 runs" in out and "done [7/7 runs]" in out
     assert "env steps/s, ETA" in out  # the progress line of a deep run
+    progress = [line for line in out.splitlines() if "env steps/s, ETA" in line]
+    for name, members in (("tiny-dqn-shaped", 2), ("tiny-dqn-tandem", 2), ("tiny-dqn", 1)):
+        lines = [line for line in progress if line.startswith(f"{name}/seed")]
+        assert lines and all((" (active " in line) == (members == 2) for line in lines), name
     figures = tmp_path / "runs" / "figures"
     assert (figures / "fig6-reference.png").is_file() and (figures / "fig6-reference.pdf").is_file()
     table = (figures / "fig6-reference-table.csv").read_text().splitlines()

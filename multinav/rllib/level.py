@@ -499,10 +499,11 @@ class DeepLevelTrainer:
                 for name, policy in self._policies(run)]
 
     def progress(self, run: SeedRun) -> dict:
-        """What a progress line shows besides the evaluation: training successes, throughput, time left."""
+        """What a progress line shows besides the evaluation: training successes, throughput, time left, and how
+        many members were evaluated (the acting member's success is shown when it is not the output)."""
         rate = run.learner_rows[-1]["env_steps_per_s"] if run.learner_rows and run.step else 0.0
         left = (self.cfg.total_steps - run.step) / rate if rate > 0 else math.nan
-        return {"train_successes": run.successes, "train_episodes": len(run.episodes),
+        return {"members": self.members, "train_successes": run.successes, "train_episodes": len(run.episodes),
                 "env_steps_per_s": round(rate, 1), "eta_s": left}
 
     def _log_learner(self, run: SeedRun) -> None:
