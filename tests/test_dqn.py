@@ -331,6 +331,30 @@ def test_a_tandem_trains_its_passive_learner_on_the_acting_ones_reward(tmp_path,
         from_dict(LevelConfig, {**to_dict(corridor_level(400, shaped=True, tandem=True))}, "levels.continuous")
 
 
+@pytest.mark.parametrize("network", ["paper", "reference"])
+def test_a_tandems_acting_member_is_plain_dqn_given_its_initial_weights(tmp_path, network):
+    """The passive member of a tandem changes nothing for the acting one (priorities from the acting learner): with
+    plain DQN's initial weights it makes plain DQN's updates, on the same env steps and minibatches. Bit for bit on
+    the C++ kernels; on the reference network's torch ops a module of 2 members rounds differently from one of 1."""
+    kw = dict(learning_starts=100, updates_per_step=1, network=network, priority_from="active")
+    plain = deep.DeepLevelTrainer(context(corridor_level(400, shaped=False, **kw), tmp_path / "plain"))
+    tandem = deep.DeepLevelTrainer(context(corridor_level(400, shaped=False, tandem=True, **kw), tmp_path / "tandem"))
+    with torch.no_grad():
+        for nets in ((plain.module.qnet, tandem.module.qnet), (plain.module.target_qnet, tandem.module.target_qnet)):
+            for alone, pair in zip(*(net.parameters() for net in nets)):
+                pair[0] = alone[0]
+    initial = [param[0].detach().clone() for param in plain.module.qnet.parameters()]
+    steps = 300 if network == "paper" else 104  # float rounding grows through Adam: compared after 8 SGD steps
+    plain.train_until(steps), tandem.train_until(steps)
+    assert plain.learner.num_sgd_steps == tandem.learner.num_sgd_steps == [steps - 96]  # 4 at step 100
+    exact = network == "paper"
+    for before, alone, pair in zip(initial, plain.module.qnet.parameters(), tandem.module.qnet.parameters()):
+        assert not torch.equal(alone[0], before)  # every parameter was updated
+        torch.testing.assert_close(pair[0], alone[0], rtol=0, atol=0 if exact else 1e-5)
+    if exact:  # and so were the priorities, from the same TD errors
+        np.testing.assert_array_equal(tandem.runs[0].replay.sum_tree, plain.runs[0].replay.sum_tree)
+
+
 def test_unloadable_module_class_is_an_error(tmp_path):
     level = corridor_level(200, shaped=False, learning_starts=100, updates_per_step=1)
     trainer = deep.DeepLevelTrainer(context(level, tmp_path))
