@@ -345,7 +345,8 @@ def test_a_tandems_acting_member_is_plain_dqn_given_its_initial_weights(tmp_path
                 pair[0] = alone[0]
     initial = [param[0].detach().clone() for param in plain.module.qnet.parameters()]
     steps = 300 if network == "paper" else 104  # float rounding grows through Adam: compared after 8 SGD steps
-    plain.train_until(steps), tandem.train_until(steps)
+    plain.train_until(steps)
+    tandem.train_until(steps)
     assert plain.learner.num_sgd_steps == tandem.learner.num_sgd_steps == [steps - 96]  # 4 at step 100
     exact = network == "paper"
     for before, alone, pair in zip(initial, plain.module.qnet.parameters(), tandem.module.qnet.parameters()):

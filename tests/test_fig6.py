@@ -3,6 +3,8 @@ directory with relative paths, then the figure (active, passive and training-len
 and member: first total_step with mean greedy success ≥ 95%, final success from final.csv); a second call trains
 nothing. And `analyze potential` against the exact V* of the upper level."""
 
+from pathlib import Path
+
 import numpy as np
 import yaml
 
@@ -193,8 +195,6 @@ def test_episode_windows_count_each_episode_in_the_window_of_the_step_it_ended_a
 def test_every_ablation_derives_from_the_figure_it_is_drawn_against():
     # An ablation figure draws its base figure's arms beside it (deep_plots.COMPARED): an ablation of the other
     # replay ratio put in its folder would be compared with the wrong arms.
-    from pathlib import Path
-
     from multinav.deep_plots import COMPARED, DEEP_FIGURES
 
     root = Path(__file__).resolve().parents[1] / "experiments"
