@@ -34,14 +34,14 @@ import yaml
 
 from multinav.config import ConfigError, check
 from multinav.evaluation import atomic_write_text, read_csv
-from multinav.plots import SUCCESS_CRITERION, band
+from multinav.plots import DEEP_FIGURE_NAMES, SUCCESS_CRITERION, band
 
 #: Members as logged: (name in the table, prefix of the evaluation.csv columns, member of final.csv).
 MEMBERS = {"pair": [("active", "active_", "active"), ("passive", "", "passive")],
            "single": [("single", "", "single")]}
-#: The deep-level figures: Fig. 6 at the paper's stated replay ratio, at the reference's realised one, and the
-#: ablations of the shaped arm at each.
-DEEP_FIGURES = ("fig6", "fig6-reference", "fig6-ablations", "fig6-paper-ablations")
+#: The deep-level figures: Fig. 6 at the paper's stated replay ratio, at the reference's realised one, the
+#: ablations of the shaped arm at each, and Fig. 6 as the reference ran it (one shaped learner, terminal timeouts).
+DEEP_FIGURES = DEEP_FIGURE_NAMES
 #: Experiments whose runs a figure also draws, for comparison (the ablations are read against their base).
 COMPARED = {"fig6-ablations": "fig6-reference", "fig6-paper-ablations": "fig6"}
 #: Evaluations per seed that the late success rate averages: Fig. 6's last 100k steps (every 5000, 2 episodes each).

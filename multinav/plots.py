@@ -41,6 +41,8 @@ from multinav.config import ConfigError, check
 from multinav.evaluation import atomic_write_text
 
 FIGURES = ("fig2a", "fig2b", "fig3", "fig4")
+#: The deep figures' names (multinav.deep_plots.DEEP_FIGURES, which imports this module, says what each is).
+DEEP_FIGURE_NAMES = ("fig6", "fig6-reference", "fig6-ablations", "fig6-paper-ablations", "fig6-as-reference")
 #: Figures with the bottom panel of training returns (paper Fig. 3).
 RETURN_PANEL = ("fig3",)
 EVALUATION_COLUMNS = ("step", "total_step", "length_mean", "success_rate")
@@ -438,8 +440,8 @@ def plot_command(targets: list[str], out: str | None, ci: str = "bootstrap", tol
 
 def add_plot_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("targets", nargs="+", metavar="TARGET",
-                        help=f"figure names ({', '.join(FIGURES)}, or one of fig6, fig6-reference, fig6-ablations, "
-                        "fig6-paper-ablations alone: one curve per experiments/<figure>/*.yaml; every "
+                        help=f"figure names ({', '.join(FIGURES)}, or one of {', '.join(DEEP_FIGURE_NAMES)} "
+                        "alone: one curve per experiments/<figure>/*.yaml; every "
                         "run of each must be finished in --outputs, else the error names the reproduce command that "
                         "trains them) or experiment output directories (e.g. outputs/rooms8-shaped outputs/rooms8-q: "
                         "overlaid in one figure)")

@@ -27,8 +27,8 @@ from multinav.hierarchy import ExperimentConfig, run_hierarchy
 from multinav.levels import LevelConfig
 
 
-def provenance() -> dict:
-    """Commit, uncommitted diff and package versions of the code that runs."""
+def provenance(deep: bool = False) -> dict:
+    """Commit, uncommitted diff and package versions of the code that runs; with ``deep``, the Q-nets' kernel build."""
     repo = Path(__file__).resolve().parent.parent
     info: dict = {"python": platform.python_version()}
 
@@ -48,6 +48,10 @@ def provenance() -> dict:
             info["packages"][package] = metadata.version(package)
         except metadata.PackageNotFoundError:
             info["packages"][package] = None
+    if deep:
+        from multinav.rllib.per_state import kernel_build  # torch: only for experiments with a deep level
+
+        info["kernels"] = kernel_build()
     return info
 
 
@@ -247,8 +251,13 @@ def group_runs(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int)
     for item in pending:
         if _is_deep(item[0]):
             deep.setdefault(id(item[0]), []).append(item)
-    batches = [items[i:i + items[0][0].seeds_per_trial] for items in deep.values()
-               for i in range(0, len(items), items[0][0].seeds_per_trial)]
+    per_experiment = [[items[i:i + items[0][0].seeds_per_trial] for i in range(0, len(items),
+                                                                           items[0][0].seeds_per_trial)]
+                      for items in deep.values()]
+    # Deep trials take hours: interleave the experiments in proportion to their trials (an arm of 10 seeds starts
+    # two for each one of an arm of 5), so that a figure stopped half way has every arm at the same share of its seeds.
+    order = sorted((k / len(trials), e, k) for e, trials in enumerate(per_experiment) for k in range(len(trials)))
+    batches = [per_experiment[e][k] for _, e, k in order]
     tabular = [item for item in pending if not _is_deep(item[0])]
     n_groups = min(4 * max_concurrent, -(-len(tabular) // 3))
     return batches + [tabular[g::n_groups] for g in range(n_groups)]
@@ -279,7 +288,7 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
         else:
             groups = [[item] for item in pending]
             configs = [trial_configs[(exp.name, seed)] for exp, seed in pending]
-        plan = {"cwd": os.getcwd(), "provenance": provenance(),
+        plan = {"cwd": os.getcwd(), "provenance": provenance(deep=any(_is_deep(exp) for exp, _ in pending)),
                 "experiments": {exp.name: to_dict(exp) for exp, _ in pending},
                 "trials": {trial_key(c): [(exp.name, seed) for exp, seed in g] for c, g in zip(configs, groups)}}
         names = {trial_key(c): _trial_name(g) for c, g in zip(configs, groups)}

@@ -209,3 +209,24 @@ def test_batch_seeds_default_is_3_on_steps_and_1_on_episodes(tmp_path):
     raw["batch_seeds"] = 2  # given, it is kept
     on_episodes.write_text(yaml.safe_dump(raw))
     assert trials(on_episodes) == [[0, 1], [2, 3], [4]]
+
+
+def test_deep_trials_interleave_the_experiments_in_proportion_to_their_seeds():
+    """An arm of 10 seeds starts two trials for each one of an arm of 5, so a figure stopped half way has every arm
+    at the same share of its seeds (experiments/fig6-as-reference: 10, 5, 10, 5, 10, 5 seeds)."""
+    from multinav.plots import figure_experiments
+    from multinav.runs import group_runs
+
+    experiments = figure_experiments("fig6-as-reference", "outputs")
+    trials = group_runs([(exp, s) for exp in experiments for s in exp.run_seeds], 2)
+    assert sorted((t[0][0].name, t[0][1]) for t in trials) == sorted(
+        (exp.name, s) for exp in experiments for s in exp.run_seeds)  # each run once, one per trial
+    first = [(t[0][0].name, t[0][1]) for t in trials[:9]]
+    assert first == [("as-reference-plain", 0), ("ablation-plain-reference-network", 0), ("as-reference-shaped", 0),
+                     ("as-reference-shaped-bootstrapped", 0), ("as-reference-shaped-abstract", 0),
+                     ("as-reference-shaped-exact", 0), ("as-reference-plain", 1), ("as-reference-shaped", 1),
+                     ("as-reference-shaped-abstract", 1)]
+    for cut in range(1, len(trials) + 1):  # at any point, no arm is more than one trial ahead of its share
+        for exp in experiments:
+            started = sum(t[0][0].name == exp.name for t in trials[:cut])
+            assert abs(started / exp.runs - cut / len(trials)) <= 1 / exp.runs + 1e-9

@@ -73,12 +73,13 @@ def test_the_floor_steps_every_member(tmp_path, monkeypatch, kernels):
 
 
 def test_the_projection_of_fig6_schedules_the_trials_reproduce_queues():
-    # experiments/fig6 as committed: batch_seeds 3, the shaped arm's trials first (runs.group_runs).
-    assert bench.fig6_trials() == [(True, 3, 700_000), (True, 2, 700_000), (False, 3, 840_000), (False, 2, 840_000)]
+    # experiments/fig6 as committed: batch_seeds 3, the two arms' trials interleaved (runs.group_runs).
+    assert bench.fig6_trials() == [(True, 3, 700_000), (False, 3, 840_000), (True, 2, 700_000), (False, 2, 840_000)]
     assert bench.fig6_trials(5) == [(True, 5, 700_000), (False, 5, 840_000)]
-    assert bench.fig6_trials(1) == [(True, 1, 700_000)] * 5 + [(False, 1, 840_000)] * 5
+    assert bench.fig6_trials(1) == [(True, 1, 700_000), (False, 1, 840_000)] * 5
     rates = {(True, 3): 100.0, (True, 2): 140.0, (False, 3): 150.0, (False, 2): 180.0}
-    # 7000 s and 5000 s side by side; plain's 3 seeds (5600 s) on the core free at 5000 s, its 2 (4667 s) at 7000 s.
+    # 7000 s and 5600 s side by side; shaped's 2 seeds (5000 s) on the core free at 5600 s, plain's 2 (4667 s) at
+    # 7000 s: the last ends at 11667 s.
     assert bench._fig6_hours(rates, bench.fig6_trials()) == pytest.approx((7000 + 840_000 / 180) / 3600)
     # In queue order, not longest first: two short trials then a long one end at 400 s (longest first: 300 s).
     assert bench._fig6_hours({(True, 1): 1.0}, [(True, 1, 100), (True, 1, 100), (True, 1, 300)]) == 400 / 3600

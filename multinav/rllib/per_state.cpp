@@ -28,6 +28,17 @@ constexpr int VW = 8, CVMAX = 2, RMAX = 6;
 constexpr int VW = 4, CVMAX = 2, RMAX = 6;  // 128-bit vectors (SSE: 16 registers; NEON: 32)
 #endif
 typedef float vf __attribute__((vector_size(VW * sizeof(float))));
+// Reductions (dot products, squared norms) accumulate in RW lanes whatever the machine's vector width, and sum the
+// lanes in one fixed order: with no FMA contraction (-ffp-contract=off), every float is then the same on every
+// instruction set. (The matrix products need no such care: each output sums over k in order, in one lane.)
+constexpr int RW = 16;
+typedef float rf __attribute__((vector_size(RW * sizeof(float))));
+inline rf load_r(const float* p) { rf v; memcpy(&v, p, sizeof v); return v; }
+inline float lanes_sum(rf acc) {
+  float s = 0.0f;
+  for (int i = 0; i < RW; i++) s += acc[i];
+  return s;
+}
 
 inline vf load(const float* p) { vf v; memcpy(&v, p, sizeof v); return v; }
 inline void store(float* p, vf v) { memcpy(p, &v, sizeof v); }
@@ -73,13 +84,12 @@ void gemm(int64_t M, int64_t N, int64_t K, const float* A, int64_t ar, int64_t a
     }
 }
 
-// a . b over n floats, vectorised (in a fixed order: the same floats every call).
+// a . b over n floats, vectorised (in a fixed order: the same floats every call, on every instruction set).
 inline float dot(const float* a, const float* b, int64_t n) {
-  vf acc = vf{};
+  rf acc = rf{};
   int64_t u = 0;
-  for (; u + VW <= n; u += VW) acc += load(a + u) * load(b + u);
-  float s = 0.0f;
-  for (int i = 0; i < VW; i++) s += acc[i];
+  for (; u + RW <= n; u += RW) acc += load_r(a + u) * load_r(b + u);
+  float s = lanes_sum(acc);
   for (; u < n; u++) s += a[u] * b[u];
   return s;
 }
@@ -366,14 +376,13 @@ void dqn_sgd_step(int64_t n_steps, int64_t n_groups, int64_t group, const int64_
                          g_ptr.data() + n_hidden, g_ptr[2 * n_hidden], g_ptr[2 * n_hidden + 1], g_ptr[2 * n_hidden + 2],
                          g_ptr[2 * n_hidden + 3]);
       const float* g = grad.data() + j * per_member;
-      vf acc = vf{};
+      rf acc = rf{};
       int64_t e = 0;
-      for (; e + VW <= per_member; e += VW) {
-        const vf v = load(g + e);
+      for (; e + RW <= per_member; e += RW) {
+        const rf v = load_r(g + e);
         acc += v * v;
       }
-      float squares = 0.0f;
-      for (int k = 0; k < VW; k++) squares += acc[k];
+      float squares = lanes_sum(acc);
       for (; e < per_member; e++) squares += g[e] * g[e];
       norm[step * n_members + i] = __builtin_sqrtf(squares);
       finite = finite && __builtin_isfinite(norm[step * n_members + i]);

@@ -26,9 +26,14 @@ the routing moved to numba and numpy on the way).
 Both compute each member's rows on their own, in a fixed order, so a member's floats are the same alone or batched
 with others (as with torch's ops); they differ from torch's by float rounding (≤ 1e-5 on these values).
 
+Floats are the same on every CPU: no fused multiply-adds (``-ffp-contract=off``), matrix products that sum each output
+over k in order in one lane, and reductions in a fixed number of lanes (16) whatever the vector width. The library
+targets the highest x86-64 level the CPU has (:func:`target`), for speed only: a test builds it for the baseline,
+v3 and v4 levels and compares their floats bit for bit. run.yaml records the build (:func:`kernel_build`).
+
 The library is compiled on first use with the C++ compiler of the machine (``$CXX``, else ``c++``/``g++``/``clang++``;
 about 1 s) into ``$MULTINAV_CACHE`` (default ``~/.cache/multinav``), named by a hash of its source, flags and
-machine, written atomically (concurrent workers may build it at once). Without a compiler, or with
+compiler, written atomically (concurrent workers may build it at once). Without a compiler, or with
 ``MULTINAV_PER_STATE=torch``, torch's ops run (a warning says so once): the same maths, slower.
 """
 
@@ -50,8 +55,14 @@ from torch.nn import functional as F
 logger = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("per_state.cpp")
+# -ffp-contract=off: no fused multiply-adds, whose rounding differs from a multiply then an add, so that (with the
+# reductions' fixed width in the source) the floats are the same whichever instruction set the library targets.
 # -fno-math-errno: sqrt need not set errno (never read), so Adam's loop vectorises (same results).
-FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-std=c++17", "-shared", "-fPIC"]
+FLAGS = ["-O3", "-ffp-contract=off", "-fno-math-errno", "-std=c++17", "-shared", "-fPIC"]
+#: x86-64 microarchitecture levels and the CPU flags (as /proc/cpuinfo names them) each needs beyond the last.
+_X86_LEVELS = [("x86-64-v2", {"cx16", "lahf_lm", "popcnt", "sse4_1", "sse4_2", "ssse3"}),
+               ("x86-64-v3", {"avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave"}),
+               ("x86-64-v4", {"avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl"})]
 _P, _I = ctypes.c_void_p, ctypes.c_int64
 _library: ctypes.CDLL | None | bool = False  # False: not tried yet; None: unavailable (torch path)
 
@@ -63,10 +74,43 @@ def _compiler() -> str | None:
     return None
 
 
+def target() -> str:
+    """The instruction set the library is built for: ``$MULTINAV_KERNEL_TARGET``, else the highest x86-64 level
+    this CPU has (``x86-64``, ``-v2``, ``-v3``, ``-v4``), else ``native`` off x86-64. A named level, not
+    ``-march=native``, so that a build names what it assumes; the floats do not depend on it (``FLAGS``)."""
+    if os.environ.get("MULTINAV_KERNEL_TARGET"):
+        return os.environ["MULTINAV_KERNEL_TARGET"]
+    if platform.machine() not in ("x86_64", "AMD64"):
+        return "native"
+    try:
+        flags = set(next(line for line in Path("/proc/cpuinfo").read_text().splitlines()
+                         if line.startswith("flags")).split(":", 1)[1].split())
+    except (OSError, StopIteration):
+        return "x86-64"
+    level = "x86-64"
+    for name, needs in _X86_LEVELS:
+        if not needs <= flags:
+            break
+        level = name
+    return level
+
+
+def build_flags() -> list[str]:
+    """The compiler's flags for this machine's build (run.yaml records them with the compiler's version)."""
+    return [*FLAGS, f"-march={target()}", *(["-mtune=generic"] if target() != "native" else [])]
+
+
+def compiler_version(compiler: str) -> str:
+    done = subprocess.run([compiler, "--version"], capture_output=True, text=True)
+    return (done.stdout.strip().splitlines() or ["unknown"])[0]
+
+
 def _build(compiler: str) -> Path:
     source = SOURCE.read_bytes()
-    key = hashlib.sha256(b"\0".join([source, " ".join(FLAGS).encode(), compiler.encode(),
-                                     platform.machine().encode(), platform.node().encode()])).hexdigest()[:16]
+    flags = build_flags()
+    key = hashlib.sha256(b"\0".join([source, " ".join(flags).encode(), compiler.encode(),
+                                     compiler_version(compiler).encode(), platform.machine().encode()])
+                         ).hexdigest()[:16]
     cache = Path(os.environ.get("MULTINAV_CACHE", Path.home() / ".cache" / "multinav"))
     target = cache / f"per_state-{key}.so"
     if not target.exists():
@@ -74,7 +118,7 @@ def _build(compiler: str) -> Path:
         fd, tmp = tempfile.mkstemp(suffix=".so", dir=cache)
         os.close(fd)
         try:
-            done = subprocess.run([compiler, *FLAGS, "-o", tmp, str(SOURCE)], capture_output=True, text=True)
+            done = subprocess.run([compiler, *flags, "-o", tmp, str(SOURCE)], capture_output=True, text=True)
             if done.returncode != 0:
                 last = (done.stderr.strip().splitlines() or ["no message"])[-1]
                 raise RuntimeError(f"{compiler} exited {done.returncode}: {last}")
@@ -114,6 +158,16 @@ def library() -> ctypes.CDLL | None:
                            "maths, its training loop about 1.5x slower", reason)
             _library = None
     return _library
+
+
+def kernel_build() -> dict:
+    """What the Q-nets of this process run on, for run.yaml: the compiler, its version and flags, or torch's ops."""
+    lib = library()
+    if lib is None:
+        return {"implementation": "torch"}
+    compiler = _compiler()
+    return {"implementation": "c++", "compiler": compiler, "compiler_version": compiler_version(compiler),
+            "flags": build_flags()}
 
 
 def implementation() -> str:
