@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from multinav.arm_comparison import BASELINES, comparison_markdown, comparison_rows
 from multinav.config import ConfigError, check
 from multinav.evaluation import atomic_write_text, read_csv
 from multinav.plots import DEEP_FIGURE_NAMES, SUCCESS_CRITERION, band
@@ -273,6 +274,15 @@ def plot_deep_figure(figure: str, experiments: list, destination: Path, in_progr
         print(f"error: {err}", file=sys.stderr)
         return 2
     write_deep_figure(name, arms, Path(destination))
+    if figure in BASELINES:  # in progress: the runs finished so far (the comparison needs final.csv)
+        finished = [arm for arm in (load_arm(exp, "finished") for exp in experiments) if arm is not None] \
+            if in_progress else arms
+        rows = comparison_rows(finished, BASELINES[figure])
+        if rows:
+            markdown = comparison_markdown(rows)
+            atomic_write_text(Path(destination) / f"{name}-comparison.md", markdown)
+            atomic_write_text(Path(destination) / f"{name}-comparison.csv", table_csv(rows))
+            print(f"{name}: against {BASELINES[figure]}\n{markdown}")
     return 0
 
 
