@@ -172,7 +172,7 @@ def cmd_automaton(args) -> int:
         # As the product would use it: atoms checked, and the paper's tasks in their hand-coded numbering.
         letters = RoomsMap.load(args.map or ("rooms8" if args.fluents == "rooms" else "office")).rooms
         task = make_task(args.logic, args.formula, make_fluents(args.fluents, letters, {}), "--formula")
-        numbering = "canonical" if task.dfa is dfa else f"the paper's {type(task).__name__} (facts §2.2)"
+        numbering = "canonical" if task.dfa is dfa else f"the paper's {type(task).__name__} (docs/reference.md)"
         problem = task.exact_model_problem(letters)
         header += [f"numbering: {numbering}",
                    f"exact model: {'valid' if problem is None else 'refused, ' + problem}"]

@@ -257,7 +257,7 @@ class TaskConfig:
     """The task composed with the dynamics: an LTLf or LDLf formula over a fluent set, or an alias of the paper's.
 
     Validation makes the config canonical: the aliases ``reach`` (with ``goal``) and ``office`` become their
-    reference formulas (facts §2.1) as ``ldlf`` tasks, so a run written either way is the same run.
+    reference formulas (docs/reference.md §Formulas) as ``ldlf`` tasks, so a run written either way is the same run.
     """
 
     kind: typing.Literal["ltlf", "ldlf", "reach", "office"] = "reach"  # a formula's logic, or a paper task's alias

@@ -1,4 +1,5 @@
-"""Continuous rooms MDP (level 0): dynamics against hand-computed steps (facts §1.3), and its product with a task."""
+"""Continuous rooms MDP (level 0): dynamics against hand-computed steps (docs/reference.md §Continuous dynamics),
+and its product with a task."""
 
 import math
 

@@ -1,4 +1,5 @@
-"""Exact figures of the paper's levels (facts §1.6), from value iteration on the product models."""
+"""Exact figures of the paper's levels (docs/reference.md §Exact figures), from value iteration on the product
+models."""
 
 import numpy as np
 import pytest
@@ -24,7 +25,7 @@ def solve(product: TaskProduct, gamma: float):
 def test_grid_reach_optimum(name, start, goal, limit, length, shortest, v_start):
     product = TaskProduct(GridRoomsEnv(name, start, fail_p=0.04, time_limit=limit), ReachTask(goal))
     model, v, policy = solve(product, 0.98)
-    assert round(expected_length(model, policy), 1) == round(length, 1)  # facts: ≈ 11.48 and ≈ 27.2
+    assert round(expected_length(model, policy), 1) == round(length, 1)  # docs/reference.md §Exact figures
     assert expected_length(model, policy) == pytest.approx(length, abs=5e-5)
     assert float(model.start @ v) == pytest.approx(v_start, abs=5e-6)
     assert success_probability(model, policy) == pytest.approx(1.0, abs=1e-9)
@@ -60,7 +61,7 @@ def test_abstract_values(name, start, goal, add_edges, values):
     n_q = product.task.dfa.n_states
     got = {letter: round(float(v[rooms.index(letter) * n_q]), 5) for letter in values}
     assert got == values
-    # Rule of facts §1.6: V1 = 0.9/0.91, V_d = (0.81/0.91)·V_{d−1}.
+    # The rule of docs/reference.md §Exact figures: V1 = 0.9/0.91, V_d = (0.81/0.91)·V_{d−1}.
     assert values[next(iter(values))] == round(0.9 / 0.91, 5)
     # The goal product state (goal room, accepting q) has value 0: the episode has ended there.
     assert v[rooms.index(goal) * n_q + 1] == 0.0
@@ -80,7 +81,7 @@ def test_office_deterministic_optimum():
     product = TaskProduct(GridRoomsEnv("office", (9, 1), fail_p=0.0, time_limit=70), OfficeTask())
     model, _, policy = solve(product, 0.98)
     length = expected_length(model, policy)
-    assert length >= 24.75 - 1e-9  # facts: clairvoyant mean over the 16 combinations
+    assert length >= 24.75 - 1e-9  # docs/reference.md §Exact figures: the clairvoyant mean
     assert length == pytest.approx(24.75, abs=1e-9)  # measured: the optimum needs no clairvoyance
     assert success_probability(model, policy) == pytest.approx(1.0, abs=1e-12)
     # The same policy on the real env, one episode per combination of doors and persons.
@@ -145,8 +146,8 @@ def test_expected_length_hits_time_limit():
 
 
 def test_value_iteration_level_passes_the_exact_optimum_down(tmp_path):
-    """An abstract level solved by value iteration: zero steps, V* per room of facts §1.6 on disk, and the shaped
-    grid below it reaches the optimum with its curve unshifted."""
+    """An abstract level solved by value iteration: zero steps, V* per room of docs/reference.md §Exact figures on
+    disk, and the shaped grid below it reaches the optimum with its curve unshifted."""
     from multinav.evaluation import read_csv
     from multinav.hierarchy import load_experiment
     from multinav.runs import run_one

@@ -1,4 +1,4 @@
-"""Bundled maps (facts §1.4) and every validation error of a map."""
+"""Bundled maps (docs/reference.md §Maps) and every validation error of a map."""
 
 from collections import Counter
 

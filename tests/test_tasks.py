@@ -1,4 +1,5 @@
-"""Task automata (facts §2.2), office fluents (§1.5) and the product's reward, termination and observations."""
+"""Task automata and office fluents (docs/reference.md §Automata, §Fluents), and the product's reward, termination
+and observations."""
 
 import hashlib
 import itertools
@@ -23,7 +24,7 @@ Q0, Q1, Q2, Q3, Q4, Q5, Q6, Q7, QA, QS = range(10)
 
 
 def office_reference(q: int, f: frozenset) -> int:
-    """The office transition table of facts §2.2, written out independently of the task's guards."""
+    """The office transition table of docs/reference.md §Office automaton, written out apart from the task's guards."""
     if q == Q0:
         return Q0 if "out1" not in f else (Q4 if "closed" in f else Q1)
     if q == Q1:
@@ -253,7 +254,8 @@ def test_paper_tasks_unchanged_as_formulas(env, tasks, digest):
     ({**OFFICE_GRID, "fail_p": 0.0}, OFFICE_FORMULA, 24.75),
 ])
 def test_exact_optima_of_the_formulas(env, formula, length):
-    """The paper's optima (facts §1.6; the office's deterministic mean over doors and persons) from the formulas."""
+    """The paper's optima (docs/reference.md §Exact figures; the office's deterministic mean over doors and persons)
+    from the formulas."""
     product = make_from_sections(env, {"kind": "ldlf", "formula": formula,
                                        "fluents": "office" if formula == OFFICE_FORMULA else "rooms"})
     policy = value_iteration(product.model, 0.98)[1].argmax(axis=1)

@@ -1,6 +1,6 @@
 # Paper Fig. 2a, curve "Delayed Q-learning" (Strehl et al. 2006) on the 4-rooms grid: the unshaped PAC baseline.
 # Source: appendix "Figure 2a" (Algorithms, first item): ε1 = 0.01, δ = 0.1, MaxR = 1.0, m = 15, 60000 steps;
-# facts §3.5 and §6.2. Environment as rooms4-q.yaml.
+# docs/reference.md §Delayed Q-learning and §Fig. 2a. Environment as rooms4-q.yaml.
 # Deviation, and why: our Delayed-Q is the original algorithm with goal transitions terminal (no bootstrap), so
 # values live in [0, 1] and an update must lower Q by 2ε1 = 0.02 > (1 − γ)·V: with the paper's ε1 nothing below
 # Q ≈ 2ε1/(1 − γ) = 1 is ever learned and the greedy policy times out (measured: length 50 at 60k to 30M steps).

@@ -1,5 +1,5 @@
 # Paper Fig. 2a, curve "Q-learning": plain Q-learning on the 4-rooms grid.
-# Source: appendix "Figure 2a" (Algorithms, second item) and facts §6.2.
+# Source: appendix "Figure 2a" (Algorithms, second item) and docs/reference.md §Fig. 2a.
 #   M1 (grid): start (1, 9), fail 4%, episode limit 50, γ1 = 0.98; 60000 steps, lr 0.1 → 0.02, ε 1.0 → 0.0 over
 #   the whole run. Evaluation: every 1000 steps, 10 greedy episodes, 10 runs. No deviation.
 name: rooms4-q

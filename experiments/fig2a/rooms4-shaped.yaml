@@ -1,5 +1,5 @@
 # Paper Fig. 2a, curve "ours": Algorithm 1 with Q-learning on the 4-rooms hierarchy (Sutton et al. 1999 map).
-# Source: appendix "Figure 2a" (Environment; Algorithms, third item) and facts §6.2.
+# Source: appendix "Figure 2a" (Environment; Algorithms, third item) and docs/reference.md §Fig. 2a.
 #   M2 (abstract): 4 rooms, fail 10%, γ2 = 0.9; 10000 steps, lr 0.1 → 0.02, ε 1.0 → 0.0 (reference rooms4-2).
 #   M1 (grid): start (1, 9), fail 4%, episode limit 50, γ1 = 0.98; 50000 steps, lr 0.1 → 0.02, ε 1.0 → 0.0
 #   over the whole run. The plot shows ρ̂*_1 (passive), shifted right by 10000 steps.

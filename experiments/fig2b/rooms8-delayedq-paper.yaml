@@ -1,6 +1,7 @@
 # Not a curve of the paper's Fig. 2b: the paper's own Delayed-Q parameters on the 8-rooms grid, unscaled, next to
-# rooms8-delayedq.yaml (the same run in our units). Source: appendix "Figure 2b" (Algorithms, first item):
-# ε1 = 0.005, δ = 0.1, MaxR = 1.0, m = 15, 300000 steps; facts §3.5 and §6.3. Environment as rooms8-q.yaml.
+# rooms8-delayedq.yaml (the same run in our units). Source: appendix "Figure 2b" (Algorithms, first item): ε1 = 0.005,
+# δ = 0.1, MaxR = 1.0, m = 15, 300000 steps; docs/reference.md §Delayed Q-learning and §Fig. 2b. Environment as
+# rooms8-q.yaml.
 # Why it is here: with goal transitions terminal (values in [0, 1]) an update must lower Q by 2ε1, so zero-reward
 # cycles stop at Q ≈ 2ε1/(1 − γ) = 0.5. On 4-rooms with ε1 = 0.01 that floor (1.0) is above every V* and nothing is
 # learned (fig2a/rooms4-delayedq.yaml); on 8-rooms with ε1 = 0.005 it is 0.5, below V* near the start

@@ -1,6 +1,6 @@
 # Paper Fig. 2b, curve "Delayed Q-learning" (Strehl et al. 2006) on the 8-rooms grid: the unshaped PAC baseline.
 # Source: appendix "Figure 2b" (Algorithms, first item): ε1 = 0.005, δ = 0.1, MaxR = 1.0, m = 15, 300000 steps;
-# facts §3.5 and §6.3. Environment as rooms8-q.yaml.
+# docs/reference.md §Delayed Q-learning and §Fig. 2b. Environment as rooms8-q.yaml.
 # Deviation, and why (see fig2a/rooms4-delayedq.yaml): the reference's goal rows kept Q = 1/(1 − γ) = 50, so its
 # values were 50× ours; the same run in our units (goal terminal, values in [0, 1]) is ε1 × (1 − γ) = 0.0001 with
 # Q starting at 1 (= r_max). The paper's ε1 = 0.005 unscaled is rooms8-delayedq-paper.yaml: it cannot separate

@@ -1,5 +1,5 @@
 # Paper Fig. 2b, curve "Q-learning": plain Q-learning on the 8-rooms grid, no abstraction, no shaping.
-# Source: appendix "Figure 2b" (Algorithms, second item) and facts §6.3.
+# Source: appendix "Figure 2b" (Algorithms, second item) and docs/reference.md §Fig. 2b.
 #   M1 (grid): start (2, 3), fail 4%, episode limit 70, γ1 = 0.98; 300000 steps (= 10000 abstract + 290000 of
 #   ours, so both curves end at the same x), lr 0.05 → 0.01, ε 1.0 → 0.1.
 # Deviation where the paper is silent: ε reaches 0.1 at step 200000, as the reference config did.

@@ -1,5 +1,5 @@
 # Paper Fig. 2b, curve "ours": Algorithm 1 with Q-learning on the 8-rooms hierarchy (paper Fig. 1).
-# Source: appendix "Figure 2b" (Environment; Algorithms, third item) and facts §6.3.
+# Source: appendix "Figure 2b" (Environment; Algorithms, third item) and docs/reference.md §Fig. 2b.
 #   M2 (abstract): 8 rooms, fail 10%, γ2 = 0.9; trained 10000 steps, lr 0.1 → 0.02, ε 1.0 → 0.0 (reference rooms8-2).
 #   M1 (grid): start (2, 3), fail 4%, episode limit 70, γ1 = 0.98; 290000 steps, lr 0.05 → 0.01, ε 1.0 → 0.1.
 #   The plot shows the passive learner's greedy policy (ρ̂*_1), shifted right by the abstraction's 10000 steps.

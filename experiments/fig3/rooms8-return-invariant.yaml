@@ -1,6 +1,6 @@
 # Paper Fig. 3, curve "return-invariant RS": the same hierarchy, potential and hyper-parameters as "ours"
 # (fig3/rooms8-shaped.yaml, a link to fig2b's), but Φ = 0 at every episode end (Grzes 2017), goal or time limit, as
-# the reference's rooms8-1shinv did. Source: appendix "Figure 3" (Algorithms, second item), facts §6.4.
+# the reference's rooms8-1shinv did. Source: appendix "Figure 3" (Algorithms, second item), docs/reference.md §Fig. 3.
 #   M2: 10000 steps (as Fig. 2b); M1: 290000 steps, lr 0.05 → 0.01, ε 1.0 → 0.1 (reached at 200000, as the
 #   reference; the paper does not say when). The bottom panel plots episodes.csv's return_active: the shaped
 #   discounted return each agent observes per training episode.

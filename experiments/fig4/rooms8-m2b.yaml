@@ -1,7 +1,8 @@
 # Paper Fig. 4, robustness to modelling errors: ours on the 8-rooms hierarchy driven by M2^(b): M2 plus an edge p–G (pink to the goal), not achievable in M1.
-# Source: appendix "Figure 4" and main text §"Robustness to Modelling Errors"; facts §6.4. All three curves share
-# the parameters: abstraction 10000 steps (as Fig. 2b, edges undirected); grid 400000 steps, lr 0.05 → 0.01,
-# ε 1.0 → 0.1, reached at step 300000 as the reference's rooms8-1sh-*error configs (the paper does not say).
+# Source: appendix "Figure 4" and main text §"Robustness to Modelling Errors"; docs/reference.md §Fig. 4. All three
+# curves share the parameters: abstraction 10000 steps (as Fig. 2b, edges undirected); grid 400000 steps, lr
+# 0.05 → 0.01, ε 1.0 → 0.1, reached at step 300000 as the reference's rooms8-1sh-*error configs (the paper does not
+# say).
 # Deviations: the paper says "same environment as Fig. 2b", so the episode limit is 70, not the reference's 100;
 # evaluation every 2000 steps as the reference (10 greedy episodes, 10 runs).
 name: rooms8-m2b

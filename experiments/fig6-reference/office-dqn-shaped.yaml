@@ -1,5 +1,6 @@
-# Paper Fig. 6, "DQN + our RS", at the replay ratio the reference actually ran (facts §5), not the paper's stated
-# "4 optimizations per env step" (that is experiments/fig6/office-dqn-shaped.yaml, identical otherwise).
+# Paper Fig. 6, "DQN + our RS", at the replay ratio the reference actually ran (docs/reference.md §Replay ratio), not
+# the paper's stated "4 optimizations per env step" (that is experiments/fig6/office-dqn-shaped.yaml, identical
+# otherwise).
 # Why this regime: see experiments/fig6-reference/office-dqn.yaml; update_on episodes, updates_per_episode 16.
 # Upper levels (abstract 10000, grid 130000 steps), shaping from the grid's passive value, active and passive DQN,
 # and every deviation: as experiments/fig6/office-dqn-shaped.yaml (read it). Both members are evaluated: the active

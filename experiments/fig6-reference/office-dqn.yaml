@@ -1,5 +1,6 @@
-# Paper Fig. 6, "Dueling DQN" baseline, at the replay ratio the reference actually ran (facts §5), not the paper's stated
-# "4 optimizations per env step" (that is experiments/fig6/office-dqn.yaml, identical otherwise).
+# Paper Fig. 6, "Dueling DQN" baseline, at the replay ratio the reference actually ran
+# (docs/reference.md §Replay ratio), not the paper's stated "4 optimizations per env step" (that is
+# experiments/fig6/office-dqn.yaml, identical otherwise).
 # Why this regime: the reference's RLlib 1.13 settings (batch_mode complete_episodes, rollout_fragment_length 4,
 # training_intensity 256, num_workers 0) make each sample call return one whole episode and then run 16 SGD steps of
 # 64, i.e. ≈ 0.08 SGD steps per env step on 200-step episodes, some 50× fewer than stated; the paper's curves most

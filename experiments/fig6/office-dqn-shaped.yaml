@@ -2,7 +2,8 @@
 # is shaped by the grid level's passive value through φ0 (rounded cell, automaton state kept), and trains Algorithm
 # 1's pair: an active Dueling DQN on the shaped reward that acts, and a passive one on the true reward that is
 # evaluated (and is the level's output).
-# Source: appendix "Figure 6" (M2,d, M1,d, M0,d, DQN parameters) and the reference (facts §3.3, §3.6, §6.5).
+# Source: appendix "Figure 6" (M2,d, M1,d, M0,d, DQN parameters) and the reference (docs/reference.md §Shaping, §DQN,
+# §Fig. 6).
 #   Upper levels: exactly office-grid-shaped.yaml (abstract 10000 steps, grid 130000 steps with shaping), whose
 #   grid starts at the continuous start (16, 6) so that Φ0 is informative where level 0 starts (see that file).
 #   M0,d and DQN: as office-dqn.yaml ("the same parameters were used with and without shaping"), 700000 steps.
@@ -12,7 +13,8 @@
 #     shaped DQN's own greedy policy; here the passive (unbiased) policy is evaluated, as Algorithm 1 prescribes.
 #     Priorities come from the passive learner's TD errors (priority_from: passive; also active or max).
 #   * shaping from the grid level (main's office2-0sh) with 700000 steps and ε over 700000 and buffer 80000 (branch
-#     a042c8f): the combination the paper's 840000 = 700000 + 130000 + 10000 implies (facts §6.5).
+#     a042c8f): the combination the paper's 840000 = 700000 + 130000 + 10000 implies
+#     (docs/reference.md §Branch abst2const-shaping).
 #   * network, truncation, priorities refresh, replay ratio and evaluation schedule: as office-dqn.yaml.
 #   * evaluation of both members: the passive one (our output) in length_mean/success_rate, the active one (the
 #     paper's plotted ρ̂^{b*}_0) in active_length_mean/active_success_rate, on the same episodes.
@@ -40,7 +42,7 @@ out: outputs
 levels:
   - name: abstract
     env: {kind: abstract_rooms, map: office, start: G, fail_p: 0.1, time_limit: 30}
-    task:  # the reference's office formula (facts §2.1), read as the automaton of paper Fig. 5
+    task:  # the reference's office formula (docs/reference.md §Formulas), read as the automaton of paper Fig. 5
       kind: ldlf
       fluents: office
       formula: "<!out1*; (out1 & closed + (out1 & !closed; !in1*; ((in1 & !person; !bip) + (in1 & person; bip))))>\
@@ -51,7 +53,7 @@ levels:
     evaluation: {interval: 1000, episodes: 10}
   - name: grid
     env: {kind: grid_rooms, map: office, start: [16, 6], fail_p: 0.04, time_limit: 70}
-    task:  # the reference's office formula (facts §2.1), read as the automaton of paper Fig. 5
+    task:  # the reference's office formula (docs/reference.md §Formulas), read as the automaton of paper Fig. 5
       kind: ldlf
       fluents: office
       formula: "<!out1*; (out1 & closed + (out1 & !closed; !in1*; ((in1 & !person; !bip) + (in1 & person; bip))))>\
@@ -63,7 +65,7 @@ levels:
   - name: continuous
     env: {kind: continuous_rooms, map: office, start: [16, 6], fail_p: 0.03, time_limit: 200,
           params: {angular_speed: 40.0, acceleration: 0.2, max_velocity: 0.6, min_velocity: 0.0}}
-    task:  # the reference's office formula (facts §2.1), read as the automaton of paper Fig. 5
+    task:  # the reference's office formula (docs/reference.md §Formulas), read as the automaton of paper Fig. 5
       kind: ldlf
       fluents: office
       formula: "<!out1*; (out1 & closed + (out1 & !closed; !in1*; ((in1 & !person; !bip) + (in1 & person; bip))))>\

@@ -1,14 +1,15 @@
 # Paper Fig. 6, "Dueling DQN" baseline: the office task (Fig. 5 automaton, 10 states) on the continuous level alone,
 # no shaping, no passive learner (plain Dueling Double DQN: one network that acts and is evaluated).
-# Source: appendix "Figure 6" (M0,d and the DQN parameters) and the reference's office2-0dqn (facts §3.6, §6.5).
+# Source: appendix "Figure 6" (M0,d and the DQN parameters) and the reference's office2-0dqn (docs/reference.md §DQN,
+# §Fig. 6).
 #   M0,d: actions {Left, Accelerate, Right, Decelerate, Interact, NoOp}; 40° turns; ±0.2 velocity; v ∈ [0, 0.6];
 #   state (x, y, cos θ, sin θ, v cos θ, v sin θ); fail 3%; episode limit 200; γ0 = 0.99; 21-wide office map, start
 #   (16, 6).
-#   DQN: lr 0.0005; ε 0.85 → 0.05 linear (reference: over 700000 steps); buffer 80000; batch 64; "4 optimizations
-#   per env step", run here as stated: 16 SGD steps of 64 every 4 env steps. The reference's settings did not realise
-#   that ratio: with batch_mode complete_episodes each RLlib 1.13 sample call returned a whole episode, then
-#   training_intensity 256 gave 16 SGD steps, ≈ 0.08 SGD steps per env step on 200-step episodes (facts §5); that
-#   regime is experiments/fig6-reference/;
+#   DQN: lr 0.0005; ε 0.85 → 0.05 linear (reference: over 700000 steps); buffer 80000; batch 64; "4 optimizations per
+#   env step", run here as stated: 16 SGD steps of 64 every 4 env steps. The reference's settings did not realise that
+#   ratio: with batch_mode complete_episodes each RLlib 1.13 sample call returned a whole episode, then
+#   training_intensity 256 gave 16 SGD steps, ≈ 0.08 SGD steps per env step on 200-step episodes
+#   (docs/reference.md §Replay ratio); that regime is experiments/fig6-reference/;
 #   target update every 1000 steps; 840000 steps; prioritised replay α 0.6, β 0.4 (RLlib 1.13 defaults);
 #   Huber loss, gradient-norm clip 40, learning starts at 1000 steps (RLlib 1.13 defaults).
 #   Evaluation: 2 greedy episodes every ≈5000 steps (RLlib: every 5 iterations of ≥ 1000 steps), 5 runs.
@@ -16,7 +17,8 @@
 #   * network: dense [64, 64] shared, one 64-unit block per automaton state, then linear dueling heads; no BatchNorm
 #     (the reference's Keras BN most likely never left inference mode: a per-channel affine map) and no extra
 #     256-unit dueling hidden layers (RLlib 1.13's default `hiddens`; the paper describes [64, 64, 64·|D|]).
-#   * timeouts are truncations (bootstrapped); RLlib 1.13 treated them as terminal (DESIGN.md decision 5).
+#   * timeouts are truncations (bootstrapped); RLlib 1.13 treated them as terminal
+#     (docs/design.md §5. Terminated and truncated).
 #   * priorities refresh after each learner call of 16 minibatches (sampled together), not after each minibatch.
 #   * the paper's stated replay ratio (see above), not the reference's realised one (experiments/fig6-reference/).
 #   * evaluation every 5000 env steps exactly, with its own seeded env (not RLlib's iteration-based schedule).
@@ -45,7 +47,7 @@ levels:
   - name: continuous
     env: {kind: continuous_rooms, map: office, start: [16, 6], fail_p: 0.03, time_limit: 200,
           params: {angular_speed: 40.0, acceleration: 0.2, max_velocity: 0.6, min_velocity: 0.0}}
-    task:  # the reference's office formula (facts §2.1), read as the automaton of paper Fig. 5
+    task:  # the reference's office formula (docs/reference.md §Formulas), read as the automaton of paper Fig. 5
       kind: ldlf
       fluents: office
       formula: "<!out1*; (out1 & closed + (out1 & !closed; !in1*; ((in1 & !person; !bip) + (in1 & person; bip))))>\

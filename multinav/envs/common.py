@@ -26,8 +26,8 @@ def check_render_mode(render_mode: str | None, render_modes: list[str]) -> None:
 
 
 def executed_action(rng, action: int, fail_p: float, n_actions: int) -> int:
-    """Failure semantics of the grid and continuous levels (facts §1.2): with probability ``fail_p`` the chosen
-    action is replaced by a uniform draw over all ``n_actions``, which may be the chosen one again."""
+    """Failure semantics of the grid and continuous levels (docs/reference.md §Failures): with probability ``fail_p``
+    the chosen action is replaced by a uniform draw over all ``n_actions``, which may be the chosen one again."""
     if not 0 <= action < n_actions:
         raise ValueError(f"action must be in 0..{n_actions - 1}, got {action}")
     if fail_p > 0 and rng.random() < fail_p:

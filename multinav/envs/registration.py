@@ -160,7 +160,8 @@ class RegisteredEnv:
         return {"env": {"kind": self.kind, **self.env}, "task": dict(self.task or {})}
 
 
-#: Tabular ids: the bare dynamics, and the paper's levels with their settings (facts §6.2–6.5).
+#: Tabular ids: the bare dynamics, and the paper's levels with their settings (Figs. 2a, 2b and 6 in
+#: docs/reference.md §Fig. 2a, §Fig. 2b, §Fig. 6).
 TABULAR_ENVS: list[RegisteredEnv] = [
     RegisteredEnv("multinav/AbstractRooms-v0", "abstract_rooms"),
     RegisteredEnv("multinav/GridRooms-v0", "grid_rooms"),

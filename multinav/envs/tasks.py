@@ -8,7 +8,8 @@ composes any rooms env of multinav with a task; it is the only source of reward 
 accepting state, which ends the episode) and the same automaton, with the same state numbering, is used at every
 level of a hierarchy, so potentials can be looked up by automaton state.
 
-Tasks of the paper, hand-coded (facts §2.2) and recognised in their formulas (facts §2.1):
+Tasks of the paper, hand-coded (docs/reference.md §Automata) and recognised in their formulas (same page,
+§Formulas):
 
 * :class:`ReachTask`: reach a room, ``<(!goal)*; goal>end`` (4-rooms: yellow; 8-rooms: gray).
 * :class:`OfficeTask`: visit the two office rooms in order; at each, a closed door means "skip this room", and an open
@@ -322,7 +323,8 @@ class Task:
         return None
 
 
-#: The reference's formulas (facts §2.1, verbatim): the office task, and reach with ``{goal}`` a colour name.
+#: The reference's formulas (docs/reference.md §Formulas, verbatim): the office task, and reach with ``{goal}`` a
+#: colour name.
 REACH_FORMULA = "<(!{goal})*; {goal}>end"
 OFFICE_FORMULA = ("<!out1*; (out1 & closed + (out1 & !closed; !in1*; ((in1 & !person; !bip) + (in1 & person; bip))))>"
                   "<!out2*; (out2 & closed + (out2 & !closed; !in2*; ((in2 & !person; !bip) + (in2 & person; bip))))>"
@@ -337,8 +339,8 @@ def reach_formula(goal: str) -> str:
 class ReachTask(Task):
     """Reach the room ``goal``: ``<(!goal)*; goal>end`` over the colour names of the rooms (no hidden variables).
 
-    The hand-coded automaton (facts §2.2: q0 = 0, qA = 1, qS = 2) is the numbering of every task whose formula it
-    recognises (:func:`make_task`).
+    The hand-coded automaton (docs/reference.md §Reach automaton: q0 = 0, qA = 1, qS = 2) is the numbering of every
+    task whose formula it recognises (:func:`make_task`).
     """
 
     def __init__(self, goal: str):
@@ -356,11 +358,11 @@ class OfficeTask(Task):
     """The office task of the paper (Fig. 5): rooms 1 then 2, each skipped if its door is closed, else entered, and
     the agent must interact (talk) on the step right after entering iff a person is inside (:class:`OfficeFluents`).
 
-    The hand-coded automaton (facts §2.2: q0..q7 = 0..7, qA = 8, qS = 9) is the numbering of every task whose
-    formula it recognises (:func:`make_task`): deep checkpoints index network blocks by it. Every hidden variable is
-    read at most once per episode: ``closed`` matters only on the edges out of q0 (door 1) and q4 (door 2), and
-    ``person`` only out of q1 (person 1) and q5 (person 2); each of these states is left for good the first time its
-    guard reads the variable, and no other edge reads it.
+    The hand-coded automaton (docs/reference.md §Office automaton: q0..q7 = 0..7, qA = 8, qS = 9) is the numbering of
+    every task whose formula it recognises (:func:`make_task`): deep checkpoints index network blocks by it. Every
+    hidden variable is read at most once per episode: ``closed`` matters only on the edges out of q0 (door 1) and q4
+    (door 2), and ``person`` only out of q1 (person 1) and q5 (person 2); each of these states is left for good the
+    first time its guard reads the variable, and no other edge reads it.
     """
 
     def __init__(self, room1: tuple[str, str] = ("r", "g"), room2: tuple[str, str] = ("b", "y"),

@@ -13,8 +13,8 @@ class DQNConfig:
     """Dueling Double DQN with prioritised replay; with shaping, the active/passive pair of Algorithm 1 (without
     shaping, with ``tandem``, the same pair on the true reward).
 
-    Defaults are the paper's (appendix, Fig. 6) and the reference's RLlib 1.13 settings (facts §3.6), except where a
-    field's comment says otherwise.
+    Defaults are the paper's (appendix, Fig. 6) and the reference's RLlib 1.13 settings (docs/reference.md §DQN),
+    except where a field's comment says otherwise.
     """
 
     kind: ClassVar[str] = "dqn"
@@ -47,7 +47,7 @@ class DQNConfig:
     # output. A control for Algorithm 1's pair: the passive learner's difficulty without shaping's behaviour (the
     # "tandem" setting of Ostrovski et al. 2021, where a passive DQN trained on an active one's replay falls behind).
     tandem: bool = False
-    network: Literal["paper", "reference"] = "paper"  # the paper's net, or the reference's graph (facts §3.6)
+    network: Literal["paper", "reference"] = "paper"  # the paper's, or the reference's (docs/reference.md §Network)
     timeout_terminal: bool = False  # treat time-limit truncations as terminal (no bootstrap), as RLlib 1.13 did
     checkpoint_interval: int = 20_000  # env steps between checkpoints (and one at the end)
     fused_adam: bool = True  # torch's fused CPU Adam kernel (same maths, ≈2× faster step)

@@ -19,9 +19,9 @@ shaping wrapper; r + F = r without shaping). The replay schedule (from ``learnin
 
 * ``update_on: steps`` (the paper's "4 optimizations per env step"): every ``rollout_fragment_length`` steps, K =
   ``updates_per_step`` × ``rollout_fragment_length`` SGD steps;
-* ``update_on: episodes`` (what the reference's RLlib 1.13 settings realised, facts §5: ``batch_mode:
-  complete_episodes`` makes each sample call one whole episode, then 16 SGD steps): K = ``updates_per_episode`` SGD
-  steps after each completed training episode.
+* ``update_on: episodes`` (what the reference's RLlib 1.13 settings realised, docs/reference.md §Replay ratio:
+  ``batch_mode: complete_episodes`` makes each sample call one whole episode, then 16 SGD steps): K =
+  ``updates_per_episode`` SGD steps after each completed training episode.
 
 The K minibatches are sampled together (priorities refresh after the K steps: a K-step staleness RLlib 1.13's
 per-minibatch loop did not have), then the TD errors of the member named by ``priority_from`` (or the larger of the

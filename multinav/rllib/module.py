@@ -258,7 +258,7 @@ class StackedDuelingQNet(_StackedNet):
 
 
 class StackedReferenceQNet(_StackedNet):
-    """Stacked copies of the reference's RLlib 1.13 graph (facts §3.6), for ablations; groups as
+    """Stacked copies of the reference's RLlib 1.13 graph (docs/reference.md §Network), for ablations; groups as
     :class:`StackedDuelingQNet`.
 
     Per member: dense ``hiddens`` (ReLU, then a learnable per-unit affine map: the reference's Keras BatchNorm, which

@@ -5,7 +5,7 @@ priority seen so far; a row's priority is (|δ| + ε)^α; sampling is proportion
 split into ``batch_size`` equal segments, one uniform draw in each); importance weights (N·P(i))^−β are normalised by
 the largest possible weight, that of the least likely row in the buffer. Sampling draws many minibatches at once and
 the tree walk is one compiled loop over all of them, which is what makes it ≈100× faster than RLlib 2's episode
-buffer per sampled row (rllib-notes).
+buffer per sampled row (docs/rllib.md §Replay buffer).
 """
 
 from __future__ import annotations

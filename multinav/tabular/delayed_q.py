@@ -1,6 +1,6 @@
 """Delayed Q-learning (Strehl, Li, Wiewiora, Langford, Littman, ICML 2006), the paper's unshaped PAC baseline.
 
-The algorithm exactly as the original's pseudo-code, not the reference's variant (facts §3.5):
+The algorithm exactly as the original's pseudo-code, not the reference's (docs/reference.md §Delayed Q-learning):
 
 * Q(s,a) ← R_max/(1−γ) (optimistic), U(s,a) ← 0, l(s,a) ← 0, t(s,a) ← 0, LEARN(s,a) ← true, t* ← 0;
 * at each step t = 1, 2, …: a = argmax_a Q(s,·); if LEARN(s,a), add the sample r + γ max Q(s',·) to U(s,a) and
@@ -24,7 +24,7 @@ selection).
 ε1 sets the resolution: an attempt succeeds only if it lowers Q by ≥ 2ε1, so a zero-reward cycle is never lowered
 below ≈ 2ε1/(1−γ). On a reach task (reward 1 at the goal, V* ≤ 1) that must be well below V*: at γ = 0.98 the
 paper's ε1 = 0.01 gives 1.0 and the greedy policy may keep preferring cycles; the reference escaped this only
-because its goal rows kept Q = 1/(1−γ) (facts §3.5).
+because its goal rows kept Q = 1/(1−γ) (docs/reference.md §Delayed Q-learning).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ there is one table, trained on r, which both acts and is the output (plain Q-lea
 Schedules are linear in the training step t (paper appendix): α from ``learning_rate`` at t = 0 to
 ``learning_rate_end`` at ``total_steps``; ε from ``epsilon`` to ``epsilon_end`` at ``epsilon_decay_steps``, then
 constant. Goal transitions are terminal (no bootstrap); the time limit is truncation (bootstrap), as the reference's
-tabular learners did implicitly and DESIGN.md makes explicit.
+tabular learners did implicitly (made explicit here: docs/design.md §5. Terminated and truncated).
 
 Transitions are sampled from the level's exact model (the same distribution as stepping the gymnasium env, see
 tests/test_envs.py), which lets the whole loop run in numba: tens of millions of steps per second instead of ~10⁵
