@@ -36,24 +36,10 @@ class ExperimentConfig:
     out: str = "outputs"  # output root directory
     max_concurrent: int | None = None  # runs (Tune trials) at once; null = one per CPU of the machine or cluster
     # Deep experiments: seeds trained together per trial (one process, one stacked module); null: 3 if the deep
-    # levels update on env steps, 1 if on episodes (:attr:`seeds_per_trial`). Measured here, CPU time, office task:
-    # * at the paper's ratio (`update_on: steps`, the C++ Q-net kernels; an AVX-512 machine, before the whole SGD
-    #   step in one call), env steps/s per seed with 1/2/3/5 seeds per batch: shaped 176/140/116/90, plain
-    #   218/175/155/126; a 5-seed deep experiment alone on 2 cores is 2 trials of 3 + 2 seeds at once, 1.7 h
-    #   projected for 700k shaped steps (5 trials of 1: 3.3 h; 2 + 2 + 1: 2.5 h; one of 5: 2.2 h). Fig. 6's two
-    #   arms together were faster with 5 then (one trial per arm and core: 2.2 h; with 3: 3.0 h).
-    #   With the whole step in one call (AVX2 machine, `bench dqn`) batching gains less, shaped 320-360 alone and
-    #   86-109 per seed 5 to a batch, since the cost it shares, a step's fixed part, is now ≈ 0.3 ms of ≈ 0.8
-    #   (one seed); by that model 3 + 2 still beats 1 per trial (1.3 h against 1.9 h for 700k shaped steps), and
-    #   Fig. 6's two arms pack better onto 2 cores as trials of 3 + 2 than as one trial per arm (its files say why).
-    # * at the reference's ratio (`update_on: episodes`), batching is slower: the same 4 runs (the ablation
-    #   shaped-reference-network-exact-epsilon, level steps 580k-600k, 2 trials at once) trained at 196-198 env
-    #   steps/s per seed 2 seeds to a trial and at 435-498 alone. An update follows a seed's own episode end, and
-    #   once the seeds learn their episodes end at different steps, so most updates are of one seed's members;
-    #   those cost 1.4-1.9x a lone seed's (its weights selected by copy, the full stacked gradients zeroed and
-    #   clipped), and acting for all seeds in one pass saves little at 16 SGD steps per episode. (Measured before the
-    #   whole SGD step in one C++ call, which steps only the chosen seeds' members of the paper's net; the
-    #   reference network still takes the torch path.)
+    # levels update on env steps, 1 if on episodes (:attr:`seeds_per_trial`). On env steps every seed updates every
+    # few steps, all at once, so a batch shares each SGD step's fixed cost and trials of 3 + 2 seeds pack two arms
+    # best onto 2 cores; on episodes a seed updates after its own episode ends, so a batch mostly trains one seed's
+    # members, at a higher cost than that seed alone. Measured: REPRODUCTION.md §Seeds per trial.
     batch_seeds: int | None = None
     overrides: list[str] = field(default_factory=list)  # the --set assignments that made this config from its file
     provenance: dict | None = None  # written into run.yaml (commit, diff, versions, map hashes); informative only

@@ -252,10 +252,8 @@ class ActivePassiveDQNLearner(TorchLearner):
         """SGD steps on a minibatch. The paper's net with the C++ kernels: every SGD step of the update call in one
         call (:class:`~multinav.rllib.per_state.WholeSGDStep`: the maths of the loss, clipping and Adam below, member
         after member while its weights are in cache; our iterator hands over the call's minibatches as one batch,
-        ``_rows_per_step`` rows to a step); otherwise TorchLearner's forward, loss, backward and step. Measured
-        (``bench dqn``, AVX2, idle, ms per member-update, 5 shaped seeds batched / one): 0.46 / 1.01 on the autograd
-        path with the kernels' passes, 0.25 / 0.33 with one call per SGD step, 0.20 / 0.23 with one per update
-        call."""
+        ``_rows_per_step`` rows to a step), several times faster than the autograd path
+        (REPRODUCTION.md §The learner's update path); otherwise TorchLearner's forward, loss, backward and step."""
         step = self._whole_step_for_update()
         if step is not None and list(batch) == [self.module_id]:
             return {}, {self.module_id: self._whole_sgd_steps(step, batch[self.module_id])}, {}

@@ -12,10 +12,8 @@ Only the selected block of each row is computed. A pass of the paper's net is on
 SGD step (:class:`~multinav.rllib.per_state.WholeSGDStep`, from the learner), the same maths as the passes here. The reference network, and the paper's where the
 kernels cannot be built, run torch's ops: :class:`Routing` groups the rows of every member into runs of one state, and
 a per-state layer is one call over all (member, state) runs (:func:`~multinav.rllib.per_state.per_state_relu`, C++
-or torch's grouped matmul). Computing all |D| blocks with one batched matmul and keeping one throws away 90% of the
-FLOPs of a pass; measured here (1 thread, CPU time, a plain loop of whole double-Q updates with fused Adam, batch
-64), 10 stacked members with 3 automaton states in the batch, all blocks then gather 0.82 ms per member-update,
-torch's grouped matmul 0.56, and it was never slower; the C++ kernels are faster again (per_state.py). The
+or torch's grouped matmul). Computing all |D| blocks with one batched matmul and keeping one would throw away 90% of
+the FLOPs of a pass (measured: REPRODUCTION.md §Only the selected blocks). The
 implementations block their products differently: results differ at float rounding level (one update from the same
 state agrees to 1e-5), so a run at a fixed seed is bitwise the run of the same code only.
 

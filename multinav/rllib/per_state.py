@@ -4,24 +4,15 @@ net's whole pass, forward and backward (:func:`dueling_q`: acting, evaluation, a
 per-automaton-state layer ``relu(x @ W[g] + b[g])`` over runs of rows that select kernel g, forward and backward in one
 call per pass (:func:`per_state_relu`, the reference network's block layers).
 
-Why the whole step in one call. Stepped pass by pass, each pass and the optimiser stream over all members' weights
-(10 members of the paper's net: 1.9 MB of weights, 7.5 MB with Adam's moments and the gradients, against 512 KB of L2
-per core here), and every step pays a dozen torch ops, autograd, clipping and Adam's per-tensor calls; member after
-member, one member's weights, moments and gradient stay in cache from its first pass to its Adam step. Measured
-(``bench dqn``, AMD EPYC with AVX2, idle, ms per member-update): 5 shaped seeds batched 0.25 against 0.46 on the
-autograd path with these kernels' passes, one seed 0.33 against 1.01; the whole call alone (the floor) 0.16.
+Why the whole step in one call. Stepped pass by pass, each pass and the optimiser stream over all members' weights,
+which together outgrow the L2 cache, and every step pays a dozen torch ops, autograd, clipping and Adam's per-tensor
+calls; member after member, one member's weights, moments and gradient stay in cache from its first pass to its Adam
+step.
 
 Why kernels of our own. On CPU ``torch.nn.functional.grouped_mm`` is a loop of ATen matmuls (a dispatch, views and a
-host read of the offsets per group), and the selected kernels must first be gathered into a new tensor. Measured here
-(1 thread, 10 members × 64 rows, 64 → 64 units, 50 (member, state) runs as in late Fig. 6 replay, the machine
-shared): the block layer's forward 56 µs against 220 µs for gather + grouped matmul + bias + ReLU; forward and
-backward 0.44 ms against 1.40 ms; 20 runs (early replay) 0.29 against 0.90 ms. And a pass of the whole net is a dozen
-torch ops over all members and their autograd nodes; in one call each member's rows go through its net while its
-weights are in cache. In the training loop on late Fig. 6 replay (``bench dqn --replay``, 5 shaped seeds batched),
-ms per member-update on an idle machine: 0.50 with torch's ops (``MULTINAV_PER_STATE=torch``), 0.34 with these
-kernels; step by step on a shared machine, 0.93 with torch's ops before this module, 0.48 with the block layer in
-C++, 0.42 with the no-grad passes in C++ too, 0.34 with the pass with gradient as well (with the replay's trees and
-the routing moved to numba and numpy on the way).
+host read of the offsets per group), and the selected kernels must first be gathered into a new tensor; a pass of the
+whole net is a dozen torch ops over all members and their autograd nodes. In one call each member's rows go through
+its net while its weights are in cache. Measured: REPRODUCTION.md §The C++ kernels.
 
 Both compute each member's rows on their own, in a fixed order, so a member's floats are the same alone or batched
 with others (as with torch's ops); they differ from torch's by float rounding (≤ 1e-5 on these values).
