@@ -8,6 +8,7 @@ imports it for you. :func:`potential_from_run` gives the potential of a finished
 __version__ = "0.1.0"
 
 from multinav.envs import register_envs  # noqa: E402  (registers the gymnasium ids)
-from multinav.shaping import ShapedReward, potential_from_run  # noqa: E402
+from multinav.run_potential import potential_from_run  # noqa: E402
+from multinav.shaping import ShapedReward  # noqa: E402
 
 __all__ = ["ShapedReward", "potential_from_run", "register_envs"]

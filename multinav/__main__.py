@@ -107,7 +107,7 @@ def cmd_test(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from multinav.plots import plot_command
+    from multinav.plot_command import plot_command
 
     if args.out is not None:
         check_writable_dir(args.out, "--out")
@@ -160,7 +160,8 @@ def cmd_automaton(args) -> int:
 
     from multinav.envs import logic
     from multinav.envs.maps import RoomsMap
-    from multinav.envs.tasks import make_fluents, make_task
+    from multinav.envs.fluents import make_fluents
+    from multinav.envs.tasks import make_task
 
     start = time.perf_counter()
     try:
@@ -209,7 +210,8 @@ def build_parser() -> argparse.ArgumentParser:
     test.set_defaults(func=cmd_test)
 
     plot = sub.add_parser("plot", help="figures (PNG, PDF) and convergence tables from run outputs")
-    from multinav.plots import FIGURES, add_plot_arguments
+    from multinav.figures import FIGURES
+    from multinav.plot_command import add_plot_arguments
 
     add_plot_arguments(plot)
     plot.set_defaults(func=cmd_plot)
@@ -224,7 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
     tune.set_defaults(func=cmd_tune)
 
     reproduce = sub.add_parser("reproduce", help="train what is missing for a paper figure, then plot it")
-    from multinav.deep_plots import DEEP_FIGURES
+    from multinav.figures import DEEP_FIGURES
 
     reproduce.add_argument("figure", choices=[*FIGURES, "tabular", *DEEP_FIGURES],
                            help="a figure, tabular for the four tabular ones, or a deep-level (Fig. 6) figure")

@@ -55,7 +55,7 @@ def optimal_occupancy(model, policy: np.ndarray) -> np.ndarray:
 
 def potential_strength(run_dir: str | Path) -> dict:
     """The comparison above for one run (see the module docstring)."""
-    from multinav.envs.registration import make_env
+    from multinav.envs.factory import make_env
     from multinav.hierarchy import load_experiment, load_finished_level
     from multinav.mappings import make_mapping
     from multinav.tabular.value_iteration import greedy_policy, value_iteration
@@ -175,7 +175,7 @@ def support_of_run(run_dir: str | Path, episodes: int, step: int | None = None) 
     newest; see the module docstring)."""
     import json
 
-    from multinav.envs.registration import make_env
+    from multinav.envs.factory import make_env
     from multinav.hierarchy import load_experiment
     from multinav.rllib.level import (CHECKPOINT_PREFIX, evaluation_seeds, latest_checkpoint, list_checkpoints,
                                       load_policy, run_episodes, stored_eval_seed)

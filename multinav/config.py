@@ -20,18 +20,9 @@ from typing import Any
 
 import yaml
 
-
-class ConfigError(ValueError):
-    """A bad config value; ``str(err)`` is ``<where>: <what>``."""
-
-    def __init__(self, where: str, what: str):
-        super().__init__(f"{where}: {what}")
-        self.where, self.what = where, what
-
-
-def check(condition: bool, where: str, what: str) -> None:
-    if not condition:
-        raise ConfigError(where, what)
+from multinav.envs.logic import FormulaError, parse
+from multinav.envs.tasks import OFFICE_FORMULA, reach_formula
+from multinav.errors import ConfigError, check, read_utf8  # noqa: F401  (the schema's errors, for its users)
 
 
 #: Integers must fit in 64 bits: numpy arrays, numba kernels and seeds all hold them as int64.
@@ -91,15 +82,6 @@ def read_yaml(path: str | Path) -> Any:
     except OSError as err:
         raise ConfigError(str(path), f"cannot read: {err.strerror}") from None
     return parse_yaml(text, str(path))
-
-
-def read_utf8(path: Path) -> str:
-    """A text file (a config, a map) as UTF-8; ValueError naming the first byte that is not (a file saved in
-    another encoding)."""
-    try:
-        return path.read_bytes().decode("utf-8")
-    except UnicodeDecodeError as err:
-        raise ValueError(f"not UTF-8 text (byte {err.object[err.start]:#04x} at offset {err.start})") from None
 
 
 def parse_yaml(text: str, where: str) -> Any:
@@ -267,8 +249,6 @@ class TaskConfig:
     params: dict = field(default_factory=dict)  # office fluents: room1, room2, p_closed, p_person
 
     def validate(self, where: str) -> None:
-        from multinav.envs.logic import FormulaError, parse
-
         if self.kind == "reach":
             check(isinstance(self.goal, str) and len(self.goal) == 1, f"{where}.goal", "reach needs one room letter")
             check(not self.params, f"{where}.params", "a reach task takes no params")
@@ -290,8 +270,6 @@ class TaskConfig:
 
     def formula_form(self) -> tuple[str, str, str]:
         """(logic, formula, fluent set) of this task, aliases included (a config built in code is not validated)."""
-        from multinav.envs.tasks import OFFICE_FORMULA, reach_formula
-
         if self.kind == "reach":
             return "ldlf", reach_formula(self.goal), "rooms"
         if self.kind == "office":

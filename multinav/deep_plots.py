@@ -35,16 +35,13 @@ import yaml
 from multinav.arm_comparison import BASELINES, comparison_markdown, comparison_rows
 from multinav.config import ConfigError, check
 from multinav.evaluation import atomic_write_text, read_csv
-from multinav.plots import DEEP_FIGURE_NAMES, SUCCESS_CRITERION, band
+from multinav.figures import COMPARED, figure_experiments
+from multinav.hierarchy import load_experiment
+from multinav.plots import SUCCESS_CRITERION, band, seed_runs, table_csv
 
 #: Members as logged: (name in the table, prefix of the evaluation.csv columns, member of final.csv).
 MEMBERS = {"pair": [("active", "active_", "active"), ("passive", "", "passive")],
            "single": [("single", "", "single")]}
-#: The deep-level figures: Fig. 6 at the paper's stated replay ratio, at the reference's realised one, the
-#: ablations of the shaped arm at each, and Fig. 6 as the reference ran it (one shaped learner, terminal timeouts).
-DEEP_FIGURES = DEEP_FIGURE_NAMES
-#: Experiments whose runs a figure also draws, for comparison (the ablations are read against their base).
-COMPARED = {"fig6-ablations": "fig6-reference", "fig6-paper-ablations": "fig6"}
 #: Evaluations per seed that the late success rate averages: Fig. 6's last 100k steps (every 5000, 2 episodes each).
 LATE_EVALUATIONS = 20
 
@@ -207,14 +204,6 @@ def table_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def table_csv(rows: list[dict]) -> str:
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    return buf.getvalue()
-
-
 def draw(name: str, arms: list[Arm], out: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -258,8 +247,6 @@ def plot_deep_figure(figure: str, experiments: list, destination: Path, in_progr
     ``in_progress``: then the runs started so far are drawn, as ``<figure>-progress`` (the table says up to which
     total_step; its final columns are empty for runs that are not finished). ``seed``: the base figure's runs from
     that seed on, as the experiments'."""
-    from multinav.plots import figure_experiments
-
     experiments = list(experiments)
     if figure in COMPARED:
         experiments = figure_experiments(COMPARED[figure], experiments[0].out, seed) + experiments
@@ -289,9 +276,6 @@ def plot_deep_figure(figure: str, experiments: list, destination: Path, in_progr
 def directory_experiment(directory: Path):
     """The experiment whose runs an output directory holds (every ``seed*/`` in it, each with its run.yaml), for
     those seeds; None if its runs' bottom level is not deep (or it holds no runs)."""
-    from multinav.hierarchy import load_experiment
-    from multinav.plots import seed_runs
-
     runs = seed_runs(directory, None)
     record = runs[0] / "run.yaml" if runs else None
     if record is None or not record.is_file():  # not runs: plots.py's reading of the directory says what is wrong

@@ -230,7 +230,7 @@ def level_dirs(run_dir: Path, name: str) -> tuple[Path, Path]:
 
 def load_finished_level(run_dir: Path, level: LevelConfig) -> TrainedLevel | None:
     """A level that finished in an earlier attempt: ``models/<level>/level.json`` is written last."""
-    from multinav.envs.registration import make_env
+    from multinav.envs.factory import make_env
 
     _, models = level_dirs(run_dir, level.name)
     marker = models / "level.json"
@@ -257,7 +257,7 @@ def load_run_level(path: str, where: str) -> TrainedLevel:
 def check_levels(exp: ExperimentConfig) -> None:
     """Build every level's env and mapping once, so a bad map, start, goal or mapping fails before any output."""
     from multinav.envs.maps import read_map_text
-    from multinav.envs.registration import make_env
+    from multinav.envs.factory import make_env
     from multinav.mappings import make_mapping
 
     envs = {}
@@ -284,7 +284,7 @@ def level_kind(exp: ExperimentConfig, name: str) -> str:
 
 def run_hierarchy(exp: ExperimentConfig, seed: int, report: Callable[[dict], None] = lambda row: None) -> dict:
     """Train every level of one run top down; returns a summary per level."""
-    from multinav.envs.registration import make_env
+    from multinav.envs.factory import make_env
     from multinav.mappings import make_mapping, make_potential
 
     run_dir = exp.run_dir(seed)

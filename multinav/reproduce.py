@@ -12,9 +12,9 @@ import sys
 import time
 from pathlib import Path
 
-from multinav.deep_plots import DEEP_FIGURES
 from multinav.hierarchy import check_levels
-from multinav.plots import FIGURES, figure_experiments, plot_command
+from multinav.figures import DEEP_FIGURES, FIGURES, figure_experiments
+from multinav.plot_command import plot_command
 from multinav.runs import run_experiments
 
 TABULAR = FIGURES  # the four tabular figures: fig2a, fig2b, fig3, fig4

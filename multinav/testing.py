@@ -31,7 +31,7 @@ def load_table(load: Path) -> np.ndarray:
 
 def test_level(params: str, load: str, episodes: int | None, render: bool, level_name: str | None,
                member: str = "output") -> int:
-    from multinav.envs.registration import make_env
+    from multinav.envs.factory import make_env
     from multinav.hierarchy import load_experiment
 
     exp = load_experiment(params)

@@ -214,7 +214,7 @@ def test_batch_seeds_default_is_3_on_steps_and_1_on_episodes(tmp_path):
 def test_deep_trials_interleave_the_experiments_in_proportion_to_their_seeds():
     """An arm of 10 seeds starts two trials for each one of an arm of 5, so a figure stopped half way has every arm
     at the same share of its seeds (experiments/fig6-as-reference: 10, 5, 10, 5, 10, 5 seeds)."""
-    from multinav.plots import figure_experiments
+    from multinav.figures import figure_experiments
     from multinav.runs import group_runs
 
     experiments = figure_experiments("fig6-as-reference", "outputs")

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from multinav.config import ConfigError, EnvConfig, EvaluationConfig, ShapingConfig, TaskConfig, from_dict, to_dict
-from multinav.envs.registration import make_env
+from multinav.envs.factory import make_env
 from multinav.evaluation import read_csv
 from multinav.levels import LevelConfig, LevelContext
 from multinav.rllib import level as deep

@@ -13,7 +13,8 @@ from multinav.config import ConfigError
 from multinav.envs.abstract_rooms import AbstractRoomsEnv
 from multinav.envs.grid_rooms import DOWN, INTERACT, LEFT, NOOP, RIGHT, UP, GridRoomsEnv
 from multinav.envs.registration import register_envs
-from multinav.envs.tasks import OfficeTask, ReachTask, TaskProduct
+from multinav.envs.product import TaskProduct
+from multinav.envs.tasks import OfficeTask, ReachTask
 
 MULTINAV_IDS = sorted(i for i in gym.registry if i.startswith("multinav/"))
 

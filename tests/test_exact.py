@@ -6,7 +6,9 @@ import pytest
 
 from multinav.envs.abstract_rooms import AbstractRoomsEnv
 from multinav.envs.grid_rooms import GridRoomsEnv
-from multinav.envs.tasks import OfficeHidden, OfficeTask, ReachTask, TaskProduct
+from multinav.envs.fluents import OfficeHidden
+from multinav.envs.product import TaskProduct
+from multinav.envs.tasks import OfficeTask, ReachTask
 from multinav.testing import greedy_episodes
 from multinav.tabular.value_iteration import (expected_length, greedy_policy, policy_value, success_probability,
                                               value_iteration)

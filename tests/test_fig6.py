@@ -193,9 +193,9 @@ def test_episode_windows_count_each_episode_in_the_window_of_the_step_it_ended_a
 
 
 def test_every_ablation_derives_from_the_figure_it_is_drawn_against():
-    # An ablation figure draws its base figure's arms beside it (deep_plots.COMPARED): an ablation of the other
+    # An ablation figure draws its base figure's arms beside it (figures.COMPARED): an ablation of the other
     # replay ratio put in its folder would be compared with the wrong arms.
-    from multinav.deep_plots import COMPARED, DEEP_FIGURES
+    from multinav.figures import COMPARED, DEEP_FIGURES
 
     root = Path(__file__).resolve().parents[1] / "experiments"
     assert set(COMPARED) | set(COMPARED.values()) <= set(DEEP_FIGURES)

@@ -65,7 +65,7 @@ def test_one_shaped_learner_is_the_active_member_of_algorithm_1_alone(tmp_path, 
 def test_a_continuous_level_shaped_from_the_abstract_level():
     """Φ(x, y, θ, v, q) = V̂*_abstract(room of the cell (rint x, rint y), q) on the office map of arm R2, with a value
     table whose entries are all different, on states placed by hand (the rooms read off the map by eye)."""
-    from multinav.envs.registration import make_env
+    from multinav.envs.factory import make_env
     from multinav.mappings import make_mapping, make_potential
 
     exp = load_experiment(str(ROOT / "experiments/fig6-as-reference/r2-shaped-abstract.yaml"))

@@ -6,7 +6,7 @@ import pytest
 
 from multinav.config import ConfigError, EnvConfig, TaskConfig
 from multinav.envs.maps import MapError, RoomsMap
-from multinav.envs.registration import make_env
+from multinav.envs.factory import make_env
 
 
 def pairs(*names: str) -> frozenset[frozenset[str]]:

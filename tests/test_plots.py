@@ -9,8 +9,8 @@ import yaml
 
 from multinav.config import ConfigError
 from multinav.evaluation import TABULAR_COLUMNS
-from multinav.plots import (Source, add_plot_arguments, band, length_bounds, load_curve, method_name, plot_command,
-                            summarize, y_label)
+from multinav.plot_command import add_plot_arguments, plot_command
+from multinav.plots import Source, band, length_bounds, load_curve, method_name, summarize, y_label
 
 STEPS = np.arange(0, 10001, 1000)  # 11 evaluations
 OPTIMAL = 10.0

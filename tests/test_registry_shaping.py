@@ -8,7 +8,8 @@ import pytest
 import multinav
 from multinav.config import ConfigError
 from multinav.envs.registration import ray_env_creator, registered_envs
-from multinav.shaping import ShapedReward, find_wrapper, potential_from_run, product_of
+from multinav.run_potential import potential_from_run
+from multinav.shaping import ShapedReward, find_wrapper, product_of
 from multinav.tabular.q_learning import QLearning, QLearningConfig, sample_outcome
 
 GRID = "multinav/Rooms8Grid-v0"

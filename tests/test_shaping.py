@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from multinav.config import EnvConfig, TaskConfig
-from multinav.envs.registration import make_env
+from multinav.envs.factory import make_env
 from multinav.envs.model import TabularModel
 from multinav.shaping import ShapedReward, tabulate_potential
 from multinav.tabular.q_learning import QLearning, QLearningConfig

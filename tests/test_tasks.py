@@ -12,10 +12,12 @@ import pytest
 from multinav.envs.abstract_rooms import AbstractRoomsEnv
 from multinav.envs.grid_rooms import INTERACT, GridRoomsEnv
 from multinav.config import ConfigError, EnvConfig, TaskConfig, from_dict, to_dict
-from multinav.envs.registration import make_env, make_from_sections
-from multinav.envs.tasks import (
-    DFA, OFFICE_FORMULA, Guard, OfficeHidden, OfficeTask, ReachTask, Task, TaskProduct, reach_formula,
-)
+from multinav.envs.factory import make_env
+from multinav.envs.registration import make_from_sections
+from multinav.envs.automaton import DFA, Guard
+from multinav.envs.fluents import OfficeHidden
+from multinav.envs.product import TaskProduct
+from multinav.envs.tasks import OFFICE_FORMULA, OfficeTask, ReachTask, Task, reach_formula
 from multinav.tabular.value_iteration import expected_length, value_iteration
 
 PROPOSITIONS = ("out1", "in1", "out2", "in2", "closed", "person", "bip")

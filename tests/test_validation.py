@@ -20,7 +20,7 @@ import yaml
 
 from multinav.__main__ import main
 from multinav.config import EnvConfig, TaskConfig
-from multinav.envs.registration import make_env
+from multinav.envs.factory import make_env
 from multinav.ray_session import CONNECT_TIMEOUT
 from multinav.tabular import q_learning
 from multinav.tabular.q_learning import EPISODE_LOG_START, QLearning, QLearningConfig

@@ -19,7 +19,7 @@ action (a non-adjacent room, the current room, interact) stays in i with probabi
 
 ## Rewards
 
-Always 0: rewards come from the task automaton composed on top (:class:`multinav.envs.tasks.TaskProduct`).
+Always 0: rewards come from the task automaton composed on top (:class:`multinav.envs.product.TaskProduct`).
 
 ## Termination
 

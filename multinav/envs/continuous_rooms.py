@@ -39,7 +39,7 @@ position is stored in float32, so the observation is the exact state and roundin
 
 ## Rewards
 
-Always 0: rewards come from the task automaton composed on top (:class:`multinav.envs.tasks.TaskProduct`).
+Always 0: rewards come from the task automaton composed on top (:class:`multinav.envs.product.TaskProduct`).
 
 ## Termination
 

@@ -28,7 +28,7 @@ reports it as ``executed_action`` (the task reads the chosen one).
 
 ## Rewards
 
-Always 0: rewards come from the task automaton composed on top (:class:`multinav.envs.tasks.TaskProduct`).
+Always 0: rewards come from the task automaton composed on top (:class:`multinav.envs.product.TaskProduct`).
 
 ## Termination
 

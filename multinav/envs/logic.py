@@ -36,7 +36,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from functools import lru_cache
-from multinav.envs.tasks import DFA
+from multinav.envs.automaton import DFA
 
 LOGICS = ("ltlf", "ldlf")
 #: The automaton reads all 2^n interpretations of its n atoms: beyond this many atoms the table is too large.

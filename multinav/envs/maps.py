@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from multinav.config import read_utf8
+from multinav.errors import read_utf8
 
 WALL = "#"
 

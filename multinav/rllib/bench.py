@@ -62,7 +62,7 @@ def _office_level(shaped: bool):
 
 
 def _trainer(shaped: bool, seeds: int, tmp: Path):
-    from multinav.envs.registration import make_env
+    from multinav.envs.factory import make_env
     from multinav.levels import LevelContext
     from multinav.rllib.level import DeepLevelTrainer
 
@@ -300,7 +300,7 @@ def fig6_trials(batch_seeds: int | None = None) -> list[tuple[bool, int, int]]:
     Its tabular runs (seconds) are left out."""
     from dataclasses import replace
 
-    from multinav.plots import figure_experiments
+    from multinav.figures import figure_experiments
     from multinav.runs import group_runs
 
     experiments = [exp if batch_seeds is None else replace(exp, batch_seeds=batch_seeds)

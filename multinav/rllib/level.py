@@ -784,7 +784,7 @@ def test_episodes(run_level_cfg: LevelConfig, checkpoint: str | Path, episodes: 
     (``LevelContext.seed``). With more episodes than ``evaluation.episodes`` the logged ones come first (a
     SeedSequence's state words are a stream); ``episodes=None`` means ``evaluation.episodes``.
     """
-    from multinav.envs.registration import make_env
+    from multinav.envs.factory import make_env
 
     ckpt = latest_checkpoint(checkpoint)
     meta = json.loads((ckpt / "meta.json").read_text())

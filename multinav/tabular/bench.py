@@ -11,7 +11,7 @@ from collections import defaultdict
 import numpy as np
 
 from multinav.config import EnvConfig, TaskConfig
-from multinav.envs.registration import make_env
+from multinav.envs.factory import make_env
 from multinav.shaping import ShapedReward, tabulate_potential
 from multinav.tabular.q_learning import QLearning, QLearningConfig
 from multinav.tabular.value_iteration import value_iteration

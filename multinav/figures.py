@@ -1,0 +1,35 @@
+"""The figures this repository reproduces, and where each one's experiments are: one YAML per curve (tabular) or
+arm (deep) in ``experiments/<figure>/``. :mod:`multinav.plots` draws the tabular ones, :mod:`multinav.deep_plots`
+the deep ones; ``reproduce`` trains what a figure needs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+from multinav.hierarchy import load_experiment
+
+#: The tabular figures: Figs. 2a, 2b, 3 and 4 of the paper.
+FIGURES = ("fig2a", "fig2b", "fig3", "fig4")
+#: The deep-level figures: Fig. 6 at the paper's stated replay ratio, at the reference's realised one, the
+#: ablations of the shaped arm at each, and Fig. 6 as the reference ran it (one shaped learner, terminal timeouts).
+DEEP_FIGURES = ("fig6", "fig6-reference", "fig6-ablations", "fig6-paper-ablations", "fig6-as-reference")
+#: Figures whose drawing also shows another figure's arms, for comparison (the ablations are read against their base).
+COMPARED = {"fig6-ablations": "fig6-reference", "fig6-paper-ablations": "fig6"}
+
+
+def experiments_dir(figure: str) -> Path:
+    """``experiments/<figure>`` relative to the working directory, else to the repository of this package."""
+    here = Path("experiments") / figure
+    return here if here.is_dir() else Path(__file__).resolve().parent.parent / "experiments" / figure
+
+
+def figure_experiments(figure: str, out: str, seed: int | None = None) -> list:
+    """The experiments of ``experiments/<figure>/*.yaml``, their runs under ``out``; ``seed``: as many runs as each
+    has, from seed ``seed`` on (another sample of the figure: the same seeds give the same runs)."""
+    paths = sorted(experiments_dir(figure).glob("*.yaml"))
+    experiments = [load_experiment(str(path), [f"out={out}"]) for path in paths]
+    if seed is None:
+        return experiments
+    return [replace(exp, seed=seed, runs=len(exp.run_seeds), seeds=None) for exp in experiments]
