@@ -23,7 +23,6 @@ can misstate what a seed learned), and how many training episodes reached the go
 from __future__ import annotations
 
 import csv
-import io
 import sys
 import warnings
 from dataclasses import dataclass, replace

@@ -19,10 +19,10 @@ from multinav.config import (MAX_EVALUATIONS, ConfigError, EnvConfig, Evaluation
 #: algorithm kind -> (its config class, its runner ``run(ctx) -> LevelResult``) as "module:name". Modules are
 #: imported only when used, so loading a tabular config never imports Ray or torch.
 ALGORITHMS: dict[str, tuple[str, str]] = {
-    "q_learning": ("multinav.tabular.q_learning:QLearningConfig", "multinav.tabular.q_learning:run_level"),
-    "delayed_q": ("multinav.tabular.delayed_q:DelayedQConfig", "multinav.tabular.delayed_q:run_level"),
+    "q_learning": ("multinav.tabular.q_learning:QLearningConfig", "multinav.tabular.runners:run_q_learning"),
+    "delayed_q": ("multinav.tabular.delayed_q:DelayedQConfig", "multinav.tabular.runners:run_delayed_q"),
     "value_iteration": ("multinav.tabular.value_iteration:ValueIterationConfig",
-                        "multinav.tabular.value_iteration:run_level"),
+                        "multinav.tabular.runners:run_value_iteration"),
     "dqn": ("multinav.rllib.config:DQNConfig", "multinav.rllib.level:run_level"),
 }
 

@@ -30,7 +30,6 @@ Every target is read and checked before anything is written: bad input raises ``
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 from dataclasses import dataclass
@@ -40,7 +39,6 @@ import numpy as np
 import yaml
 
 from multinav.config import ConfigError, check
-from multinav.evaluation import atomic_write_text
 from multinav.figures import experiments_dir, figure_experiments
 
 #: Figures with the bottom panel of training returns (paper Fig. 3).

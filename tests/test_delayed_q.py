@@ -11,7 +11,8 @@ from multinav.evaluation import read_csv
 from multinav.hierarchy import load_experiment
 from multinav.levels import LevelContext
 from multinav.runs import run_one
-from multinav.tabular.delayed_q import DelayedQ, DelayedQConfig, pac_m, run_level
+from multinav.tabular.delayed_q import DelayedQ, DelayedQConfig, pac_m
+from multinav.tabular.runners import run_delayed_q as run_level
 
 
 def chain(transitions: list[tuple[int, float, bool]], start: int = 0, time_limit: int = 1000) -> TabularModel:

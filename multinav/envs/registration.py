@@ -22,13 +22,12 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Callable
 
 import gymnasium as gym
 
 from multinav.config import EnvConfig, TaskConfig, check, from_dict
 from multinav.envs.factory import ENTRY_POINTS, make_env
-from multinav.envs.product import TaskProduct
 from multinav.run_potential import shape_from_run
 
 def make_from_sections(env: dict, task: dict, render_mode: str | None = None,

@@ -36,7 +36,7 @@ from typing import ClassVar
 import numba
 import numpy as np
 
-from multinav.config import ConfigError, check
+from multinav.config import check
 from multinav.envs.model import TabularModel
 from multinav.tabular.q_learning import argmax_random_ties, episode_log, grown, sample_outcome
 
@@ -174,19 +174,3 @@ class DelayedQ:
         n = int(self.n_logged[0])
         ret = self.log["return"][:n]
         return {"length": self.log["length"][:n], "return_active": ret, "return_passive": ret}
-
-
-def run_level(ctx):
-    from multinav.tabular.common import run_tabular_level
-
-    where = f"levels.{ctx.level.name}"
-    if ctx.level.shaping is not None or ctx.potential is not None:
-        raise ConfigError(f"{where}.shaping", "delayed_q is an unshaped baseline: remove shaping")
-
-    def learner(cfg, model, *args):
-        # Optimism needs Q ≤ r_max/(1−γ) for every policy, i.e. no reward above r_max.
-        check(float(model.reward.max()) <= cfg.r_max, f"{where}.algorithm.r_max",
-              f"must be ≥ the level's largest reward {float(model.reward.max())}, got {cfg.r_max}")
-        return DelayedQ(cfg, model, *args)
-
-    return run_tabular_level(ctx, learner)

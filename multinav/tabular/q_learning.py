@@ -187,9 +187,3 @@ class QLearning:
         """Per training episode: length, discounted return seen by the acting learner and by the output learner."""
         n = int(self.n_logged[0])
         return {name: values[:n] for name, values in self.log.items()}
-
-
-def run_level(ctx):
-    from multinav.tabular.common import run_tabular_level
-
-    return run_tabular_level(ctx, QLearning)

@@ -148,11 +148,3 @@ class ValueIteration:
 
     def episodes(self) -> dict[str, np.ndarray]:
         return {"length": np.zeros(0), "return_active": np.zeros(0), "return_passive": np.zeros(0)}
-
-
-def run_level(ctx):
-    from multinav.tabular.common import run_tabular_level
-
-    # Shaping changes how a learner explores, never the exact optimum of the true model: refuse it, not ignore it.
-    check(ctx.level.shaping is None, f"levels.{ctx.level.name}.shaping", "value_iteration takes no shaping")
-    return run_tabular_level(ctx, ValueIteration)
