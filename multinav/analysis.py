@@ -35,6 +35,11 @@ from pathlib import Path
 import numpy as np
 
 from multinav.config import check
+from multinav.envs.factory import make_env
+from multinav.evaluation import read_csv
+from multinav.hierarchy import load_experiment, load_finished_level
+from multinav.mappings import make_mapping
+from multinav.tabular.value_iteration import greedy_policy, value_iteration
 
 
 def optimal_occupancy(model, policy: np.ndarray) -> np.ndarray:
@@ -55,10 +60,6 @@ def optimal_occupancy(model, policy: np.ndarray) -> np.ndarray:
 
 def potential_strength(run_dir: str | Path) -> dict:
     """The comparison above for one run (see the module docstring)."""
-    from multinav.envs.factory import make_env
-    from multinav.hierarchy import load_experiment, load_finished_level
-    from multinav.mappings import make_mapping
-    from multinav.tabular.value_iteration import greedy_policy, value_iteration
 
     run_dir = Path(run_dir)
     check((run_dir / "run.yaml").is_file(), str(run_dir), "not a run directory (no run.yaml)")
@@ -132,8 +133,6 @@ def episode_windows(episodes: list[dict], window: int) -> dict[int, tuple[int, i
 def episodes_report(runs: list[str], window: int) -> str:
     """A markdown table of :func:`episode_windows` for the bottom level of each run: ``goal/episodes`` per window
     and the share of the window's episodes that entered the failure sink."""
-    from multinav.evaluation import read_csv
-    from multinav.hierarchy import load_experiment
 
     per_run = []
     for run in runs:
@@ -175,8 +174,6 @@ def support_of_run(run_dir: str | Path, episodes: int, step: int | None = None) 
     newest; see the module docstring)."""
     import json
 
-    from multinav.envs.factory import make_env
-    from multinav.hierarchy import load_experiment
     from multinav.rllib.level import (CHECKPOINT_PREFIX, evaluation_seeds, latest_checkpoint, list_checkpoints,
                                       load_policy, run_episodes, stored_eval_seed)
 

@@ -23,7 +23,7 @@ ALGORITHMS: dict[str, tuple[str, str]] = {
     "delayed_q": ("multinav.tabular.delayed_q:DelayedQConfig", "multinav.tabular.runners:run_delayed_q"),
     "value_iteration": ("multinav.tabular.value_iteration:ValueIterationConfig",
                         "multinav.tabular.runners:run_value_iteration"),
-    "dqn": ("multinav.rllib.config:DQNConfig", "multinav.rllib.level:run_level"),
+    "dqn": ("multinav.rllib.config:DQNConfig", "multinav.rllib.batch:run_level"),
 }
 
 

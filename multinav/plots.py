@@ -40,6 +40,7 @@ import yaml
 
 from multinav.config import ConfigError, check
 from multinav.figures import experiments_dir, figure_experiments
+from multinav.runs import is_finished
 
 #: Figures with the bottom panel of training returns (paper Fig. 3).
 RETURN_PANEL = ("fig3",)
@@ -91,7 +92,6 @@ class Source:
 def figure_sources(figure: str, outputs_root: str, seed: int | None = None) -> list[Source]:
     """The curves of a paper figure: one per ``experiments/<figure>/*.yaml``, with the seeds that yaml runs (from
     ``seed`` on, if given: :func:`figure_experiments`)."""
-    from multinav.runs import is_finished
 
     folder = experiments_dir(figure)
     files = sorted(folder.glob("*.yaml"))

@@ -12,8 +12,9 @@ import sys
 import time
 from pathlib import Path
 
-from multinav.hierarchy import check_levels
+from multinav.deep_plots import plot_deep_figure
 from multinav.figures import DEEP_FIGURES, FIGURES, figure_experiments
+from multinav.hierarchy import check_levels
 from multinav.plot_command import plot_command
 from multinav.runs import run_experiments
 
@@ -42,8 +43,6 @@ def reproduce(figure: str, out: str, figures_dir: str | None, address: str | Non
     # Next to the runs by default: the committed experiments/results change only when asked for (--figures).
     destination = Path(figures_dir) if figures_dir is not None else Path(out) / "figures"
     if figure in DEEP_FIGURES:
-        from multinav.deep_plots import plot_deep_figure
-
         code = plot_deep_figure(figure, list(experiments.values()), destination, seed=seed)
     else:
         code = plot_command(figures, str(destination), outputs_root=out, seed=seed)

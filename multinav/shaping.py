@@ -103,7 +103,6 @@ def shape_level(env: gym.Env, potential: "Callable[[Any], float]", shaping: Any,
 def product_of(env: gym.Env) -> Any:
     """The :class:`~multinav.envs.product.TaskProduct` inside ``env``'s wrappers (gymnasium 1.x wrappers do not
     forward attributes such as ``task`` or ``model``)."""
-    from multinav.envs.product import TaskProduct
 
     return find_wrapper(env, TaskProduct)
 

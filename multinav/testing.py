@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from multinav.config import ConfigError, check
+from multinav.envs.factory import make_env
+from multinav.hierarchy import load_experiment
 
 
 def infer_level(load: Path) -> str | None:
@@ -31,8 +33,6 @@ def load_table(load: Path) -> np.ndarray:
 
 def test_level(params: str, load: str, episodes: int | None, render: bool, level_name: str | None,
                member: str = "output") -> int:
-    from multinav.envs.factory import make_env
-    from multinav.hierarchy import load_experiment
 
     exp = load_experiment(params)
     path = Path(load)

@@ -18,6 +18,7 @@ from multinav.envs.factory import make_env
 from multinav.evaluation import read_csv
 from multinav.levels import LevelConfig, LevelContext
 from multinav.rllib import level as deep
+from multinav.rllib.batch import run_level
 from multinav.rllib.config import DQNConfig
 from multinav.rllib.module import ActivePassiveQModule, StackedDuelingQNet
 from multinav.rllib.replay import PrioritizedReplay, _find_leaves
@@ -241,7 +242,7 @@ def trained_corridor(tmp_path_factory):
     rows = []
     # Seed 5: of seeds 3 to 10 the passive policy is optimal at 3000 steps for 3, 5, 6, 9 and 10 (the others one or
     # two steps longer); with torch's grouped matmul for the per-state layer (other float rounding), for 4, 5 and 6.
-    result = deep.run_level(context(level, tmp, seed=5, report=rows.append))
+    result = run_level(context(level, tmp, seed=5, report=rows.append))
     return level, tmp, rows, result
 
 
@@ -410,7 +411,7 @@ def test_resume_after_interruption_continues_exactly(tmp_path):
     level = corridor_level(800, shaped=False, learning_starts=100, updates_per_step=1, checkpoint_interval=200,
                            eval_interval=100)
     whole = tmp_path / "whole"
-    deep.run_level(context(level, whole))
+    run_level(context(level, whole))
 
     killed = tmp_path / "killed"
 
@@ -419,12 +420,12 @@ def test_resume_after_interruption_continues_exactly(tmp_path):
             raise Interrupt
 
     with pytest.raises(Interrupt):
-        deep.run_level(context(level, killed, report=die_at_500))
+        run_level(context(level, killed, report=die_at_500))
     assert [p.name for p in deep.list_checkpoints(killed / "models")][-1] == "checkpoint_000000400"
     stray = killed / "models" / ".tmp_checkpoint_000000600_999"
     stray.mkdir()  # a half-written checkpoint of a killed save: removed on resume
     resumed_rows = []
-    result = deep.run_level(context(level, killed, report=resumed_rows.append))
+    result = run_level(context(level, killed, report=resumed_rows.append))
     assert not stray.exists()
     assert result.steps == 800 and resumed_rows[0]["step"] == 500  # continued after the checkpoint at 400
     for name in ("evaluation.csv", "episodes.csv"):
@@ -434,7 +435,7 @@ def test_resume_after_interruption_continues_exactly(tmp_path):
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
     # A finished level called again does not train further.
-    again = deep.run_level(context(level, killed))
+    again = run_level(context(level, killed))
     assert again.steps == 800
     # Throughput after a restore counts from the restored step and SGD count (not from 0: a rate of 400 steps done
     # in the first second).

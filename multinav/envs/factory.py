@@ -11,6 +11,7 @@ from typing import Any
 from multinav.config import ConfigError, EnvConfig, TaskConfig, check
 from multinav.envs.abstract_rooms import AbstractRoomsEnv
 from multinav.envs.common import check_render_mode
+from multinav.envs.continuous_rooms import ContinuousRoomsEnv
 from multinav.envs.fluents import make_fluents
 from multinav.envs.grid_rooms import GridRoomsEnv
 from multinav.envs.maps import MapError, RoomsMap
@@ -58,7 +59,6 @@ def make_env(env: EnvConfig, task: TaskConfig, where: str = "", render_mode: str
         if env.kind == "grid_rooms":
             cls = GridRoomsEnv
         else:
-            from multinav.envs.continuous_rooms import ContinuousRoomsEnv
             cls = ContinuousRoomsEnv
     # A gymnasium argument, not a config field: its error names it (and stays a plain ValueError).
     check_render_mode(render_mode, cls.metadata["render_modes"])

@@ -8,7 +8,7 @@ Registered ids (with gymnasium by importing :mod:`multinav`, and with Ray Tune b
   ``multinav/Rooms8Abstract-v0``, ``multinav/Rooms8Grid-v0``, ``multinav/OfficeAbstract-v0``,
   ``multinav/OfficeGrid-v0`` (``gymnasium.make`` takes ``env=`` and ``task=`` sections, each replacing the default
   section whole, and a ``shaping=`` section);
-* if :mod:`multinav.envs.continuous_rooms` imports: ``multinav/ContinuousRooms-v0``, ``multinav/OfficeContinuous-v0``.
+* the continuous dynamics and the office task on them: ``multinav/ContinuousRooms-v0``, ``multinav/OfficeContinuous-v0``.
 
 With Ray every id takes an ``env_config`` with the keys ``env``, ``task`` and ``shaping``, like the YAML sections of
 a level; a section given replaces the id's default section whole (the bare ids only fix the env ``kind``).
@@ -20,7 +20,6 @@ The ``shaping`` section (:class:`multinav.run_potential.EnvShapingConfig`: ``fro
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -74,7 +73,7 @@ TABULAR_ENVS: list[RegisteredEnv] = [
                   {"map": "office", "start": [9, 1], "fail_p": 0.04, "time_limit": 70}, {"kind": "office"}),
 ]
 
-#: Continuous ids: registered only if multinav.envs.continuous_rooms imports. Add continuous levels here.
+#: Continuous ids. Add continuous levels here.
 CONTINUOUS_ENVS: list[RegisteredEnv] = [
     RegisteredEnv("multinav/ContinuousRooms-v0", "continuous_rooms"),
     RegisteredEnv("multinav/OfficeContinuous-v0", "continuous_rooms",
@@ -83,11 +82,7 @@ CONTINUOUS_ENVS: list[RegisteredEnv] = [
 
 
 def registered_envs() -> list[RegisteredEnv]:
-    """Every id multinav registers in this installation."""
-    try:
-        importlib.import_module("multinav.envs.continuous_rooms")
-    except ImportError:
-        return list(TABULAR_ENVS)
+    """Every id multinav registers."""
     return TABULAR_ENVS + CONTINUOUS_ENVS
 
 

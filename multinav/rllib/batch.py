@@ -2,7 +2,7 @@
 
 :func:`run_batch` runs each seed's whole run (its run record, its upper tabular levels, ``finished.json``) in a
 thread of its own, exactly as that run alone would. A seed's deep level does not train in its thread:
-:func:`multinav.rllib.level.run_level` hands the level's context to the batch and waits. Once every seed of the batch
+:func:`run_level` hands the level's context to the batch and waits. Once every seed of the batch
 has arrived at that level or ended before it (finished in an earlier attempt, failed), the calling thread trains the
 arrived seeds together (:func:`multinav.rllib.level.train_levels`: one trainer and one stacked module, each seed its
 own env, replay, random streams, evaluations and checkpoints in its own run directory) and hands each seed its
@@ -15,12 +15,24 @@ from __future__ import annotations
 import threading
 from typing import Any, Callable
 
+from multinav.levels import LevelContext, LevelResult
+from multinav.rllib.level import train_levels
+
 _local = threading.local()
 
 
 def current_batch() -> "Batch | None":
     """The batch the calling thread's run belongs to, if any."""
     return getattr(_local, "batch", None)
+
+
+def run_level(ctx: LevelContext) -> LevelResult:
+    """Train (or resume) the deep level of ``ctx``; evaluations go to ``ctx.report`` and ``logs_dir``. Inside a batch
+    of seeds (this module) the level trains with the other seeds of the batch."""
+    batch = current_batch()
+    if batch is not None:
+        return batch.train(ctx)
+    return train_levels([ctx])[0]
 
 
 class Batch:
@@ -60,8 +72,6 @@ class Batch:
 
     def serve(self) -> None:
         """In the owner's thread, until every seed thread has ended: pass reports on, train the seeds waiting."""
-        from multinav.rllib.level import train_levels
-
         while True:
             with self.lock:
                 self.lock.wait_for(lambda: self.reports or self.running == 0

@@ -655,17 +655,6 @@ def run_episodes(env, policy: Callable[[Any], int], seeds: list[int], gamma: flo
 
 
 # ====================================================================================================== entry points
-def run_level(ctx: LevelContext) -> LevelResult:
-    """Train (or resume) the deep level of ``ctx``; evaluations go to ``ctx.report`` and ``logs_dir``. Inside a batch
-    of seeds (:mod:`multinav.rllib.batch`) the level trains with the other seeds of the batch."""
-    from multinav.rllib.batch import current_batch
-
-    batch = current_batch()
-    if batch is not None:
-        return batch.train(ctx)
-    return train_levels([ctx])[0]
-
-
 def train_levels(ctxs: list[LevelContext]) -> list[LevelResult]:
     """Train (or resume) the deep level of one or several seeds (one trainer, one stacked module); their results in
     the order of ``ctxs``. Each seed resumes from its own newest intact checkpoint; seeds that resumed behind the
