@@ -2,5 +2,17 @@
 
 ``config`` (no Ray or torch import), ``module`` (the stacked Q-network RLModule), ``learner`` (the TorchLearner that
 trains both members on one replayed batch), ``replay`` (flat numpy prioritised replay), ``level`` (the training
-loop, evaluation, checkpoints, ``run_level``/``load_policy``/``test_episodes``) and ``bench``.
+loop, evaluation, checkpoints, ``run_level``/``load_policy``/``test_episodes``), ``algorithm`` (Algorithm 1 as an
+RLlib ``Algorithm``: :class:`ActivePassiveDQNConfig`, :class:`ActivePassiveDQN`, registered with Tune by name) and
+``bench``. The two algorithm classes are imported on first use, so ``import multinav.rllib.config`` stays Ray-free.
 """
+
+_ALGORITHM_NAMES = ("ActivePassiveDQN", "ActivePassiveDQNConfig")
+
+
+def __getattr__(name: str):
+    if name in _ALGORITHM_NAMES:
+        from multinav.rllib import algorithm
+
+        return getattr(algorithm, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -61,6 +61,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -120,6 +121,17 @@ def torch_setup() -> None:
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)
     torch.set_flush_denormal(True)
+
+
+def automaton_sink(env) -> int | None:
+    """The failure sink of the task automaton of a level's env (inside its wrappers), or None for an env of one's
+    own without a task automaton (:class:`~multinav.rllib.algorithm.SingleBlock`): its episodes never enter one."""
+    from multinav.envs.tasks import TaskProduct
+
+    inner = env
+    while isinstance(inner, gym.Wrapper) and not isinstance(inner, TaskProduct):
+        inner = inner.env
+    return inner.task.dfa.sink if isinstance(inner, TaskProduct) else None
 
 
 # ====================================================================================================== learner
@@ -299,7 +311,9 @@ class DeepLevelTrainer:
     """One deep level's training for one seed or a batch of seeds (``ctxs``: their level contexts, same level):
     the :class:`SeedRun` of each, and the learner of the stacked module of all."""
 
-    def __init__(self, ctxs: LevelContext | list[LevelContext]):
+    def __init__(self, ctxs: LevelContext | list[LevelContext], open_ended: bool = False):
+        """``open_ended``: train on past ``total_steps`` as long as :meth:`advance` is called (a user's algorithm,
+        whose iterations Tune or the caller stops), with no checkpoints in the seeds' models dirs."""
         torch_setup()
         ctxs = [ctxs] if isinstance(ctxs, LevelContext) else list(ctxs)
         self.level = ctxs[0].level
@@ -318,7 +332,9 @@ class DeepLevelTrainer:
         env = self.runs[0].core_env
         self.spaces = (env.observation_space, env.action_space)
         self.n_actions = int(env.action_space.n)
-        self.sink = env.task.dfa.sink
+        self.sink = automaton_sink(env)
+        self.limit = None if open_ended else cfg.total_steps
+        self.checkpoints = not open_ended
         seeds = [run.init_seed for run in self.runs]
         self.learner = build_learner(cfg, *self.spaces, self.members, self.reward_columns,
                                      seeds if len(seeds) > 1 else seeds[0])
@@ -528,6 +544,74 @@ class DeepLevelTrainer:
             log.rows = [dict(r) for r in rows]
             log.write()
 
+    # ------------------------------------------------------------------------------------------------ schedule
+    def start(self) -> None:
+        """Resume each seed that has a checkpoint in its models dir (from its newest intact one); evaluate the others
+        at step 0. Seeds without a models dir (an algorithm built by a user) start at step 0."""
+        name = self.level.name
+        found = {}
+        for run in self.runs:
+            if run.ctx.models_dir is None:
+                continue
+
+            def notice(message: str, run=run) -> None:
+                logger.warning("%s", message)
+                run.ctx.report({"event": "notice", "level": name, "step": run.step, "message": message})
+
+            path = newest_intact(run.ctx.models_dir, notice)
+            if path is not None:
+                logger.info("resuming level %s from %s", name, path)
+                found[run.group] = path
+        self.restore_checkpoints(found)
+        for run in self.runs:
+            if run.group not in found:
+                row = self.evaluate(run)
+                run.ctx.report({"level": name, **row, **self.progress(run)})
+
+    def finished(self) -> bool:
+        """Every seed has trained the level's ``total_steps`` (a level of the hierarchy; a user's algorithm trains
+        on as long as it is called)."""
+        return self.limit is not None and all(run.step >= self.limit for run in self.runs)
+
+    def advance(self) -> list[SeedRun]:
+        """Train the seeds furthest behind up to the next evaluation, checkpoint or the end, then evaluate and
+        checkpoint those due; the seeds that moved."""
+        cfg, evaluation, name = self.cfg, self.level.evaluation, self.level.name
+        behind = [run for run in self.runs if self.limit is None or run.step < self.limit]
+        low = min(run.step for run in behind)
+        stops = [(low // evaluation.interval + 1) * evaluation.interval]
+        if self.checkpoints:
+            stops.append((low // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval)
+        if self.limit is not None:
+            stops.append(self.limit)
+        stop = min(stops)
+        moving = [run for run in behind if run.step < stop]
+        self.train_until(stop)
+        for run in moving:
+            if run.step % evaluation.interval == 0 or run.step == self.limit:
+                row = self.evaluate(run)
+                run.ctx.report({"level": name, **row, **self.progress(run)})
+            if self.checkpoints and (run.step % cfg.checkpoint_interval == 0 or run.step == self.limit):
+                self.write_logs(run)
+                self.save_checkpoint(run)
+        return moving
+
+    def finish(self) -> list[LevelResult]:
+        """After the last :meth:`advance`: the logs, a last checkpoint, the final evaluation; each seed's result."""
+        evaluation = self.level.evaluation
+        results = []
+        for run in self.runs:
+            self.write_logs(run)
+            saved = list_checkpoints(run.ctx.models_dir)
+            if not saved or saved[-1].name != f"{CHECKPOINT_PREFIX}{run.step:09d}":
+                self.save_checkpoint(run)
+            if evaluation.final_episodes:
+                log = EvaluationLog(run.ctx.logs_dir / "final.csv", FINAL_COLUMNS)
+                log.rows = self.final_evaluation(run, evaluation.final_episodes)
+                log.write()
+            results.append(LevelResult(steps=run.step, value=_output_value(self.module, run.group)))
+        return results
+
     # ------------------------------------------------------------------------------------------------ checkpoints
     def _solo_learner(self, run: SeedRun):
         """The learner of ``run``'s seed alone (its module's ctor args, its files): a batch's seed is saved and
@@ -551,17 +635,7 @@ class DeepLevelTrainer:
             solo.set_state(self.learner.group_state(run.group))
             solo.save_to_path(tmp / "learner")
         np.savez(tmp / "replay.npz", **run.replay.get_state())
-        state = {
-            "step": run.step, "members": self.members, "shaped": self.shaped,
-            "obs": run.obs, "env": pickle.dumps(run.core_env),
-            "episode": (run.ep_len, run.ep_return, run.ep_shaped, run.ep_discount, run.ep_sink),
-            "explore_rng": run.explore_rng.bit_generator.state, "replay_rng": run.replay_rng.bit_generator.state,
-            "eval_seed": {"entropy": run.eval_seed.entropy, "spawn_key": tuple(run.eval_seed.spawn_key)},
-            "eval_rows": run.eval_rows, "episodes": run.episodes, "learner_rows": run.learner_rows,
-            "last_td": None if run.last_td is None else run.last_td.numpy(),
-            "last_losses": None if run.last_losses is None else run.last_losses.numpy(),
-            "torch_rng": torch.get_rng_state(),
-        }
+        state = self.seed_state(run)
         with open(tmp / "trainer.pkl", "wb") as f:
             pickle.dump(state, f)
         for path in tmp.rglob("*"):
@@ -601,35 +675,54 @@ class DeepLevelTrainer:
                 states[group] = solo.get_state(not_components="metrics_logger")
             with np.load(path / "replay.npz") as data:
                 run.replay.set_state(dict(data))
-            run.step = state["step"]
-            try:
-                loaded = pickle.loads(state["env"])
-            except (AttributeError, ImportError) as err:  # a class of the pickle this version does not have
-                loaded, problem = None, f"{type(err).__name__}: {err}"
-            else:
-                problem = env_version_problem(loaded, run.core_env)
-            if problem is not None:
-                raise ConfigError(str(path), f"written by another version of multinav ({problem}); resume it with the "
-                                             f"version that wrote it (its run.yaml: provenance.git_commit)")
-            run.core_env = loaded
-            run.env = self.wrap(run.core_env, run.ctx)
-            run.obs = state["obs"]
-            if self.shaped:  # the wrapper's Φ(s) of the running episode, recomputed from its observation
-                run.env.resume(run.obs)
-            run.ep_len, run.ep_return, run.ep_shaped, run.ep_discount, run.ep_sink = state["episode"]
-            run.explore_rng.bit_generator.state = state["explore_rng"]
-            run.replay_rng.bit_generator.state = state["replay_rng"]
-            run.eval_rows, run.episodes = list(state["eval_rows"]), list(state["episodes"])
-            run.successes = sum(int(e["success"]) for e in run.episodes)
-            run.learner_rows = list(state["learner_rows"])
-            run.last_td = None if state["last_td"] is None else torch.from_numpy(state["last_td"])
-            run.last_losses = None if state.get("last_losses") is None else torch.from_numpy(state["last_losses"])
-            torch.set_rng_state(state["torch_rng"])
+            self.load_seed_state(run, state, str(path))
         if states:
             self.learner.set_group_states(states)
         for group in checkpoints:  # throughput (learner.csv, progress lines) is counted from here, not from step 0
             run = self.runs[group]
             run.timer = (time.perf_counter(), run.step, self.learner.num_sgd_steps[group])
+
+    def seed_state(self, run: SeedRun) -> dict:
+        """What a seed's checkpoint holds besides its learner and its replay buffer (``trainer.pkl``)."""
+        return {
+            "step": run.step, "members": self.members, "shaped": self.shaped,
+            "obs": run.obs, "env": pickle.dumps(run.core_env),
+            "episode": (run.ep_len, run.ep_return, run.ep_shaped, run.ep_discount, run.ep_sink),
+            "explore_rng": run.explore_rng.bit_generator.state, "replay_rng": run.replay_rng.bit_generator.state,
+            "eval_seed": {"entropy": run.eval_seed.entropy, "spawn_key": tuple(run.eval_seed.spawn_key)},
+            "eval_rows": run.eval_rows, "episodes": run.episodes, "learner_rows": run.learner_rows,
+            "last_td": None if run.last_td is None else run.last_td.numpy(),
+            "last_losses": None if run.last_losses is None else run.last_losses.numpy(),
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def load_seed_state(self, run: SeedRun, state: dict, where: str) -> None:
+        """Restore what :meth:`seed_state` gave (``where``: the checkpoint, for errors)."""
+        run.step = state["step"]
+        try:
+            loaded = pickle.loads(state["env"])
+        except (AttributeError, ImportError) as err:  # a class of the pickle this version does not have
+            loaded, problem = None, f"{type(err).__name__}: {err}"
+        else:
+            problem = env_version_problem(loaded, run.core_env)
+        if problem is not None:
+            raise ConfigError(where, f"written by another version of multinav ({problem}); resume it with the "
+                                     f"version that wrote it (its run.yaml: provenance.git_commit)")
+        run.core_env = loaded
+        run.env = self.wrap(run.core_env, run.ctx)
+        run.obs = state["obs"]
+        if self.shaped:  # the wrapper's Φ(s) of the running episode, recomputed from its observation
+            run.env.resume(run.obs)
+        run.ep_len, run.ep_return, run.ep_shaped, run.ep_discount, run.ep_sink = state["episode"]
+        run.explore_rng.bit_generator.state = state["explore_rng"]
+        run.replay_rng.bit_generator.state = state["replay_rng"]
+        run.eval_seed = stored_eval_seed(state)  # the level's own unless it was drawn afresh (an algorithm without a seed)
+        run.eval_rows, run.episodes = list(state["eval_rows"]), list(state["episodes"])
+        run.successes = sum(int(e["success"]) for e in run.episodes)
+        run.learner_rows = list(state["learner_rows"])
+        run.last_td = None if state["last_td"] is None else torch.from_numpy(state["last_td"])
+        run.last_losses = None if state.get("last_losses") is None else torch.from_numpy(state["last_losses"])
+        torch.set_rng_state(state["torch_rng"])
 
 
 def run_episodes(env, policy: Callable[[Any], int], seeds: list[int], gamma: float,
@@ -669,54 +762,17 @@ def run_level(ctx: LevelContext) -> LevelResult:
 def train_levels(ctxs: list[LevelContext]) -> list[LevelResult]:
     """Train (or resume) the deep level of one or several seeds (one trainer, one stacked module); their results in
     the order of ``ctxs``. Each seed resumes from its own newest intact checkpoint; seeds that resumed behind the
-    others train alone (in lockstep among themselves) until they catch up."""
-    trainer = DeepLevelTrainer(ctxs)
-    cfg, evaluation = trainer.cfg, trainer.level.evaluation
-    name = trainer.level.name
-    found = {}
-    for run in trainer.runs:
-        def notice(message: str, run=run) -> None:
-            logger.warning("%s", message)
-            run.ctx.report({"event": "notice", "level": name, "step": run.step, "message": message})
+    others train alone (in lockstep among themselves) until they catch up. The level trains as an
+    :class:`~multinav.rllib.algorithm.ActivePassiveDQN` (one ``train()`` per evaluation or checkpoint)."""
+    from multinav.rllib.algorithm import ActivePassiveDQN
 
-        path = newest_intact(run.ctx.models_dir, notice)
-        if path is not None:
-            logger.info("resuming level %s from %s", name, path)
-            found[run.group] = path
-    trainer.restore_checkpoints(found)
-    for run in trainer.runs:
-        if run.group not in found:
-            row = trainer.evaluate(run)
-            run.ctx.report({"level": name, **row, **trainer.progress(run)})
-    total = cfg.total_steps
-    while True:
-        behind = [run for run in trainer.runs if run.step < total]
-        if not behind:
-            break
-        low = min(run.step for run in behind)
-        stop = min((low // evaluation.interval + 1) * evaluation.interval,
-                   (low // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval, total)
-        moving = [run for run in behind if run.step < stop]
-        trainer.train_until(stop)
-        for run in moving:
-            if run.step % evaluation.interval == 0 or run.step == total:
-                row = trainer.evaluate(run)
-                run.ctx.report({"level": name, **row, **trainer.progress(run)})
-            if run.step % cfg.checkpoint_interval == 0 or run.step == total:
-                trainer.write_logs(run)
-                trainer.save_checkpoint(run)
-    results = []
-    for run in trainer.runs:
-        trainer.write_logs(run)
-        saved = list_checkpoints(run.ctx.models_dir)
-        if not saved or saved[-1].name != f"{CHECKPOINT_PREFIX}{run.step:09d}":
-            trainer.save_checkpoint(run)
-        if evaluation.final_episodes:
-            log = EvaluationLog(run.ctx.logs_dir / "final.csv", FINAL_COLUMNS)
-            log.rows = trainer.final_evaluation(run, evaluation.final_episodes)
-            log.write()
-        results.append(LevelResult(steps=run.step, value=_output_value(trainer.module, run.group)))
-    return results
+    algo = ActivePassiveDQN.for_levels(ctxs)
+    try:
+        while not algo.trainer.finished():
+            algo.train()
+        return algo.trainer.finish()
+    finally:
+        algo.stop()
 
 
 def _output_value(module, group: int) -> Callable[[Any], float]:

@@ -1,0 +1,303 @@
+"""Algorithm 1 as an RLlib algorithm: :class:`ActivePassiveDQNConfig` builds :class:`ActivePassiveDQN`, registered
+with Tune as ``"ActivePassiveDQN"``.
+
+The algorithm is the deep level's trainer (:class:`multinav.rllib.level.DeepLevelTrainer`: its envs, flat
+prioritised replay, random streams and the RLlib ``Learner`` of the stacked active/passive module) behind RLlib's
+``Algorithm`` interface, and ``multinav train`` runs its deep levels through it (:func:`multinav.rllib.level.
+train_levels`, one ``train()`` per evaluation or checkpoint of the level). One ``train()`` of an algorithm a user
+built advances ``iteration_steps`` env steps and returns RLlib's usual result dict: ``env_runners`` (the training
+episodes), ``learners`` (losses, SGD steps, target syncs) and ``evaluation`` (each member's greedy evaluation on the
+unshaped env: ``passive`` and ``active`` with shaping, ``single`` without). ``save_to_path`` writes the learner as
+RLlib lays it out (``learner/rl_module/default_policy`` loads with ``RLModule.from_checkpoint``) and the rest
+(replay, envs, random streams, logs) in ``state.pkl``; ``restore_from_path`` / ``Algorithm.from_checkpoint``
+continue exactly where the saved algorithm was.
+
+Envs: any env with a ``Discrete`` action space and either a 1-d ``Box`` observation (one per-state block: the env is
+seen through :class:`SingleBlock`) or the ``Dict(state=Box, automaton=Discrete)`` of this project's continuous
+levels (one block per automaton state). ``potential``: a finished run's level (a ``shaping`` section of a
+registered id: ``{"from": run_dir, "level": name}``), a picklable callable on the env's observations, or None (plain
+Dueling Double DQN, or a ``tandem``).
+
+**Scaling**: ``num_env_runners > 0`` and ``num_learners > 0`` are refused (one line). The algorithm samples in its
+learner's process, which measured faster on these small nets than remote env runners (docs/rllib.md §Throughput);
+it scales over seeds, one Tune trial each (``tune.grid_search`` over ``debugging(seed=...)``), and the CLI trains
+seeds together in one stacked module (:mod:`multinav.rllib.batch`).
+
+**What of ``Algorithm`` is replaced, through public override points**: ``setup`` (no EnvRunnerGroup, LearnerGroup or
+connectors: the trainer holds the envs and the learner), ``step`` (one trainer iteration; no ``training_step``, so
+``min_*_per_iteration`` and ``evaluation_interval`` do not apply), ``log_result`` (RLlib's would time callbacks
+with metrics that ``setup`` made; ``on_train_result`` callbacks are not called), ``get_state`` / ``set_state`` /
+``get_checkpointable_components`` / ``restore_from_path`` (the trainer's state instead of the runner groups'). The
+training iteration counter is restored through ``Algorithm.set_state`` with only its ``training_iteration`` key.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ray.rllib.algorithms.algorithm import Algorithm
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig, NotProvided
+from ray.rllib.env.env_context import EnvContext
+from ray.rllib.utils import force_list
+from ray.rllib.utils.checkpoints import Checkpointable
+from ray.rllib.utils.metrics import (
+    ENV_RUNNER_RESULTS,
+    EVALUATION_RESULTS,
+    LEARNER_RESULTS,
+    NUM_ENV_STEPS_SAMPLED_LIFETIME,
+    NUM_EPISODES_LIFETIME,
+)
+from ray.tune import Trainable
+from ray.tune.registry import register_trainable
+
+from multinav.config import EvaluationConfig, ShapingConfig, check, from_dict, to_dict
+from multinav.levels import LevelConfig, LevelContext
+from multinav.rllib.config import DQNConfig
+
+NAME = "ActivePassiveDQN"
+LEARNER = "learner"
+TRAINING_ITERATION = "training_iteration"
+#: DQNConfig fields that are RLlib's own AlgorithmConfig attributes here (``lr`` is the YAML's ``learning_rate``).
+RLLIB_FIELDS = {"learning_rate": "lr", "gamma": "gamma", "grad_clip": "grad_clip"}
+
+
+class SingleBlock(gym.ObservationWrapper):
+    """A 1-d ``Box``-observation env as the deep level's ``Dict(state, automaton)``: one automaton state, so one
+    per-state block, and the potential sees the env's own observation (:class:`StatePotential`)."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        box = env.observation_space
+        self.observation_space = gym.spaces.Dict({
+            "state": gym.spaces.Box(box.low.astype(np.float32), box.high.astype(np.float32), dtype=np.float32),
+            "automaton": gym.spaces.Discrete(1)})
+
+    def observation(self, observation):
+        return {"state": np.asarray(observation, dtype=np.float32), "automaton": 0}
+
+
+class StatePotential:
+    """A user's Φ on a ``Box`` env's observations, on the :class:`SingleBlock` view of them."""
+
+    def __init__(self, potential):
+        self.potential = potential
+
+    def __call__(self, obs: dict) -> float:
+        return float(self.potential(obs["state"]))
+
+
+def space_problem(observation_space: gym.Space, action_space: gym.Space) -> str | None:
+    """Why the deep level cannot train on these spaces, or None."""
+    if not isinstance(action_space, gym.spaces.Discrete):
+        return f"needs a Discrete action space, got {action_space}"
+    if isinstance(observation_space, gym.spaces.Box):
+        return None if len(observation_space.shape) == 1 else \
+            f"needs a 1-d Box observation, got shape {observation_space.shape}"
+    if isinstance(observation_space, gym.spaces.Dict) and set(observation_space.spaces) == {"state", "automaton"}:
+        state, automaton = observation_space["state"], observation_space["automaton"]
+        if isinstance(state, gym.spaces.Box) and len(state.shape) == 1 and isinstance(automaton, gym.spaces.Discrete):
+            return None
+    return f"needs a 1-d Box observation or Dict(state=Box, automaton=Discrete), got {observation_space}"
+
+
+class ActivePassiveDQNConfig(AlgorithmConfig):
+    """Config of :class:`ActivePassiveDQN`. ``training()`` takes RLlib's ``lr``, ``gamma``, ``grad_clip`` and every
+    other field of the deep level's YAML ``algorithm`` section by its YAML name (:class:`multinav.rllib.config.
+    DQNConfig`; ``learning_rate`` is ``lr``), validated as the YAML is (one-line errors naming ``training.<field>``),
+    plus the fields below."""
+
+    def __init__(self, algo_class=None):
+        super().__init__(algo_class=algo_class or ActivePassiveDQN)
+        defaults = DQNConfig()
+        self.lr, self.gamma, self.grad_clip = defaults.learning_rate, defaults.gamma, defaults.grad_clip
+        self.dqn: dict[str, Any] = {}  # the other DQNConfig fields set through training(), by YAML name
+        self.potential = None  # Φ: None, a finished run's level ({"from": run_dir, "level": name}), or a callable
+        self.iteration_steps = 1000  # env steps per train(), then each member's greedy evaluation
+        self.evaluation_episodes = 10  # greedy episodes per member and evaluation
+        self.level_contexts = None  # the hierarchy's seeds of one level (ActivePassiveDQN.for_levels); in-process
+
+    def training(self, *, potential=NotProvided, iteration_steps=NotProvided, evaluation_episodes=NotProvided,
+                 learning_rate=NotProvided, **kwargs) -> "ActivePassiveDQNConfig":
+        names = {f.name for f in fields(DQNConfig)} - set(RLLIB_FIELDS)
+        ours = {key: kwargs.pop(key) for key in list(kwargs) if key in names}
+        if learning_rate is not NotProvided:
+            kwargs["lr"] = learning_rate
+        super().training(**kwargs)
+        self.dqn = {**self.dqn, **ours}
+        for name, value in (("potential", potential), ("iteration_steps", iteration_steps),
+                            ("evaluation_episodes", evaluation_episodes)):
+            if value is not NotProvided:
+                setattr(self, name, value)
+        return self
+
+    def dqn_config(self) -> DQNConfig:
+        """The deep level's algorithm config these fields make (a ConfigError naming ``training.<field>``)."""
+        body = {**self.dqn, **{name: getattr(self, attr) for name, attr in RLLIB_FIELDS.items()}}
+        return from_dict(DQNConfig, body, "training")
+
+    def validate(self) -> None:
+        super().validate()
+        for name in ("num_env_runners", "num_learners"):
+            value = getattr(self, name)
+            check(not value, f"{'env_runners' if name == 'num_env_runners' else 'learners'}.{name}",
+                  f"must be 0, got {value}: {NAME} samples and learns in one process (faster than remote runners on "
+                  "these small nets); it scales over seeds, one Tune trial each (tune.grid_search over "
+                  "debugging(seed=...))")
+        self.dqn_config()
+        potential = self.potential
+        check(potential is None or isinstance(potential, dict) or callable(potential), "training.potential",
+              f"must be a finished run's level ({{'from': run_dir, 'level': name}}), a callable or None, "
+              f"got {potential!r}")
+        if isinstance(potential, dict):
+            check("reward" not in potential, "training.potential.reward",
+                  "is not an option here: the active learner trains on r + F, the passive one on r")
+        check(isinstance(self.iteration_steps, int) and self.iteration_steps > 0, "training.iteration_steps",
+              f"must be a positive integer, got {self.iteration_steps!r}")
+        check(isinstance(self.evaluation_episodes, int) and self.evaluation_episodes > 0,
+              "training.evaluation_episodes", f"must be a positive integer, got {self.evaluation_episodes!r}")
+
+
+class ActivePassiveDQN(Algorithm):
+    """Algorithm 1 (active/passive Dueling Double DQN with prioritised replay) as an RLlib ``Algorithm``."""
+
+    @classmethod
+    def get_default_config(cls) -> ActivePassiveDQNConfig:
+        return ActivePassiveDQNConfig()
+
+    @classmethod
+    def for_levels(cls, ctxs: list[LevelContext]) -> "ActivePassiveDQN":
+        """The algorithm of a deep level of the hierarchy for the seeds ``ctxs`` (trained together): it trains to
+        the level's ``total_steps``, resumes from and checkpoints into each seed's models dir."""
+        cfg: DQNConfig = ctxs[0].level.algorithm
+        body = {k: v for k, v in to_dict(cfg).items() if k != "kind" and k not in RLLIB_FIELDS}
+        config = ActivePassiveDQNConfig().training(
+            **body, **{attr: getattr(cfg, name) for name, attr in RLLIB_FIELDS.items()})
+        config.level_contexts = list(ctxs)
+        return config.build_algo()
+
+    # ------------------------------------------------------------------------------------------------ setup
+    def setup(self, config: AlgorithmConfig) -> None:
+        from multinav.rllib.level import DeepLevelTrainer
+
+        self.callbacks = [cls() for cls in force_list(self.config.callbacks_class)]
+        self.env_runner_group = self.eval_env_runner_group = self.offline_eval_runner_group = None
+        self.offline_data = None
+        self._iteration_start: dict[int, int] = {}  # per seed: its env step when the current iteration began
+        contexts = self.config.level_contexts
+        self.trainer = DeepLevelTrainer(contexts or [self._user_context()], open_ended=contexts is None)
+        self.trainer.start()
+
+    def _make_env(self) -> gym.Env:
+        env = self.env_creator(EnvContext(self.config.env_config, worker_index=0))
+        return env if isinstance(env.observation_space, gym.spaces.Dict) else SingleBlock(env)
+
+    def _user_context(self) -> LevelContext:
+        from multinav.shaping import EnvShapingConfig, potential_from_run
+
+        config = self.config
+        check(self.env_creator is not None, "environment.env", "required: a gymnasium id, a registered name or a class")
+        raw = self.env_creator(EnvContext(config.env_config, worker_index=0))
+        problem = space_problem(raw.observation_space, raw.action_space)
+        check(problem is None, "environment.env", f"{config.env!r} {problem}")
+        probe = raw if isinstance(raw.observation_space, gym.spaces.Dict) else SingleBlock(raw)
+        dqn = config.dqn_config()
+        potential, shaping = config.potential, None
+        if isinstance(potential, dict):
+            section = from_dict(EnvShapingConfig, potential, "training.potential")
+            source = potential_from_run(section.source, section.level, "training.potential.from")
+            potential = source.on(probe, "training.potential.from")
+            shaping = ShapingConfig(source=section.source, return_invariant=section.return_invariant,
+                                    gamma=source.gamma if section.gamma is None else section.gamma)
+        elif potential is not None:
+            potential = potential if probe is raw else StatePotential(potential)
+            shaping = ShapingConfig(source="training.potential")  # F's γ: the level's own
+        name = config.env if isinstance(config.env, str) else getattr(config.env, "__name__", str(config.env))
+        level = LevelConfig(name=name, env=None, task=None, algorithm=dqn, shaping=shaping,
+                            evaluation=EvaluationConfig(interval=config.iteration_steps,
+                                                        episodes=config.evaluation_episodes))
+        return LevelContext(level, np.random.SeedSequence(config.seed), logs_dir=None, models_dir=None,
+                            make_env=self._make_env, potential=potential, step_offset=0, report=lambda row: None)
+
+    # ------------------------------------------------------------------------------------------------ training
+    def step(self) -> dict:
+        self.trainer.advance()
+        results = [self._result(run) for run in self.trainer.runs]
+        result = dict(results[0])
+        if len(results) > 1:  # a batch of the hierarchy's seeds: the first one's above, each one's here
+            result["seeds"] = results
+        return result
+
+    def _result(self, run) -> dict:
+        recent = [e for e in run.episodes if e["step"] > self._iteration_start.get(run.group, 0)]
+        self._iteration_start[run.group] = run.step
+        row = run.eval_rows[-1]
+        members = {"passive": row, "active": {k[len("active_"):]: v for k, v in row.items()
+                                              if k.startswith("active_")}} \
+            if self.trainer.members == 2 else {"single": row}
+        evaluation = {name: {k: m[k] for k in ("length_mean", "success_rate", "return_mean")}
+                      for name, m in members.items()}
+        learner = dict(run.learner_rows[-1]) if run.learner_rows else {}
+        return {
+            ENV_RUNNER_RESULTS: {
+                NUM_ENV_STEPS_SAMPLED_LIFETIME: run.step, NUM_EPISODES_LIFETIME: len(run.episodes),
+                "num_episodes": len(recent),
+                "episode_return_mean": float(np.mean([e["return"] for e in recent])) if recent else math.nan,
+                "episode_len_mean": float(np.mean([e["length"] for e in recent])) if recent else math.nan},
+            LEARNER_RESULTS: learner,
+            EVALUATION_RESULTS: evaluation,
+            NUM_ENV_STEPS_SAMPLED_LIFETIME: run.step,
+        }
+
+    def log_result(self, result: dict) -> None:
+        Trainable.log_result(self, result)
+
+    # ------------------------------------------------------------------------------------------------ checkpoints
+    def get_checkpointable_components(self) -> list[tuple[str, Checkpointable]]:
+        return [(LEARNER, self.trainer.learner)]
+
+    def get_ctor_args_and_kwargs(self):
+        check(self.config.level_contexts is None, "save_to_path",
+              "a level of the hierarchy checkpoints into its seeds' models dirs")
+        return super().get_ctor_args_and_kwargs()
+
+    def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
+        def wanted(name: str) -> bool:
+            listed = [components] if isinstance(components, str) else components
+            skipped = [not_components] if isinstance(not_components, str) else (not_components or [])
+            return (listed is None or name in listed) and name not in skipped
+
+        (run,) = self.trainer.runs
+        state = {}
+        if wanted(LEARNER):
+            state[LEARNER] = self.trainer.learner.get_state()
+        if wanted("seed"):
+            state["seed"] = self.trainer.seed_state(run)
+            state["replay"] = run.replay.get_state()
+            state[TRAINING_ITERATION] = self.training_iteration
+        return state
+
+    def set_state(self, state: dict) -> None:
+        (run,) = self.trainer.runs
+        if LEARNER in state:
+            self.trainer.learner.set_state(state[LEARNER])
+        if "seed" in state:
+            run.replay.set_state(state["replay"])
+            self.trainer.load_seed_state(run, state["seed"], "restore_from_path")
+            self._iteration_start = {run.group: run.step}
+            super().set_state({TRAINING_ITERATION: state[TRAINING_ITERATION]})
+
+    def restore_from_path(self, path, *args, **kwargs) -> None:
+        # Algorithm's own version syncs its env runner groups, which this algorithm does not have.
+        Checkpointable.restore_from_path(self, Path(path).resolve(), *args, **kwargs)
+
+    def save_to_path(self, path=None, *args, **kwargs) -> str:
+        return super().save_to_path(None if path is None else Path(path).resolve(), *args, **kwargs)
+
+
+register_trainable(NAME, ActivePassiveDQN)

@@ -1,0 +1,149 @@
+"""ActivePassiveDQN as an RLlib algorithm: built from its config on an env of one's own and on a level, its result
+dict, save / restore continuing exactly, the refusal of remote env runners, errors naming the field, and a Tune grid
+by the registered name."""
+
+import math
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from multinav.config import ConfigError
+from multinav.rllib import ActivePassiveDQN, ActivePassiveDQNConfig
+
+SMALL = dict(lr=1e-3, learning_starts=100, buffer_size=2000, updates_per_step=1, target_update_interval=100,
+             iteration_steps=200, evaluation_episodes=2, epsilon_decay_steps=600)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def no_ray_left_running():
+    yield
+    import ray
+
+    if ray.is_initialized():
+        ray.shutdown()
+
+
+def upright(obs) -> float:
+    """Φ on CartPole's observation: higher the more upright the pole."""
+    return -abs(float(obs[2]))
+
+
+def cartpole(potential=upright, seed=1, **training):
+    return (ActivePassiveDQNConfig().environment("CartPole-v1").debugging(seed=seed)
+            .training(potential=potential, **{**SMALL, **training}))
+
+
+def test_train_returns_both_members_evaluations_and_rllib_counters():
+    algo = cartpole().build_algo()
+    try:
+        first, second = algo.train(), algo.train()
+    finally:
+        algo.stop()
+    assert first["training_iteration"] == 1 and second["training_iteration"] == 2
+    assert second["env_runners"]["num_env_steps_sampled_lifetime"] == 400
+    assert set(second["evaluation"]) == {"passive", "active"}
+    for member in second["evaluation"].values():
+        assert member["length_mean"] > 0 and math.isfinite(member["return_mean"])
+    learner = second["learners"]
+    assert learner["sgd_steps"] == 400 - 100 + 1 and math.isfinite(learner["loss_passive"])
+
+
+def test_without_a_potential_it_is_plain_dueling_double_dqn():
+    algo = cartpole(potential=None).build_algo()
+    try:
+        result = algo.train()
+    finally:
+        algo.stop()
+    assert set(result["evaluation"]) == {"single"} and algo.trainer.members == 1
+
+
+def test_a_restored_algorithm_continues_exactly(tmp_path):
+    """Save after one iteration, train on; the restored copy's next iteration is the original's, float for float
+    (weights, Adam state, replay and its priorities, random streams, the running episode)."""
+    algo = cartpole().build_algo()
+    try:
+        algo.train()
+        path = algo.save_to_path(tmp_path / "ckpt")
+        assert (tmp_path / "ckpt" / "learner" / "rl_module" / "default_policy" / "module_state.pkl").is_file()
+        expected = [algo.train() for _ in range(2)]
+    finally:
+        algo.stop()
+    for restored in (ActivePassiveDQN.from_checkpoint(path), None):
+        if restored is None:  # restore_from_path on a fresh algorithm of the same config
+            restored = cartpole().build_algo()
+            restored.restore_from_path(path)
+        try:
+            got = [restored.train() for _ in range(2)]
+        finally:
+            restored.stop()
+        for e, g in zip(expected, got):
+            assert g["training_iteration"] == e["training_iteration"]
+            assert g["evaluation"] == e["evaluation"] and g["env_runners"] == e["env_runners"]
+            keys = ("loss_active", "loss_passive", "td_abs_mean", "sgd_steps", "target_updates", "epsilon")
+            assert {k: g["learners"][k] for k in keys} == {k: e["learners"][k] for k in keys}
+
+
+def test_a_level_env_takes_a_finished_runs_level_as_potential(rooms8_run):
+    from multinav.envs.registration import register_envs
+
+    register_envs()
+    config = (ActivePassiveDQNConfig().environment("multinav/OfficeContinuous-v0", env_config={})
+              .training(potential={"from": str(rooms8_run), "level": "grid"}, **SMALL))
+    with pytest.raises(ConfigError, match=r"^training\.potential\.from: level 'grid' of .* does not fit this env"):
+        config.build_algo()
+
+
+@pytest.mark.parametrize("setting, field", [
+    (lambda c: c.env_runners(num_env_runners=2), r"env_runners\.num_env_runners: must be 0, got 2: .* scales over "
+                                                  r"seeds, one Tune trial each"),
+    (lambda c: c.training(gamma=1.5), r"training\.gamma: must be in \(0, 1\]"),
+    (lambda c: c.training(update_on="always"), r"training\.update_on"),
+    (lambda c: c.training(potential={"from": "x", "reward": "shaped"}), r"training\.potential\.reward"),
+    (lambda c: c.training(iteration_steps=0), r"training\.iteration_steps"),
+])
+def test_bad_settings_are_one_line_errors_naming_the_field(setting, field):
+    with pytest.raises(ConfigError, match=field) as err:
+        setting(cartpole()).build_algo()
+    assert "\n" not in str(err.value)
+
+
+def test_an_env_it_cannot_train_on_is_refused_naming_the_env():
+    with pytest.raises(ConfigError, match=r"^environment\.env: 'Pendulum-v1' needs a Discrete action space"):
+        ActivePassiveDQNConfig().environment("Pendulum-v1").build_algo()
+
+
+def test_a_box_env_is_one_block_and_the_potential_sees_its_observation():
+    from multinav.rllib.algorithm import SingleBlock, StatePotential
+
+    algo = cartpole().build_algo()
+    try:
+        run = algo.trainer.runs[0]
+        assert isinstance(run.core_env, SingleBlock) and algo.trainer.module.qnet.n_automaton == 1
+        assert isinstance(run.env.potential, StatePotential)
+        obs = run.obs
+        assert run.env.potential(obs) == upright(obs["state"])
+    finally:
+        algo.stop()
+
+
+def test_tune_runs_a_grid_of_it_by_name(tmp_path):
+    import ray
+    from ray import tune
+
+    ray.init(num_cpus=2, include_dashboard=False)
+    try:
+        config = cartpole().training(lr=tune.grid_search([1e-3, 5e-4]))
+        results = tune.Tuner("ActivePassiveDQN", param_space=config,
+                             run_config=tune.RunConfig(storage_path=str(tmp_path), stop={"training_iteration": 1},
+                                                       verbose=0)).fit()
+    finally:
+        ray.shutdown()
+    assert len(results) == 2 and not results.errors
+    assert sorted(r.config["lr"] for r in results) == [5e-4, 1e-3]
+    for r in results:
+        assert r.metrics["env_runners"]["num_env_steps_sampled_lifetime"] == 200
+        assert set(r.metrics["evaluation"]) == {"passive", "active"}
