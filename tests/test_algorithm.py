@@ -3,6 +3,7 @@ dict, save / restore continuing exactly, the refusal of remote env runners, erro
 by the registered name."""
 
 import math
+import operator
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -15,7 +16,7 @@ from multinav.config import ConfigError
 from multinav.rllib import ActivePassiveDQN, ActivePassiveDQNConfig
 
 SMALL = dict(lr=1e-3, learning_starts=100, buffer_size=2000, updates_per_step=1, target_update_interval=100,
-             iteration_steps=200, evaluation_episodes=2, epsilon_decay_steps=600)
+             iteration_steps=200, greedy_episodes=2, epsilon_decay_steps=600)
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -49,7 +50,8 @@ def test_train_returns_both_members_evaluations_and_rllib_counters():
     for member in second["evaluation"].values():
         assert member["length_mean"] > 0 and math.isfinite(member["return_mean"])
     learner = second["learners"]
-    assert learner["sgd_steps"] == 400 - 100 + 1 and math.isfinite(learner["loss_passive"])
+    # From step 100 on, 4 SGD steps every rollout_fragment_length = 4 env steps (the 400th included).
+    assert learner["sgd_steps"] == 4 * len(range(100, 401, 4)) and math.isfinite(learner["loss_passive"])
 
 
 def test_without_a_potential_it_is_plain_dueling_double_dqn():
@@ -136,7 +138,8 @@ def test_tune_runs_a_grid_of_it_by_name(tmp_path):
 
     ray.init(num_cpus=2, include_dashboard=False)
     try:
-        config = cartpole().training(lr=tune.grid_search([1e-3, 5e-4]))
+        # Trials unpickle the config in their own processes: a potential importable there (not this test module).
+        config = cartpole(potential=operator.itemgetter(2)).training(lr=tune.grid_search([1e-3, 5e-4]))
         results = tune.Tuner("ActivePassiveDQN", param_space=config,
                              run_config=tune.RunConfig(storage_path=str(tmp_path), stop={"training_iteration": 1},
                                                        verbose=0)).fit()

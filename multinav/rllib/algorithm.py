@@ -26,7 +26,8 @@ seeds together in one stacked module (:mod:`multinav.rllib.batch`).
 **What of ``Algorithm`` is replaced, through public override points**: ``setup`` (no EnvRunnerGroup, LearnerGroup or
 connectors: the trainer holds the envs and the learner), ``step`` (one trainer iteration; no ``training_step``, so
 ``min_*_per_iteration`` and ``evaluation_interval`` do not apply), ``log_result`` (RLlib's would time callbacks
-with metrics that ``setup`` made; ``on_train_result`` callbacks are not called), ``get_state`` / ``set_state`` /
+with metrics that ``setup`` made; ``on_train_result`` callbacks are not called; likewise ``save_checkpoint`` /
+``load_checkpoint``, Tune's hooks, which call ``save_to_path`` / ``restore_from_path``), ``get_state`` / ``set_state`` /
 ``get_checkpointable_components`` / ``restore_from_path`` (the trainer's state instead of the runner groups'). The
 training iteration counter is restored through ``Algorithm.set_state`` with only its ``training_iteration`` key.
 """
@@ -119,10 +120,10 @@ class ActivePassiveDQNConfig(AlgorithmConfig):
         self.dqn: dict[str, Any] = {}  # the other DQNConfig fields set through training(), by YAML name
         self.potential = None  # Φ: None, a finished run's level ({"from": run_dir, "level": name}), or a callable
         self.iteration_steps = 1000  # env steps per train(), then each member's greedy evaluation
-        self.evaluation_episodes = 10  # greedy episodes per member and evaluation
+        self.greedy_episodes = 10  # greedy episodes per member and evaluation (an "evaluation_" name would be RLlib's)
         self.level_contexts = None  # the hierarchy's seeds of one level (ActivePassiveDQN.for_levels); in-process
 
-    def training(self, *, potential=NotProvided, iteration_steps=NotProvided, evaluation_episodes=NotProvided,
+    def training(self, *, potential=NotProvided, iteration_steps=NotProvided, greedy_episodes=NotProvided,
                  learning_rate=NotProvided, **kwargs) -> "ActivePassiveDQNConfig":
         names = {f.name for f in fields(DQNConfig)} - set(RLLIB_FIELDS)
         ours = {key: kwargs.pop(key) for key in list(kwargs) if key in names}
@@ -131,7 +132,7 @@ class ActivePassiveDQNConfig(AlgorithmConfig):
         super().training(**kwargs)
         self.dqn = {**self.dqn, **ours}
         for name, value in (("potential", potential), ("iteration_steps", iteration_steps),
-                            ("evaluation_episodes", evaluation_episodes)):
+                            ("greedy_episodes", greedy_episodes)):
             if value is not NotProvided:
                 setattr(self, name, value)
         return self
@@ -159,8 +160,8 @@ class ActivePassiveDQNConfig(AlgorithmConfig):
                   "is not an option here: the active learner trains on r + F, the passive one on r")
         check(isinstance(self.iteration_steps, int) and self.iteration_steps > 0, "training.iteration_steps",
               f"must be a positive integer, got {self.iteration_steps!r}")
-        check(isinstance(self.evaluation_episodes, int) and self.evaluation_episodes > 0,
-              "training.evaluation_episodes", f"must be a positive integer, got {self.evaluation_episodes!r}")
+        check(isinstance(self.greedy_episodes, int) and self.greedy_episodes > 0,
+              "training.greedy_episodes", f"must be a positive integer, got {self.greedy_episodes!r}")
 
 
 class ActivePassiveDQN(Algorithm):
@@ -220,7 +221,7 @@ class ActivePassiveDQN(Algorithm):
         name = config.env if isinstance(config.env, str) else getattr(config.env, "__name__", str(config.env))
         level = LevelConfig(name=name, env=None, task=None, algorithm=dqn, shaping=shaping,
                             evaluation=EvaluationConfig(interval=config.iteration_steps,
-                                                        episodes=config.evaluation_episodes))
+                                                        episodes=config.greedy_episodes))
         return LevelContext(level, np.random.SeedSequence(config.seed), logs_dir=None, models_dir=None,
                             make_env=self._make_env, potential=potential, step_offset=0, report=lambda row: None)
 
@@ -298,6 +299,13 @@ class ActivePassiveDQN(Algorithm):
 
     def save_to_path(self, path=None, *args, **kwargs) -> str:
         return super().save_to_path(None if path is None else Path(path).resolve(), *args, **kwargs)
+
+    # Tune's checkpoints (Trainable's hooks; Algorithm's versions time themselves with metrics setup made).
+    def save_checkpoint(self, checkpoint_dir: str) -> None:
+        self.save_to_path(checkpoint_dir)
+
+    def load_checkpoint(self, checkpoint_dir: str) -> None:
+        self.restore_from_path(checkpoint_dir)
 
 
 register_trainable(NAME, ActivePassiveDQN)
