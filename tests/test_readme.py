@@ -192,3 +192,23 @@ def test_readme_walkthrough(tmp_path):
     deep = next(c for c in commands if c.startswith("python -m multinav test") and "models/continuous" in c)
     code, output = run(re.sub(r"--episodes \d+", "--render", deep), root, env)
     assert code == 0 and "continuous: 1 greedy episodes" in output, output[-2000:]
+
+
+def test_the_own_env_example_runs_as_written(tmp_path, monkeypatch):
+    """The Python of "Use the method on your own env", as written, from a fresh working directory: both members
+    evaluated, the checkpoint where it says, and the algorithm restored from it at its iteration."""
+    body = README.read_text().split("\n## Use the method on your own env\n", 1)[1].split("\n## ", 1)[0]
+    (block,) = re.findall(r"```python\n(.*?)```", body, re.S)
+    assert len(block.strip().splitlines()) <= 17
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {}
+    try:
+        exec(compile(block, "README.md", "exec"), namespace)
+        result, algo = namespace["result"], namespace["algo"]
+        assert set(result["evaluation"]) == {"passive", "active"}
+        assert result["env_runners"]["num_env_steps_sampled_lifetime"] == 2000
+        assert (tmp_path / "outputs" / "cartpole-apdqn" / "learner").is_dir()
+        assert algo.iteration == 1 and algo.trainer.runs[0].step == 2000
+    finally:
+        if "algo" in namespace:
+            namespace["algo"].stop()
