@@ -150,3 +150,27 @@ def test_tune_runs_a_grid_of_it_by_name(tmp_path):
     for r in results:
         assert r.metrics["env_runners"]["num_env_steps_sampled_lifetime"] == 200
         assert set(r.metrics["evaluation"]) == {"passive", "active"}
+
+
+def test_the_private_rllib_names_used_are_as_pinned():
+    """The private RLlib names multinav.rllib.learner's docstring lists, with the parameters the code passes or
+    receives: a Ray upgrade that renames or reshapes one fails here rather than silently leaving a fast path."""
+    import inspect
+
+    from ray.rllib.core.learner.learner import Learner
+    from ray.rllib.core.learner.torch.torch_learner import TorchLearner
+
+    import multinav.rllib.learner as ours
+
+    def params(fn):
+        return list(inspect.signature(fn).parameters)
+
+    assert params(TorchLearner._uncompiled_update)[:2] == ["self", "batch"]
+    assert {"training_data", "num_total_minibatches", "num_epochs", "minibatch_size",
+            "shuffle_batch_per_epoch"} <= set(params(Learner._create_iterator_if_necessary))
+    assert params(TorchLearner._compute_off_policyness) == ["self", "batch"]
+    assert params(Learner._log_steps_trained_metrics) == ["self", "batch"]
+    assert "_no_metrics_reduce" in params(Learner.update)
+    for name in ("_uncompiled_update", "_create_iterator_if_necessary", "_compute_off_policyness",
+                 "_log_steps_trained_metrics"):
+        assert name in ours.__doc__ and name in vars(ours.ActivePassiveDQNLearner), name

@@ -272,7 +272,7 @@ def adam_with_denormals(trainer, share: float = 0.2, steps: int = 20) -> dict[bo
     stays 0 decay through the denormal range); on copies, zero gradients, the trainer's own state untouched."""
     import torch
 
-    optimizer, = trainer.learner._named_optimizers.values()
+    optimizer = trainer.learner.get_optimizer(trainer.learner.module_id)
     params = list(optimizer.param_groups[0]["params"])
     ms = {}
     for flush in (False, True):

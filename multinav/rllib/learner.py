@@ -23,6 +23,19 @@ The target nets are synced by the sampler (:meth:`ActivePassiveDQNLearner.sync_t
 after each update call would sync at episode ends instead.
 The |TD errors| of every minibatch, per member, are kept in :attr:`ActivePassiveDQNLearner.td_errors` for the
 replay priorities (a local learner: no Ray round trip).
+
+**RLlib's private names still used** (``tests/test_algorithm.py::test_the_private_rllib_names_used_are_as_pinned``
+fails if a Ray upgrade changes one), each because no public hook exists in RLlib 2.61:
+
+* ``TorchLearner._uncompiled_update``: the only place between ``update`` and the optimiser where one call can run
+  all of an update's SGD steps (the C++ whole step); the public ``compute_gradients`` / ``apply_gradients`` hooks
+  run once per minibatch.
+* ``Learner._create_iterator_if_necessary``: how ``update`` cuts a batch into minibatches; RLlib's iterator slices
+  row by row (docs/rllib.md §Learner update call), and ``update`` takes no iterator of one's own.
+* ``TorchLearner._compute_off_policyness`` and ``Learner._log_steps_trained_metrics``: per-minibatch metrics
+  bookkeeping with no switch to turn off; here skipped (no ``weights_seq_no``) or summed once per call.
+* ``update(..., _no_metrics_reduce=True)`` (from :meth:`multinav.rllib.level.DeepLevelTrainer.update`): the only
+  way to skip the metrics reduce after every call; the trainer reduces once per evaluation instead.
 """
 
 from __future__ import annotations
@@ -212,7 +225,7 @@ class ActivePassiveDQNLearner(TorchLearner):
         self.reward_columns = list(hp["reward_columns"])
         self.td_errors: list[torch.Tensor] = []
         self._rows_trained, self._env_steps_trained = {}, 0
-        (module_id, module), = self.module._rl_modules.items()
+        (module_id, module), = self.module.items()
         self.module_id, self.qmodule = module_id, module.unwrapped()
         self.qmodule.make_target_networks()
         if len(self.reward_columns) != self.qmodule.members:
@@ -227,7 +240,7 @@ class ActivePassiveDQNLearner(TorchLearner):
     # --------------------------------------------------------------------------------------------- optimiser
     def configure_optimizers_for_module(self, module_id, config=None) -> None:
         hp = self.config.learner_config_dict
-        module = self._module[module_id]
+        module = self.module[module_id]
         params = self.get_parameters(module)
         optimizer = MemberAdam(params, module.unwrapped().qnet.members, lr=float(hp["lr"]), eps=float(hp["adam_eps"]),
                                fused=bool(hp.get("fused_adam", True)))
@@ -264,7 +277,7 @@ class ActivePassiveDQNLearner(TorchLearner):
         on a restore), or None: the autograd path (the reference network, no kernels)."""
         if self._whole_step is False or not isinstance(self.qmodule.qnet, StackedDuelingQNet):
             return None
-        (optimizer,) = self._named_optimizers.values()
+        optimizer = self.get_optimizer(self.module_id)
         step = self._whole_step
         if step is None or step.tensors[2][0] is not optimizer.state[step.tensors[0][0]].get("exp_avg"):
             step = self._whole_step = self._make_whole_step(optimizer) or False
@@ -279,7 +292,7 @@ class ActivePassiveDQNLearner(TorchLearner):
             state, automaton, next_state, next_automaton = (t.unsqueeze(0) for t in (state, automaton, next_state,
                                                                                       next_automaton))
         rewards = torch.stack([_by_group(columns[c]) for c in self.reward_columns], dim=1)  # [g, members, n]
-        (optimizer,) = self._named_optimizers.values()
+        optimizer = self.get_optimizer(self.module_id)
         hp = optimizer.param_groups[0]
         td_abs, losses, norms, stepped = step(
             [g * members + j for g in groups for j in range(members)], members, state, automaton, next_state,
@@ -288,7 +301,7 @@ class ActivePassiveDQNLearner(TorchLearner):
             rows_per_step=self._rows_per_step or state.shape[1], gamma=self.gamma, huber_delta=self.huber_delta,
             grad_clip=self.grad_clip, lr=hp["lr"], betas=hp["betas"], eps=hp["eps"])
         self.td_errors.append(td_abs)
-        self._last_losses, self._last_grad_norm = losses[-1], norms[-1]
+        self.last_losses, self._last_grad_norm = losses[-1], norms[-1]
         for finite in stepped:
             if self._count_sgd_step(groups, finite) != groups:
                 optimizer._same_step = False  # (MemberAdam's own record: members stepped apart)
@@ -325,7 +338,7 @@ class ActivePassiveDQNLearner(TorchLearner):
             rewards.reshape(-1, rewards.shape[-1]), per_member(batch[TERMINATEDS].float()),
             per_member(batch[WEIGHTS]), self.gamma, self.huber_delta)
         self.td_errors.append(td_abs)
-        self._last_losses = loss_per_member.detach()
+        self.last_losses = loss_per_member.detach()
         return loss_per_member.sum()
 
     # --------------------------------------------------------------------------------------------- gradients
@@ -350,8 +363,7 @@ class ActivePassiveDQNLearner(TorchLearner):
             return
         chosen = None if len(stepped) == self.qmodule.groups else [g * members + j for g in stepped
                                                                       for j in range(members)]
-        for optimizer in self._named_optimizers.values():
-            optimizer.step(members=chosen)
+        self.get_optimizer(self.module_id).step(members=chosen)
 
     # --------------------------------------------------------------------------------------------- batching
     def _create_iterator_if_necessary(self, *, training_data, num_total_minibatches=0, num_epochs=1,

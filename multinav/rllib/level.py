@@ -461,7 +461,7 @@ class DeepLevelTrainer:
             minibatch_size=cfg.batch_size, num_epochs=1,
             timesteps={NUM_ENV_STEPS_SAMPLED_LIFETIME: max(run.step for run in due)}, _no_metrics_reduce=True)
         td = self.learner.pop_td_errors()  # [members of due, rows]
-        losses = self.learner._last_losses
+        losses = self.learner.last_losses
         m = self.members
         for i, (run, (indices, _)) in enumerate(zip(due, samples)):
             member_td = td[i * m:(i + 1) * m]
