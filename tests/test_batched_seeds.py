@@ -13,6 +13,7 @@ import torch
 
 from multinav.evaluation import read_csv
 from multinav.rllib import level as deep
+from multinav.rllib.algorithm import train_levels
 from test_dqn import context, corridor_level
 
 torch.set_num_threads(1)
@@ -72,9 +73,9 @@ def test_a_seed_of_a_batch_writes_what_it_writes_alone(tmp_path):
     level = corridor_level(800, shaped=True, learning_starts=100, updates_per_step=1, checkpoint_interval=400,
                            eval_interval=200, target_update_interval=150)
     level.evaluation.final_episodes = 3
-    batch_results = deep.train_levels([context(level, tmp_path / "batch" / f"seed{s}", seed=s) for s in SEEDS[:2]])
+    batch_results = train_levels([context(level, tmp_path / "batch" / f"seed{s}", seed=s) for s in SEEDS[:2]])
     for s, batched in zip(SEEDS[:2], batch_results):
-        alone, = deep.train_levels([context(level, tmp_path / "alone" / f"seed{s}", seed=s)])
+        alone, = train_levels([context(level, tmp_path / "alone" / f"seed{s}", seed=s)])
         a, b = tmp_path / "alone" / f"seed{s}", tmp_path / "batch" / f"seed{s}"
         assert files(a) == files(b) and "logs/final.csv" in files(a)
         # The same env episodes and evaluation seeds; here the whole runs agree (each update is the update alone).
@@ -99,7 +100,7 @@ class Interrupt(Exception):
 def test_a_batch_resumes_with_a_damaged_checkpoint_and_a_seed_restores_alone(tmp_path):
     level = corridor_level(800, shaped=True, learning_starts=100, updates_per_step=1, checkpoint_interval=200,
                            eval_interval=100)
-    deep.train_levels([context(level, tmp_path / "whole" / f"seed{s}", seed=s) for s in SEEDS[:2]])
+    train_levels([context(level, tmp_path / "whole" / f"seed{s}", seed=s) for s in SEEDS[:2]])
 
     def die_at_500(row):
         if row.get("step") == 500:  # after the checkpoints at 400, before those at 600
@@ -107,14 +108,14 @@ def test_a_batch_resumes_with_a_damaged_checkpoint_and_a_seed_restores_alone(tmp
 
     killed = [context(level, tmp_path / "killed" / f"seed{s}", seed=s, report=die_at_500) for s in SEEDS[:2]]
     with pytest.raises(Interrupt):
-        deep.train_levels(killed)
+        train_levels(killed)
     # Seed 3's newest checkpoint is damaged: it resumes from 200 and trains alone until it catches up with seed 4.
     models = tmp_path / "killed" / "seed3" / "models"
     replay = models / "checkpoint_000000400" / "replay.npz"
     replay.write_bytes(replay.read_bytes()[:1000])
     notices = []
     resumed = [context(level, tmp_path / "killed" / f"seed{s}", seed=s, report=notices.append) for s in SEEDS[:2]]
-    deep.train_levels(resumed)
+    train_levels(resumed)
     notice, = [row["message"] for row in notices if row.get("event") == "notice"]
     assert str(replay) in notice and "resuming from checkpoint_000000200" in notice
     for s in SEEDS[:2]:

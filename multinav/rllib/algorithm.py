@@ -60,6 +60,8 @@ from ray.tune.registry import register_trainable
 from multinav.config import EvaluationConfig, ShapingConfig, check, from_dict, to_dict
 from multinav.levels import LevelConfig, LevelContext
 from multinav.rllib.config import DQNConfig
+from multinav.rllib.level import DeepLevelTrainer
+from multinav.run_potential import EnvShapingConfig, potential_from_run
 
 NAME = "ActivePassiveDQN"
 LEARNER = "learner"
@@ -184,7 +186,6 @@ class ActivePassiveDQN(Algorithm):
 
     # ------------------------------------------------------------------------------------------------ setup
     def setup(self, config: AlgorithmConfig) -> None:
-        from multinav.rllib.level import DeepLevelTrainer
 
         self.callbacks = [cls() for cls in force_list(self.config.callbacks_class)]
         self.env_runner_group = self.eval_env_runner_group = self.offline_eval_runner_group = None
@@ -199,7 +200,6 @@ class ActivePassiveDQN(Algorithm):
         return env if isinstance(env.observation_space, gym.spaces.Dict) else SingleBlock(env)
 
     def _user_context(self) -> LevelContext:
-        from multinav.shaping import EnvShapingConfig, potential_from_run
 
         config = self.config
         check(self.env_creator is not None, "environment.env", "required: a gymnasium id, a registered name or a class")
@@ -309,3 +309,17 @@ class ActivePassiveDQN(Algorithm):
 
 
 register_trainable(NAME, ActivePassiveDQN)
+
+
+def train_levels(ctxs: list[LevelContext]) -> list[LevelResult]:
+    """Train (or resume) the deep level of one or several seeds (one trainer, one stacked module); their results in
+    the order of ``ctxs``. Each seed resumes from its own newest intact checkpoint; seeds that resumed behind the
+    others train alone (in lockstep among themselves) until they catch up. The level trains as an
+    :class:`ActivePassiveDQN` (one ``train()`` per evaluation or checkpoint)."""
+    algo = ActivePassiveDQN.for_levels(ctxs)
+    try:
+        while not algo.trainer.finished():
+            algo.train()
+        return algo.trainer.finish()
+    finally:
+        algo.stop()

@@ -4,7 +4,7 @@
 thread of its own, exactly as that run alone would. A seed's deep level does not train in its thread:
 :func:`run_level` hands the level's context to the batch and waits. Once every seed of the batch
 has arrived at that level or ended before it (finished in an earlier attempt, failed), the calling thread trains the
-arrived seeds together (:func:`multinav.rllib.level.train_levels`: one trainer and one stacked module, each seed its
+arrived seeds together (:func:`multinav.rllib.algorithm.train_levels`: one trainer and one stacked module, each seed its
 own env, replay, random streams, evaluations and checkpoints in its own run directory) and hands each seed its
 result; the seeds' threads then finish their runs. Reports made in the seeds' threads (their tabular levels) are
 passed on by the calling thread, the one Tune's session belongs to (its report is not thread-safe).
@@ -16,7 +16,7 @@ import threading
 from typing import Any, Callable
 
 from multinav.levels import LevelContext, LevelResult
-from multinav.rllib.level import train_levels
+from multinav.rllib.algorithm import train_levels
 
 _local = threading.local()
 

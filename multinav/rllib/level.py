@@ -748,22 +748,6 @@ def run_episodes(env, policy: Callable[[Any], int], seeds: list[int], gamma: flo
 
 
 # ====================================================================================================== entry points
-def train_levels(ctxs: list[LevelContext]) -> list[LevelResult]:
-    """Train (or resume) the deep level of one or several seeds (one trainer, one stacked module); their results in
-    the order of ``ctxs``. Each seed resumes from its own newest intact checkpoint; seeds that resumed behind the
-    others train alone (in lockstep among themselves) until they catch up. The level trains as an
-    :class:`~multinav.rllib.algorithm.ActivePassiveDQN` (one ``train()`` per evaluation or checkpoint)."""
-    from multinav.rllib.algorithm import ActivePassiveDQN
-
-    algo = ActivePassiveDQN.for_levels(ctxs)
-    try:
-        while not algo.trainer.finished():
-            algo.train()
-        return algo.trainer.finish()
-    finally:
-        algo.stop()
-
-
 def _output_value(module, group: int) -> Callable[[Any], float]:
     def value(obs: Any) -> float:
         with torch.no_grad():
