@@ -39,6 +39,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from multinav.config import ConfigError, EnvConfig, EvaluationConfig, ShapingConfig, TaskConfig
+from multinav.envs.factory import make_env
+from multinav.figures import figure_experiments
+from multinav.levels import LevelConfig, LevelContext
+from multinav.rllib.config import DQNConfig
+from multinav.runs import group_runs
 
 SEEDS = 5
 CORES = 2
@@ -47,9 +53,6 @@ CALL = 16
 
 
 def _office_level(shaped: bool):
-    from multinav.config import EnvConfig, EvaluationConfig, ShapingConfig, TaskConfig
-    from multinav.levels import LevelConfig
-    from multinav.rllib.config import DQNConfig
 
     cfg = DQNConfig(total_steps=10**9, updates_per_step=4, rollout_fragment_length=4, learning_starts=1000,
                     checkpoint_interval=10**9)
@@ -62,8 +65,6 @@ def _office_level(shaped: bool):
 
 
 def _trainer(shaped: bool, seeds: int, tmp: Path):
-    from multinav.envs.factory import make_env
-    from multinav.levels import LevelContext
     from multinav.rllib.level import DeepLevelTrainer
 
     level = _office_level(shaped)
@@ -83,7 +84,6 @@ def replay_checkpoints(source: Path) -> list[Path]:
     """The newest intact checkpoint of the continuous level of every seed of the run directory ``source``
     (``<out>/<experiment>``: ``seed<S>/models/continuous/checkpoint_*``), in seed order; a :class:`ConfigError`
     naming ``--replay`` if there is none."""
-    from multinav.config import ConfigError
     from multinav.rllib.level import checkpoint_problem, list_checkpoints
 
     found = []
@@ -111,7 +111,6 @@ def load_replays(trainer, replays: list[tuple[Path, dict]]) -> None:
     """Replace the replay of seed i of ``trainer`` by ``replays[i % len(replays)]`` (:func:`read_replays`), so that
     minibatches span the automaton states a run replays at that point of its training (late in Fig. 6 about 5 per
     member; the first 1000 steps of the default bench give 1 or 2, and a projection far too low)."""
-    from multinav.config import ConfigError
 
     for i, run in enumerate(trainer.runs):
         path, state = replays[i % len(replays)]
@@ -300,8 +299,6 @@ def fig6_trials(batch_seeds: int | None = None) -> list[tuple[bool, int, int]]:
     Its tabular runs (seconds) are left out."""
     from dataclasses import replace
 
-    from multinav.figures import figure_experiments
-    from multinav.runs import group_runs
 
     experiments = [exp if batch_seeds is None else replace(exp, batch_seeds=batch_seeds)
                    for exp in figure_experiments("fig6", "outputs")]

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
-from multinav.config import check
+from multinav.config import check, physical_memory
 
 
 @dataclass
@@ -70,7 +70,6 @@ class DQNConfig:
         # A row: the columns of the 6-d continuous state, plus ≤ 4 float64 nodes per row in each of the 2 priority trees.
         import numpy as np
 
-        from multinav.config import physical_memory
         from multinav.rllib.replay import COLUMNS
 
         row = sum(np.dtype(dtype).itemsize * (6 if shape == "d" else 1) for dtype, shape in COLUMNS.values()) + 64
