@@ -66,10 +66,13 @@ import numpy as np
 import torch
 
 from multinav.config import ConfigError, to_dict
+from multinav.envs.factory import make_env
+from multinav.envs.product import TaskProduct
 from multinav.evaluation import COLUMNS, EvaluationLog
 from multinav.levels import LevelConfig, LevelContext, LevelResult
 from multinav.rllib.config import DQNConfig
 from multinav.rllib.replay import PrioritizedReplay
+from multinav.shaping import shape_level
 
 logger = logging.getLogger(__name__)
 
@@ -126,8 +129,6 @@ def torch_setup() -> None:
 def automaton_sink(env) -> int | None:
     """The failure sink of the task automaton of a level's env (inside its wrappers), or None for an env of one's
     own without a task automaton (:class:`~multinav.rllib.algorithm.SingleBlock`): its episodes never enter one."""
-    from multinav.envs.tasks import TaskProduct
-
     inner = env
     while isinstance(inner, gym.Wrapper) and not isinstance(inner, TaskProduct):
         inner = inner.env
@@ -346,7 +347,6 @@ class DeepLevelTrainer:
     def wrap(self, core_env, ctx: LevelContext):
         if not self.shaped:
             return core_env
-        from multinav.shaping import shape_level
         # The true reward is the step reward (passive member); r + F comes in info["shaped_reward"] (active one).
         return shape_level(core_env, ctx.potential, self.level.shaping, self.cfg.gamma, reward="true")
 
@@ -417,10 +417,11 @@ class DeepLevelTrainer:
         run.ep_discount *= self.cfg.gamma
         run.ep_sink = run.ep_sink or int(next_obs["automaton"]) == self.sink
         if done:
-            run.successes += int(bool(terminated))
+            success = episode_success(terminated, info)
+            run.successes += success
             run.episodes.append({"episode": len(run.episodes), "step": run.step, "length": run.ep_len,
                                  "return": run.ep_return, "shaped_return": run.ep_shaped,
-                                 "success": int(bool(terminated)), "sink": int(run.ep_sink),
+                                 "success": success, "sink": int(run.ep_sink),
                                  "automaton": int(next_obs["automaton"])})
             run.new_episode_stats()
             run.obs, _ = run.env.reset()
@@ -735,16 +736,23 @@ def run_episodes(env, policy: Callable[[Any], int], seeds: list[int], gamma: flo
         if render:
             print(env.render())
         while True:
-            obs, reward, terminated, truncated, _ = env.step(policy(obs))
+            obs, reward, terminated, truncated, info = env.step(policy(obs))
             length += 1
             ret += discount * reward
             discount *= gamma
             if render:
                 print(env.render())
             if terminated or truncated:
-                results.append((length, ret, bool(terminated)))
+                results.append((length, ret, bool(episode_success(terminated, info))))
                 break
     return results
+
+
+def episode_success(terminated: bool, info: dict) -> int:
+    """1 if an episode that just ended succeeded: the env's own ``info["is_success"]`` if it reports one (the
+    gymnasium convention), else termination (on our levels the automaton accepting: the goal; an env whose
+    termination is a failure, as CartPole's, should report ``is_success``)."""
+    return int(bool(info["is_success"] if "is_success" in info else terminated))
 
 
 # ====================================================================================================== entry points
@@ -813,7 +821,6 @@ def test_episodes(run_level_cfg: LevelConfig, checkpoint: str | Path, episodes: 
     (``LevelContext.seed``). With more episodes than ``evaluation.episodes`` the logged ones come first (a
     SeedSequence's state words are a stream); ``episodes=None`` means ``evaluation.episodes``.
     """
-    from multinav.envs.factory import make_env
 
     ckpt = latest_checkpoint(checkpoint)
     meta = json.loads((ckpt / "meta.json").read_text())
