@@ -29,7 +29,7 @@ def member_state(trainer, group):
     m = trainer.members
     part = slice(group * m, (group + 1) * m)
     state = {k: v[part].clone() for k, v in trainer.module.state_dict().items()}
-    optimizer, = trainer.learner._named_optimizers.values()
+    optimizer = trainer.learner.get_optimizer(trainer.learner.module_id)
     for i, p in enumerate(optimizer.param_groups[0]["params"]):
         for key, value in optimizer.state.get(p, {}).items():
             state[f"adam.{i}.{key}"] = value[part].clone()

@@ -181,7 +181,7 @@ def test_the_trainer_flushes_denormal_adam_moments_to_zero(tmp_path):
     trainer = deep.DeepLevelTrainer(context(corridor_level(400, shaped=True, learning_starts=100), tmp_path))
     assert float(tiny * 0.9) == 0.0
     trainer.train_until(300)
-    optimizer, = trainer.learner._named_optimizers.values()
+    optimizer = trainer.learner.get_optimizer(trainer.learner.module_id)
     moments = [s[k] for s in optimizer.state.values() for k in ("exp_avg", "exp_avg_sq")]
     assert moments and all(bool(((m == 0) | (m.abs() >= torch.finfo(torch.float32).tiny)).all()) for m in moments)
 
@@ -315,7 +315,7 @@ def test_a_tandem_trains_its_passive_learner_on_the_acting_ones_reward(tmp_path,
     assert trainer.members == 2 and trainer.reward_columns == (["rewards", "rewards"] if tandem else
                                                                ["shaped_rewards", "rewards"])
     trainer.train_until(150)
-    optimizer, = trainer.learner._named_optimizers.values()
+    optimizer = trainer.learner.get_optimizer(trainer.learner.module_id)
     with torch.no_grad():
         for net in (trainer.module.qnet, trainer.module.target_qnet):
             for param in net.parameters():
