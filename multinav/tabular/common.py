@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import io
+from typing import Iterator
 
 import numba
 import numpy as np
@@ -45,59 +46,62 @@ def output_table_name(tables: dict[str, np.ndarray]) -> str:
     return "passive" if "passive" in tables else "q"
 
 
-def run_tabular_level(ctx: LevelContext, learner_class) -> LevelResult:
-    """Train a tabular level, evaluating its output policy every ``evaluation.interval`` steps exactly."""
-    level, cfg = ctx.level, ctx.level.algorithm
-    env = ctx.make_env()
-    model = env.model
-    learn_seed, eval_seed = ctx.seed.spawn(2)
-    rng = np.random.default_rng(learn_seed)
-    if ctx.potential is None:
-        learner = learner_class(cfg, model, None, cfg.gamma, False, rng)
-    else:  # the shaped level as the registry builds it; the kernel reads Φ by state id, γ and the flag off it
-        shaped = shape_level(env, ctx.potential, level.shaping, cfg.gamma)
-        learner = learner_class(cfg, model, shaped.potential_table(), shaped.gamma, shaped.return_invariant, rng)
+def tabular_learner(learner_class, level, env, potential, rng: np.random.Generator):
+    """The level's learner on its product model; with a potential, the shaped level as the registry builds it (the
+    kernel reads Φ by state id, γ and the return-invariant flag off it)."""
+    cfg = level.algorithm
+    if potential is None:
+        return learner_class(cfg, env.model, None, cfg.gamma, False, rng)
+    shaped = shape_level(env, potential, level.shaping, cfg.gamma)
+    return learner_class(cfg, env.model, shaped.potential_table(), shaped.gamma, shaped.return_invariant, rng)
 
-    # The optimum of the level, against which every evaluation is measured.
+
+def evaluated_training(learner, model, level, eval_rng: np.random.Generator, step_offset: int) -> Iterator[dict]:
+    """Train to ``total_steps``, evaluating the output policy at step 0 and every ``evaluation.interval`` steps
+    (greedy rollouts, and exactly on the model against the level's optimum): one row per evaluation. Only the
+    compiled kernels and the numpy between them run here (``bench tabular`` times this loop alone)."""
+    cfg = level.algorithm
     _, q_star = value_iteration(model, cfg.gamma)
+    optimal_length, optimal_value, _ = exact_episode(model, greedy_policy(q_star), cfg.gamma)
 
-    def exact(policy: np.ndarray) -> tuple[float, float]:
-        length, value, _ = exact_episode(model, policy, cfg.gamma)
-        return length, value
-
-    optimal_length, optimal_value = exact(greedy_policy(q_star))
-
-    eval_rng = np.random.default_rng(eval_seed)
-    log = EvaluationLog(ctx.logs_dir / "evaluation.csv", TABULAR_COLUMNS)
-
-    def evaluate(step: int) -> None:
+    def evaluate(step: int) -> dict:
         policy = greedy_policy(learner.output_q())
         lengths, returns, successes = greedy_rollouts(
-            model.next_state, model.cdf, model.reward, model.terminal, model.start_cdf, model.time_limit, policy, cfg.gamma,
-            level.evaluation.episodes, eval_rng)
-        exact_length, exact_value = exact(policy)
-        row = {
-            "step": step, "total_step": step + ctx.step_offset,
+            model.next_state, model.cdf, model.reward, model.terminal, model.start_cdf, model.time_limit, policy,
+            cfg.gamma, level.evaluation.episodes, eval_rng)
+        exact_length, exact_value, _ = exact_episode(model, policy, cfg.gamma)
+        return {
+            "step": step, "total_step": step + step_offset,
             "length_mean": float(lengths.mean()), "length_std": float(lengths.std()),
             "success_rate": float(successes.mean()), "return_mean": float(returns.mean()),
             "exact_length": exact_length, "optimal_length": optimal_length,
             "exact_value": exact_value, "optimal_value": optimal_value,
         }
-        log.append(row)
-        ctx.report({"level": level.name, **row})
 
     interval, total = level.evaluation.interval, cfg.total_steps
-    evaluate(0)
+    yield evaluate(0)
     while learner.t < total:
         learner.train(min(interval - learner.t % interval, total - learner.t))
-        evaluate(learner.t)
+        yield evaluate(learner.t)
+
+
+def run_tabular_level(ctx: LevelContext, learner_class) -> LevelResult:
+    """Train a tabular level, evaluating its output policy every ``evaluation.interval`` steps exactly."""
+    level = ctx.level
+    env = ctx.make_env()
+    learn_seed, eval_seed = ctx.seed.spawn(2)
+    learner = tabular_learner(learner_class, level, env, ctx.potential, np.random.default_rng(learn_seed))
+    log = EvaluationLog(ctx.logs_dir / "evaluation.csv", TABULAR_COLUMNS)
+    for row in evaluated_training(learner, env.model, level, np.random.default_rng(eval_seed), ctx.step_offset):
+        log.append(row)
+        ctx.report({"level": level.name, **row})
 
     tables = learner.tables()
     save_arrays(ctx.models_dir, tables)
     _write_episodes(ctx.logs_dir / "episodes.csv", learner.episodes())
     log.write()
     value_table = learner.output_q().max(axis=1)
-    return LevelResult(steps=total, value=None, value_table=value_table)
+    return LevelResult(steps=level.algorithm.total_steps, value=None, value_table=value_table)
 
 
 def _write_episodes(path, episodes: dict[str, np.ndarray]) -> None:
