@@ -1,6 +1,9 @@
-"""Runs of an experiment, one per seed, through Ray Tune (at most ``max_concurrent`` trials at once, 1 CPU each): the
-seeds of a deep experiment share trials in batches of ``batch_seeds`` (trained together), tabular runs (about a second
-each) share a few trials (see :func:`group_runs`).
+"""Runs of an experiment, one per seed. Without ``--address`` a command runs its tabular runs itself (in this process,
+or one worker process per core: :mod:`multinav.local_runs`), since a run is a second of kernels and a Ray instance
+and a Tune trial cost more than that to start. Deep runs, every run of a command given ``--address`` and every run of
+``multinav tune`` are Ray Tune trials (at most ``max_concurrent`` at once, 1 CPU each): the seeds of a deep experiment
+share trials in batches of ``batch_seeds`` (trained together), tabular runs share a few trials (see
+:func:`group_runs`).
 
 Layout of a run: ``<out>/<experiment>/seed<S>/`` with ``run.yaml`` (the resolved config for that seed plus
 provenance: git commit, diff of uncommitted changes, package versions; ``train --params run.yaml`` re-runs exactly
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import platform
 import subprocess
@@ -116,6 +120,20 @@ def run_one(exp: ExperimentConfig, seed: int, report=lambda row: None) -> dict:
     return result
 
 
+def train_run(exp: ExperimentConfig, seed: int, origin: dict, report=lambda row: None) -> dict:
+    """One run as a command runs it: its run record (written as it starts, so the records of many seeds cost
+    nothing up front; a resumed run keeps its own and notes the attempt, ``origin``'s code), then :func:`run_one`."""
+    if (exp.run_dir(seed) / "run.yaml").exists():
+        note_resume(exp, seed, origin)
+    else:
+        write_run_record(exp, seed, origin)
+    return run_one(exp, seed, report=report)
+
+
+def run_label(exp: ExperimentConfig, seed: int) -> str:
+    return f"{exp.name}/seed{seed}"
+
+
 def _check_same_run(exp: ExperimentConfig, seed: int) -> None:
     """An existing run directory may only be resumed by the config that made it, on the same maps."""
     record = exp.run_dir(seed) / "run.yaml"
@@ -141,12 +159,46 @@ def is_finished(exp: ExperimentConfig, seed: int) -> bool:
     return (exp.run_dir(seed) / "finished.json").exists()
 
 
+#: Seconds between two Tune reports of one run's tabular evaluations. A report waits for a round trip through Tune's
+#: loop (measured ≈ 25 ms on the loaded 2-core machine) and a tabular level evaluates hundreds of times a second.
+REPORT_INTERVAL = 1.0
+
+
+class _TuneReports:
+    """One run's reports to Tune. A deep level's evaluations (minutes apart) and notices go one by one, as they
+    come; a tabular level's are sent in batches, the first at once, then at most one batch per
+    :data:`REPORT_INTERVAL`, the rest when the run ends (:meth:`flush`): ``{"event": "evaluations", "run", **the
+    last row, "evaluations": [every row]}``, which our loggers write as one result per row (:func:`_tune_loggers`)."""
+
+    def __init__(self, run: str, exp: ExperimentConfig):
+        self.run = run
+        self.deep_levels = {level.name for level in exp.levels if level.algorithm.kind == "dqn"}
+        self.rows: list[dict] = []
+        self.sent = -math.inf
+
+    def __call__(self, row: dict) -> None:
+        from ray import tune
+
+        if "event" in row or row.get("level") in self.deep_levels:
+            self.flush()
+            tune.report({"event": "evaluation", "run": self.run, **row})
+            return
+        self.rows.append(row)
+        if time.monotonic() - self.sent >= REPORT_INTERVAL:
+            self.flush()
+
+    def flush(self) -> None:
+        from ray import tune
+
+        if self.rows:
+            tune.report({"event": "evaluations", "run": self.run, **self.rows[-1], "evaluations": self.rows})
+            self.rows, self.sent = [], time.monotonic()
+
+
 def _trial(config: dict, plan: dict) -> None:
-    """Tune function trainable: the runs ``plan`` gives this trial's config, one after the other (a trial costs ~1.5 s
-    to start here, a tabular run ~0.5 s, so `train` groups tabular runs into a few trials), or a batch of a deep
-    experiment's seeds trained together (:func:`multinav.rllib.batch.run_batch`). Each run writes its run.yaml when
-    it starts, so the records of many seeds cost nothing before Ray starts. A run that fails is reported and the
-    group goes on."""
+    """Tune function trainable: the runs ``plan`` gives this trial's config, one after the other (a trial costs
+    seconds to start, so tabular runs on a cluster share a few trials), or a batch of a deep experiment's seeds
+    trained together (:func:`multinav.rllib.batch.run_batch`). A run that fails is reported and the group goes on."""
     from ray import tune
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -157,28 +209,14 @@ def _trial(config: dict, plan: dict) -> None:
     jobs = []
     for name, seed in runs:
         exp = from_dict(ExperimentConfig, plan["experiments"][name], "")
-        run = f"{exp.name}/seed{seed}"
-        last = [0.0]
-
-        def report(row: dict, run=run, last=last) -> None:
-            # A Tune report costs ~5-10 ms and a tabular level evaluates hundreds of times a second: a trial of its
-            # own or a batch of deep seeds reports every evaluation (what Tune users read), a group of tabular runs
-            # at most one per second per run.
-            now = time.monotonic()
-            if len(runs) == 1 or batched or now - last[0] >= 1.0:
-                last[0] = now
-                tune.report({"event": "evaluation", "run": run, **row})
 
         def job(report, exp=exp, seed=seed) -> None:
-            if (exp.run_dir(seed) / "run.yaml").exists():  # a resumed run keeps the record it started with
-                note_resume(exp, seed, plan["provenance"])
-            else:
-                write_run_record(exp, seed, plan["provenance"])
-            run_one(exp, seed, report=report)
+            train_run(exp, seed, plan["provenance"], report)
 
-        jobs.append((run, job, report))
+        jobs.append((run_label(exp, seed), job, _TuneReports(run_label(exp, seed), exp)))
 
-    def finish(run: str, err: BaseException | None) -> None:
+    def finish(run: str, reports: _TuneReports, err: BaseException | None) -> None:
+        reports.flush()
         if err is None:
             tune.report({"event": "finished", "run": run})
         else:
@@ -188,16 +226,16 @@ def _trial(config: dict, plan: dict) -> None:
     if batched:
         from multinav.rllib.batch import run_batch
 
-        for (run, _, _), err in zip(jobs, run_batch([(job, report) for _, job, report in jobs])):
-            finish(run, err)
+        for (run, _, reports), err in zip(jobs, run_batch([(job, reports) for _, job, reports in jobs])):
+            finish(run, reports, err)
     else:
-        for run, job, report in jobs:
+        for run, job, reports in jobs:
             try:
-                job(report)
+                job(reports)
             except Exception as err:  # noqa: BLE001 - reported to the driver, and the trial fails at its end
-                finish(run, err)
+                finish(run, reports, err)
             else:
-                finish(run, None)
+                finish(run, reports, None)
     if failures:
         raise RuntimeError("; ".join(failures))
 
@@ -215,12 +253,16 @@ def run_experiment(exp: ExperimentConfig, address: str | None = None, log=print)
 def run_experiments(exps: list[ExperimentConfig], address: str | None = None, log=print,
                     trial_configs: dict[tuple[str, int], dict] | None = None,
                     session: str | None = None) -> dict[str, list[dict]]:
-    """Every run of every experiment through one Ray Tune session; finished runs are skipped.
+    """Every run of every experiment; finished runs are skipped. Without ``address`` and ``trial_configs`` the
+    tabular runs run here first (:func:`multinav.local_runs.run_local`), then the deep ones as Tune trials; with
+    either, every run is a Tune trial, all in one Tune session.
 
     ``trial_configs`` maps (experiment name, seed) to the Tune config of that run's trial, making every run a trial
     of its own (a grid search: the point's swept keys and the seed); ``session`` names Tune's directory
     (``<out>/.tune/<session>``). Returns, per experiment name, the summaries of its finished runs (a failed run has
     none)."""
+    from multinav import local_runs
+
     for exp in exps:
         for seed in exp.run_seeds:
             _check_same_run(exp, seed)
@@ -228,12 +270,19 @@ def run_experiments(exps: list[ExperimentConfig], address: str | None = None, lo
     for exp in exps:
         for seed in exp.run_seeds:
             if is_finished(exp, seed):
-                log(f"{exp.name}/seed{seed}: finished earlier, skipped")
+                log(f"{run_label(exp, seed)}: finished earlier, skipped")
             else:
                 pending.append((exp, seed))
-    if pending:  # run records are written by the trials, as each run starts
+    if pending:  # run records are written as each run starts
         limits = [exp.max_concurrent for exp in exps if exp.max_concurrent is not None]
-        _run_trials(pending, min(limits, default=None), address, log, trial_configs, session)
+        progress = Progress(len(pending), log)
+        here, trials = [], []
+        for item in pending:
+            (here if address is None and trial_configs is None and not _is_deep(item[0]) else trials).append(item)
+        if here:
+            local_runs.run_local(here, min(limits, default=None), provenance(), progress)
+        if trials:
+            _run_trials(trials, min(limits, default=None), address, progress, trial_configs, session)
     return {exp.name: [json.loads((exp.run_dir(s) / "finished.json").read_text())
                        for s in exp.run_seeds if is_finished(exp, s)] for exp in exps}
 
@@ -263,8 +312,9 @@ def group_runs(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int)
     return batches + [tabular[g::n_groups] for g in range(n_groups)]
 
 
-def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int | None, address: str | None, log,
-                trial_configs: dict[tuple[str, int], dict] | None = None, session: str | None = None) -> None:
+def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int | None, address: str | None,
+                progress: "Progress", trial_configs: dict[tuple[str, int], dict] | None = None,
+                session: str | None = None) -> None:
     """The pending runs as Tune trials, at most ``max_concurrent`` (None: one per CPU of the cluster) at once.
 
     A trial's config is small (Tune repeats it in every report): the swept keys and seed of a grid search, else the
@@ -288,7 +338,8 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
         else:
             groups = [[item] for item in pending]
             configs = [trial_configs[(exp.name, seed)] for exp, seed in pending]
-        plan = {"cwd": os.getcwd(), "provenance": provenance(deep=any(_is_deep(exp) for exp, _ in pending)),
+        deep = any(_is_deep(exp) for exp, _ in pending)
+        plan = {"cwd": os.getcwd(), "provenance": provenance(deep=deep),
                 "experiments": {exp.name: to_dict(exp) for exp, _ in pending},
                 "trials": {trial_key(c): [(exp.name, seed) for exp, seed in g] for c, g in zip(configs, groups)}}
         names = {trial_key(c): _trial_name(g) for c, g in zip(configs, groups)}
@@ -304,11 +355,15 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
             tune_config=tune.TuneConfig(search_alg=BasicVariantGenerator(points_to_evaluate=configs,
                                                                          max_concurrent=concurrent),
                                         num_samples=len(configs), trial_name_creator=trial_name,
-                                        trial_dirname_creator=trial_name),
+                                        trial_dirname_creator=trial_name,
+                                        # A tabular trial's process, its imports and loaded kernels serve the next
+                                        # one (seconds per trial here); a deep trial's threads and nets are left to
+                                        # end with its process.
+                                        reuse_actors=not deep),
             run_config=tune.RunConfig(storage_path=str(Path(first.out) / ".tune"),
                                       name=session or (first.name if len({e.name for e, _ in pending}) == 1
                                                        else "multi"),
-                                      verbose=0, callbacks=[_progress_callback(len(pending), log), _json_logger(),
+                                      verbose=0, callbacks=[_progress_callback(progress), *_tune_loggers(),
                                                             _interrupt_callback()],
                                       failure_config=tune.FailureConfig(max_failures=0)),
         )
@@ -329,15 +384,40 @@ def _interrupt_callback():
     return Interrupt()
 
 
-def _json_logger():
-    """Tune's result.json without the config Tune adds to every report (it is in the trial's params.json once)."""
-    from ray.tune.logger import JsonLoggerCallback
+def _per_evaluation(result: dict) -> list[dict]:
+    """A batch of evaluations (:class:`_TuneReports`) as the results one report per evaluation would have made."""
+    rows = result.get("evaluations")
+    if rows is None:
+        return [result]
+    base = {k: v for k, v in result.items() if k != "evaluations"}
+    return [{**base, **row, "event": "evaluation"} for row in rows]
+
+
+def _tune_loggers() -> list:
+    """Tune's result.json, progress.csv and TensorBoard files with a result per evaluation, batches expanded;
+    result.json without the config Tune adds to every report (it is in the trial's params.json once). TensorBoard's
+    step is the evaluation's ``total_step`` (the figures' axis); the events without one (a run's end, a notice)
+    are not curves."""
+    from ray.tune.logger import CSVLoggerCallback, JsonLoggerCallback, TBXLoggerCallback
+    from ray.tune.result import TIMESTEPS_TOTAL
 
     class MetricsJson(JsonLoggerCallback):
         def log_trial_result(self, iteration, trial, result):
-            super().log_trial_result(iteration, trial, {k: v for k, v in result.items() if k != "config"})
+            for row in _per_evaluation(result):
+                super().log_trial_result(iteration, trial, {k: v for k, v in row.items() if k != "config"})
 
-    return MetricsJson()
+    class MetricsCsv(CSVLoggerCallback):
+        def log_trial_result(self, iteration, trial, result):
+            for row in _per_evaluation(result):
+                super().log_trial_result(iteration, trial, row)
+
+    class MetricsTensorBoard(TBXLoggerCallback):
+        def log_trial_result(self, iteration, trial, result):
+            for row in _per_evaluation(result):
+                if "total_step" in row:
+                    super().log_trial_result(iteration, trial, {**row, TIMESTEPS_TOTAL: row["total_step"]})
+
+    return [MetricsJson(), MetricsCsv(), MetricsTensorBoard()]
 
 
 def _trial_name(group: list[tuple[ExperimentConfig, int]]) -> str:
@@ -346,41 +426,58 @@ def _trial_name(group: list[tuple[ExperimentConfig, int]]) -> str:
     return f"{first}+{len(group) - 1}" if len(group) > 1 else first
 
 
-def _progress_callback(total: int, log):
-    """A Tune callback printing each run's progress (≤ one line per 2 s per run), its end, and the overall count."""
+#: Seconds between two progress lines of one run while it trains.
+PROGRESS_INTERVAL = 2.0
+
+
+class Progress:
+    """The progress lines of a command's runs: each run's first evaluation and then at most one line per
+    :data:`PROGRESS_INTERVAL`, its notices, its end, and the count of runs ended."""
+
+    def __init__(self, total: int, log):
+        self.total, self.log, self.done, self.last = total, log, 0, {}
+
+    def evaluation(self, run: str, row: dict) -> None:
+        now = time.monotonic()
+        if now - self.last.get(run, -math.inf) < PROGRESS_INTERVAL:
+            return
+        self.last[run] = now
+        line = (f"{run} [{self.done}/{self.total} runs done] level {row.get('level')} step {row.get('step')} "
+                f"length {row.get('length_mean', float('nan')):.1f} "
+                f"success {row.get('success_rate', float('nan')):.2f}")
+        if "env_steps_per_s" in row:  # deep levels: the active member, training successes, speed, time left
+            eta = row.get("eta_s")
+            if row.get("members") == 2:  # with one member (plain DQN) the acting one is the output
+                line += f" (active {row['active_success_rate']:.2f})"
+            line += (f"; training episodes reaching the goal {row['train_successes']}/"
+                     f"{row['train_episodes']}; {row['env_steps_per_s']:.0f} env steps/s, ETA "
+                     f"{'?' if eta is None or eta != eta else time.strftime('%H:%M:%S', time.gmtime(eta))}")
+        self.log(line)
+
+    def notice(self, run: str, message: str) -> None:  # e.g. a damaged checkpoint passed over on resume
+        self.log(f"{run}: {message}")
+
+    def ended(self, run: str, error: str | None) -> None:
+        """The run's end: finished (``error`` None) or failed."""
+        self.done += 1
+        self.log(f"{run}: {'done' if error is None else f'FAILED: {error}'} [{self.done}/{self.total} runs]")
+
+
+def _progress_callback(progress: Progress):
+    """A Tune callback passing the trials' reports to ``progress``."""
     from ray.tune import Callback
 
-    class Progress(Callback):
-        def __init__(self):
-            self.done, self.last = 0, {}
-
+    class ProgressLines(Callback):
         def on_trial_result(self, iteration, trials, trial, result, **info):
             run, event = result.get("run"), result.get("event")
-            if event == "notice":  # e.g. a damaged checkpoint passed over on resume
-                log(f"{run}: {result['message']}")
-                return
-            if event in ("finished", "failed"):
-                self.done += 1
-                tail = "done" if event == "finished" else f"FAILED: {result['error']}"
-                log(f"{run}: {tail} [{self.done}/{total} runs]")
-                return
-            now = time.time()
-            if event != "evaluation" or now - self.last.get(run, 0.0) < 2.0:
-                return
-            self.last[run] = now
-            line = (f"{run} [{self.done}/{total} runs done] level {result.get('level')} step {result.get('step')} "
-                    f"length {result.get('length_mean', float('nan')):.1f} "
-                    f"success {result.get('success_rate', float('nan')):.2f}")
-            if "env_steps_per_s" in result:  # deep levels: the active member, training successes, speed, time left
-                eta = result.get("eta_s")
-                if result.get("members") == 2:  # with one member (plain DQN) the acting one is the output
-                    line += f" (active {result['active_success_rate']:.2f})"
-                line += (f"; training episodes reaching the goal {result['train_successes']}/"
-                         f"{result['train_episodes']}; {result['env_steps_per_s']:.0f} env steps/s, ETA "
-                         f"{'?' if eta is None or eta != eta else time.strftime('%H:%M:%S', time.gmtime(eta))}")
-            log(line)
+            if event == "notice":
+                progress.notice(run, result["message"])
+            elif event in ("finished", "failed"):
+                progress.ended(run, result.get("error"))
+            elif event in ("evaluation", "evaluations"):  # a batch's last row stands for it
+                progress.evaluation(run, result)
 
-    return Progress()
+    return ProgressLines()
 
 
 # ====================================================================================================== summary

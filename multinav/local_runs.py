@@ -1,0 +1,166 @@
+"""The tabular runs of a command without ``--address``: here, not as Ray Tune trials.
+
+A tabular run is a second or less of compiled kernels, while a local Ray instance and a Tune trial each take seconds
+to start (REPRODUCTION.md, "Cost"). So a command runs them itself: one after the other in this process when one
+worker would do (one run, or ``max_concurrent: 1``), else in worker processes, one per core (spawned, so that
+threads or a Ray instance of this process do not matter), each taking the next run as it ends one. A run is the same
+:func:`multinav.runs.train_run` a trial calls, so its outputs are the same.
+
+Ctrl-C reaches a terminal's whole process group: workers ignore it (they start with SIGINT blocked and then ignore
+it), this process ends them (SIGTERM) and the command exits with 130; the runs they were in resume when the same
+command runs again, as after a kill. A worker whose command is gone (SIGKILL) stops at its run's next evaluation.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import signal
+import time
+from collections import deque
+from multiprocessing import connection
+
+from multinav.hierarchy import ExperimentConfig
+from multinav.interrupts import deferred, raise_if_interrupted
+from multinav.ray_session import TERMINATE_GRACE, local_cpus
+from multinav.runs import PROGRESS_INTERVAL, Progress, run_label, train_run
+
+
+def run_local(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int | None, origin: dict,
+              progress: Progress) -> None:
+    """Every pending run, at most ``max_concurrent`` (None: one per core) at once; ``origin`` is the provenance
+    their run records get."""
+    workers = min(local_cpus() if max_concurrent is None else min(max_concurrent, local_cpus()), len(pending))
+    if workers <= 1:
+        for exp, seed in pending:
+            _run_here(exp, seed, origin, progress)
+    else:
+        _run_in_workers(pending, workers, origin, progress)
+
+
+def _run_here(exp: ExperimentConfig, seed: int, origin: dict, progress: Progress) -> None:
+    run = run_label(exp, seed)
+
+    def report(row: dict) -> None:
+        raise_if_interrupted()  # a Ctrl-C whose KeyboardInterrupt was lost stops the run at its next evaluation
+        progress.evaluation(run, row)
+
+    try:
+        train_run(exp, seed, origin, report)
+    except Exception as err:  # noqa: BLE001 - reported as the run's failure; the other runs go on
+        progress.ended(run, f"{type(err).__name__}: {err}")
+    else:
+        progress.ended(run, None)
+
+
+class _Worker:
+    """A worker process and our end of its pipe; ``run`` is the run it is in (None: idle)."""
+
+    def __init__(self, context, origin: dict):
+        ours, theirs = context.Pipe()
+        # Blocked here, SIGINT stays blocked in the child until it ignores it: a Ctrl-C during its start-up
+        # cannot interrupt it half way (and print a traceback).
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            self.process = context.Process(target=_serve, args=(theirs, os.getpid(), origin), daemon=True,
+                                           name="multinav-run")
+            self.process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+        theirs.close()
+        self.conn, self.run = ours, None
+
+    def give(self, exp: ExperimentConfig, seed: int) -> None:
+        self.conn.send((exp, seed))
+        self.run = run_label(exp, seed)
+
+
+def _run_in_workers(pending: list[tuple[ExperimentConfig, int]], n_workers: int, origin: dict,
+                    progress: Progress) -> None:
+    context = multiprocessing.get_context("spawn")
+    queue = deque(pending)
+    workers: list[_Worker] = []
+    try:
+        with deferred():  # a Ctrl-C while the workers start waits until each is in the list of those to end
+            for _ in range(n_workers):
+                workers.append(_Worker(context, origin))
+        for worker in workers:
+            worker.give(*queue.popleft())
+        while busy := [w for w in workers if w.run is not None]:
+            raise_if_interrupted()
+            ready = set(connection.wait([w.conn for w in busy] + [w.process.sentinel for w in busy]))
+            for i, worker in enumerate(workers):
+                if worker.run is None or not {worker.conn, worker.process.sentinel} & ready:
+                    continue
+                _receive(worker, queue, progress)
+                if worker.run is not None and not worker.process.is_alive():  # killed from outside, out of memory
+                    progress.ended(worker.run, f"its worker process died (exit code {worker.process.exitcode})")
+                    worker.run = None
+                    if queue:
+                        with deferred():
+                            workers[i] = _Worker(context, origin)
+                        worker.conn.close()
+                        workers[i].give(*queue.popleft())
+    finally:
+        for worker in workers:
+            if worker.run is not None:  # interrupted in a run: it resumes when the command runs again
+                worker.process.terminate()
+            worker.conn.close()  # an idle worker sees the end of its pipe and returns
+        for worker in workers:
+            worker.process.join(TERMINATE_GRACE)
+            if worker.process.is_alive():
+                worker.process.kill()
+                worker.process.join()
+
+
+def _receive(worker: _Worker, queue: deque, progress: Progress) -> None:
+    """The worker's messages so far: progress lines, and at its run's end the next run (if any)."""
+    try:
+        while worker.conn.poll():
+            kind, run, payload = worker.conn.recv()
+            if kind == "evaluation":
+                progress.evaluation(run, payload)
+                continue
+            progress.ended(run, payload)
+            worker.run = None
+            if queue:
+                worker.give(*queue.popleft())
+    except (EOFError, OSError):  # the worker is gone: the caller sees its process ended
+        pass
+
+
+# ====================================================================================================== worker side
+def _serve(conn, parent: int, origin: dict) -> None:
+    """A worker: runs as they come through ``conn``, until its other end closes."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+    def send(message: tuple) -> None:
+        try:
+            conn.send(message)
+        except OSError:  # the command is gone
+            raise SystemExit(1) from None
+
+    while True:
+        try:
+            exp, seed = conn.recv()
+        except EOFError:
+            return
+        run, last = run_label(exp, seed), [-math.inf]
+
+        def report(row: dict, run=run, last=last) -> None:
+            if os.getppid() != parent:  # the command was killed: nobody to run for
+                raise SystemExit(1)
+            now = time.monotonic()
+            if now - last[0] >= PROGRESS_INTERVAL:  # the lines the command prints; the rest is in evaluation.csv
+                last[0] = now
+                send(("evaluation", run, row))
+
+        try:
+            train_run(exp, seed, origin, report)
+        except Exception as err:  # noqa: BLE001 - reported as the run's failure; the worker takes the next run
+            send(("ended", run, f"{type(err).__name__}: {err}"))
+        else:
+            send(("ended", run, None))
