@@ -72,8 +72,8 @@ class _Worker:
         self.conn, self.run = ours, None
 
     def give(self, exp: ExperimentConfig, seed: int) -> None:
+        self.run = run_label(exp, seed)  # first: if the worker has died, this run fails, it is not lost
         self.conn.send((exp, seed))
-        self.run = run_label(exp, seed)
 
 
 def _run_in_workers(pending: list[tuple[ExperimentConfig, int]], n_workers: int, origin: dict,
@@ -81,27 +81,27 @@ def _run_in_workers(pending: list[tuple[ExperimentConfig, int]], n_workers: int,
     context = multiprocessing.get_context("spawn")
     queue = deque(pending)
     workers: list[_Worker] = []
+
+    def start_worker() -> _Worker:
+        with deferred():  # a Ctrl-C while a worker starts waits until it is in the list of those to end
+            workers.append(_Worker(context, origin))
+        return workers[-1]
+
     try:
-        with deferred():  # a Ctrl-C while the workers start waits until each is in the list of those to end
-            for _ in range(n_workers):
-                workers.append(_Worker(context, origin))
-        for worker in workers:
-            worker.give(*queue.popleft())
+        for _ in range(n_workers):
+            _next_run(start_worker(), queue)
         while busy := [w for w in workers if w.run is not None]:
             raise_if_interrupted()
             ready = set(connection.wait([w.conn for w in busy] + [w.process.sentinel for w in busy]))
-            for i, worker in enumerate(workers):
-                if worker.run is None or not {worker.conn, worker.process.sentinel} & ready:
+            for worker in busy:
+                if not {worker.conn, worker.process.sentinel} & ready or _receive(worker, queue, progress):
                     continue
-                _receive(worker, queue, progress)
-                if worker.run is not None and not worker.process.is_alive():  # killed from outside, out of memory
+                worker.process.join()  # its end of the pipe is closed: it has ended (killed, out of memory)
+                if worker.run is not None:
                     progress.ended(worker.run, f"its worker process died (exit code {worker.process.exitcode})")
                     worker.run = None
                     if queue:
-                        with deferred():
-                            workers[i] = _Worker(context, origin)
-                        worker.conn.close()
-                        workers[i].give(*queue.popleft())
+                        _next_run(start_worker(), queue)
     finally:
         for worker in workers:
             if worker.run is not None:  # interrupted in a run: it resumes when the command runs again
@@ -114,20 +114,29 @@ def _run_in_workers(pending: list[tuple[ExperimentConfig, int]], n_workers: int,
                 worker.process.join()
 
 
-def _receive(worker: _Worker, queue: deque, progress: Progress) -> None:
-    """The worker's messages so far: progress lines, and at its run's end the next run (if any)."""
+def _next_run(worker: _Worker, queue: deque) -> None:
+    if queue:
+        try:
+            worker.give(*queue.popleft())
+        except OSError:  # it has died: its run fails when the loop sees it gone
+            pass
+
+
+def _receive(worker: _Worker, queue: deque, progress: Progress) -> bool:
+    """The worker's messages so far: progress lines, and at its run's end the next run (if any); False if the
+    worker is gone."""
     try:
         while worker.conn.poll():
             kind, run, payload = worker.conn.recv()
             if kind == "evaluation":
                 progress.evaluation(run, payload)
-                continue
-            progress.ended(run, payload)
-            worker.run = None
-            if queue:
-                worker.give(*queue.popleft())
-    except (EOFError, OSError):  # the worker is gone: the caller sees its process ended
-        pass
+            else:
+                progress.ended(run, payload)
+                worker.run = None
+                _next_run(worker, queue)
+    except (EOFError, OSError):
+        return False
+    return True
 
 
 # ====================================================================================================== worker side

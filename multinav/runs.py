@@ -399,7 +399,7 @@ def _tune_loggers() -> list:
     step is the evaluation's ``total_step`` (the figures' axis); the events without one (a run's end, a notice)
     are not curves."""
     from ray.tune.logger import CSVLoggerCallback, JsonLoggerCallback, TBXLoggerCallback
-    from ray.tune.result import TIMESTEPS_TOTAL
+    from ray.tune.result import TIMESTEPS_TOTAL, TRAINING_ITERATION
 
     class MetricsJson(JsonLoggerCallback):
         def log_trial_result(self, iteration, trial, result):
@@ -414,8 +414,10 @@ def _tune_loggers() -> list:
     class MetricsTensorBoard(TBXLoggerCallback):
         def log_trial_result(self, iteration, trial, result):
             for row in _per_evaluation(result):
-                if "total_step" in row:
-                    super().log_trial_result(iteration, trial, {**row, TIMESTEPS_TOTAL: row["total_step"]})
+                if "total_step" in row:  # Tune takes the iteration as the step where timesteps_total is 0
+                    step = row["total_step"]
+                    super().log_trial_result(iteration, trial,
+                                             {**row, TIMESTEPS_TOTAL: step, TRAINING_ITERATION: step})
 
     return [MetricsJson(), MetricsCsv(), MetricsTensorBoard()]
 

@@ -1,5 +1,5 @@
-"""The command line: bad input gives one line `error: <where>: <what>`, exit 2 and writes nothing; train and test
-work end to end through Ray Tune."""
+"""The command line: bad input gives one line `error: <where>: <what>`, exit 2 and writes nothing; train, test and
+reproduce work end to end (tabular runs without Ray: in the command's process, or its worker processes)."""
 
 import subprocess
 import sys
@@ -71,7 +71,7 @@ def test_help_everywhere():
         assert result.returncode == 0 and "usage: multinav" in result.stdout
 
 
-def test_train_then_test_a_saved_table(tmp_path, capsys, monkeypatch, ray_local):
+def test_train_then_test_a_saved_table(tmp_path, capsys, monkeypatch):
     code, stdout, _ = run_cli(capsys, "train", *ROOM4_TINY, "--out", str(tmp_path))
     assert code == 0
     assert "within 5% at" in stdout  # the result table
@@ -113,7 +113,7 @@ def test_train_then_test_a_saved_table(tmp_path, capsys, monkeypatch, ray_local)
     assert code == 0 and "finished earlier, skipped" in stdout
 
 
-def test_reproduce_trains_what_is_missing_then_plots(tmp_path, capsys, monkeypatch, ray_local):
+def test_reproduce_trains_what_is_missing_then_plots(tmp_path, capsys, monkeypatch):
     """`reproduce fig2a` in a working directory whose experiments/fig2a holds two tiny curves: both are trained,
     then drawn with their table next to the runs (<out>/figures), experiments/results untouched; a second call
     trains nothing, and --figures puts the figure where it says."""

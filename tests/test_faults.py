@@ -87,7 +87,8 @@ def test_sigint_into_tune_keeps_the_complete_ranking_exits_130_and_ends_ray(tmp_
 
 
 def test_sigint_during_ray_start_up_and_sigkill_of_the_driver_leave_no_ray_process(tmp_path, ray_root):
-    argv = ("train", "--params", ROOMS4, "--runs", "2", "--out", "out", "--set", "levels.grid.algorithm.total_steps=3000")
+    write_tune(tmp_path / "grid.yaml")  # `tune` starts a local Ray instance (`train` of tabular runs needs none)
+    argv = ("tune", "--params", "grid.yaml", "--out", "out", "--set", "levels.grid.algorithm.total_steps=3000")
     proc = cli(tmp_path, *argv, start_new_session=True)
     wait_for(lambda: any((s / "owner.json").exists() for s in ray_root.iterdir()), 120, "Ray to start")
     session = next(ray_root.iterdir())
@@ -238,11 +239,12 @@ def test_a_full_disk_while_writing_is_one_line_and_leaves_no_file(tmp_path, monk
 
 
 def test_starting_many_runs_writes_no_record_before_the_trials(tmp_path, monkeypatch):
-    """100000 seeds: the run records are the trials' to write as each run starts; the start-up only checks."""
-    from multinav import runs
+    """100000 seeds: the run records are the runs' to write as each starts; the start-up only checks."""
+    from multinav import local_runs, runs
 
     started = {}
-    monkeypatch.setattr(runs, "_run_trials", lambda pending, *args: started.update(n=len(pending), t=time.time()))
+    monkeypatch.setattr(local_runs, "run_local", lambda pending, *args: started.update(n=len(pending), t=time.time()))
+    monkeypatch.setattr(runs, "_run_trials", lambda pending, *args: pytest.fail("tabular runs of a local command"))
     exp = load_experiment(ROOMS4, [f"out={tmp_path}", "runs=100000"])
     begin = time.time()
     runs.run_experiments([exp], log=lambda line: None)

@@ -97,7 +97,7 @@ def test_kill_9_then_rerun_completes_identically(tmp_path):
             (clean / f"rooms8-shaped/seed0/logs/{level}/evaluation.csv").read_text()
 
 
-def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, ray_local):
+def test_a_failing_run_is_reported_and_the_others_finish(tmp_path):
     exp = rooms4(tmp_path, "runs=2")
     broken = exp.run_dir(1) / "models/abstract/level.json"
     broken.parent.mkdir(parents=True)
