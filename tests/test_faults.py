@@ -265,7 +265,8 @@ def test_a_ray_start_up_timeout_is_retried_once_then_one_line_exit_1(tmp_path, m
                         "raylet failed to startup or the GCS has become overloaded.")
 
     monkeypatch.chdir(tmp_path)
-    argv = ["train", "--params", ROOMS4, "--out", "out", "--set", "levels.grid.algorithm.total_steps=2000"]
+    write_tune(tmp_path / "grid.yaml")  # `tune` starts a local Ray instance (`train` of tabular runs needs none)
+    argv = ["tune", "--params", "grid.yaml", "--out", "out", "--set", "levels.grid.algorithm.total_steps=2000"]
     # Another test's module-scoped instance (ray_local) may be up, and a started Ray would be used as it is: this
     # test is about a process whose start never succeeds, so no instance is seen and none is shut down.
     monkeypatch.setattr(ray, "is_initialized", lambda: False)

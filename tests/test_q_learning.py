@@ -1,5 +1,7 @@
 """Tabular Q-learning and Algorithm 1's active/passive pair: exact updates, termination, learning, determinism."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -8,6 +10,8 @@ from multinav.hierarchy import load_experiment
 from multinav.evaluation import read_csv
 from multinav.runs import run_one
 from multinav.tabular.q_learning import QLearning, QLearningConfig
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def one_state(terminal: bool, reward: float = 1.0, time_limit: int = 100) -> TabularModel:
@@ -80,3 +84,18 @@ def test_same_seed_same_run_different_seed_different_run(tmp_path):
             e.run_dir(seed) / "models/grid/q.npy")
     assert runs["a"][0] == runs["b"][0] and np.array_equal(runs["a"][1], runs["b"][1])
     assert not np.array_equal(runs["a"][1], runs["c"][1])
+
+
+def test_bench_times_a_runs_own_work(tmp_path):
+    """`bench tabular`'s kernels alone are the run's training and evaluations: the rows of its evaluation.csv."""
+    from multinav.tabular.bench import kernel_run
+
+    exp = load_experiment(str(ROOT / "experiments/fig2b/rooms8-shaped.yaml"),
+                          [f"out={tmp_path}", "runs=1", "levels.abstract.algorithm.total_steps=3000",
+                           "levels.grid.algorithm.total_steps=5000"])
+    run_one(exp, 2)
+    seconds, rows = kernel_run(exp, 2)
+    assert seconds > 0 and list(rows) == ["abstract", "grid"]
+    for level, level_rows in rows.items():
+        assert level_rows == read_csv(exp.run_dir(2) / "logs" / level / "evaluation.csv")
+    assert rows["grid"][0]["total_step"] == 3000

@@ -138,3 +138,22 @@ def test_tune_runs_the_grid_through_ray_and_ranks_it(tmp_path, monkeypatch, caps
         evaluations = [r for r in reports if r["event"] == "evaluation"]
         assert [r["step"] for r in evaluations] == list(range(0, steps, 500)) + [steps]  # every one, --set's interval
         assert reports[-1]["event"] == "finished"
+        if steps == 20000:  # 41 evaluations in well under a second: the first at once, the rest in one batch
+            assert len({r["training_iteration"] for r in reports}) <= 4
+        # TensorBoard: every evaluation at its total_step (Tune's own loggers would have drawn one point per batch)
+        assert tensorboard_steps(trial, "ray/tune/exact_length") == [r["total_step"] for r in evaluations]
+
+
+def tensorboard_steps(trial: Path, tag: str) -> list[int]:
+    """The steps of ``tag``'s scalars in a trial's TensorBoard event file, in order."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    data, steps, at = next(trial.glob("events.out.tfevents.*")).read_bytes(), [], 0
+    while at < len(data):  # TFRecord: length (8 bytes), its CRC (4), the event, its CRC (4)
+        (length,) = struct.unpack("<Q", data[at:at + 8])
+        event = event_pb2.Event.FromString(data[at + 12:at + 12 + length])
+        steps += [event.step for value in event.summary.value if value.tag == tag]
+        at += 16 + length
+    return steps

@@ -1,18 +1,29 @@
 """``python -m multinav bench tabular``: env steps/s of the compiled shaped active/passive Q-learning on the 8-rooms
 grid, against the loop a user would write first (gymnasium env + shaping wrapper + dict Q-tables), same map, same
-work per step (ε-greedy action, one shaped and one true Q update), measured in the same process and run.
+work per step (ε-greedy action, one shaped and one true Q update), measured in the same process and run; then the
+cost of whole runs from the shell (:func:`bench_runs`): the start of a command, and what each further run costs
+against its kernels and exact evaluations alone.
 """
 
 from __future__ import annotations
 
+import os
+import resource
+import subprocess
+import sys
+import tempfile
 import time
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 
+import multinav
 from multinav.config import EnvConfig, TaskConfig
 from multinav.envs.registration import make_env
+from multinav.hierarchy import ExperimentConfig, load_experiment
 from multinav.shaping import ShapedReward, tabulate_potential
+from multinav.tabular.common import evaluated_training, tabular_learner
 from multinav.tabular.q_learning import QLearning, QLearningConfig
 from multinav.tabular.value_iteration import value_iteration
 
@@ -58,6 +69,74 @@ def compiled_loop(env, potential_table: np.ndarray, steps: int, seed: int) -> fl
     return steps / (time.perf_counter() - start)
 
 
+def kernel_run(exp: ExperimentConfig, seed: int) -> tuple[float, dict[str, list[dict]]]:
+    """One run of a Q-learning hierarchy, its kernels and exact evaluations alone: each level's
+    :func:`~multinav.tabular.common.evaluated_training`, with the learner, potential and step offset the hierarchy
+    gives it, timed in CPU seconds. What else a run does (its envs, record, logs, tables, reports) is not timed.
+    Returns the seconds and each level's evaluation rows (those of the run's evaluation.csv)."""
+    from multinav.mappings import make_mapping, make_potential
+
+    seconds, rows, trained = 0.0, {}, {}
+    for level, level_seed in zip(exp.levels, np.random.SeedSequence(seed).spawn(len(exp.levels))):
+        if level.algorithm.kind != "q_learning":
+            raise ValueError(f"kernel_run times Q-learning levels, not {level.algorithm.kind}")
+        env = make_env(level.env, level.task, f"levels.{level.name}")
+        potential, offset = None, 0
+        if level.shaping is not None:
+            upper_kind, upper_env, upper_value, offset = trained[level.shaping.source]
+            mapping = make_mapping(level.env.kind, env, upper_kind, upper_env, f"levels.{level.name}.shaping")
+            potential = make_potential(mapping, upper_env, upper_value)
+        learn_seed, eval_seed = level_seed.spawn(2)
+        learner = tabular_learner(QLearning, level, env, potential, np.random.default_rng(learn_seed))
+        start = time.process_time()
+        rows[level.name] = list(evaluated_training(learner, env.model, level, np.random.default_rng(eval_seed),
+                                                   offset))
+        seconds += time.process_time() - start
+        trained[level.name] = (level.env.kind, env, learner.output_q().max(axis=1),
+                               offset + level.algorithm.total_steps)
+    return seconds, rows
+
+
+def _shell(cwd: Path, *arguments: str) -> tuple[float, float]:
+    """``python -m multinav train --out out <arguments>`` in ``cwd``, on this copy of the package: wall and CPU
+    seconds (the command's and its workers')."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(Path(multinav.__file__).resolve().parent.parent), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "multinav", "train", "--out", "out", *arguments], cwd=cwd, env=env,
+                   check=True, stdout=subprocess.DEVNULL)
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def bench_runs(extra: int = 20) -> dict:
+    """The bundled default (Fig. 2b's shaped 8-rooms run) trained from the shell, each command into an empty
+    directory: one run, the same with its budgets cut to 1000 + 2000 steps, and 1 + ``extra`` runs. An extra run's
+    CPU (the difference of the last and the first, per run) is compared with its kernels and exact evaluations alone
+    (:func:`kernel_run` in this process, the same seeds)."""
+    exp = load_experiment(None)
+    kernel_run(exp, 0)  # the kernels compiled (or loaded from numba's cache) before anything is timed
+    with tempfile.TemporaryDirectory(prefix="multinav-bench-") as tmp:
+        folders = [Path(tmp) / name for name in ("one", "tiny", "many")]
+        for folder in folders:
+            folder.mkdir()
+        one = _shell(folders[0])
+        tiny = _shell(folders[1], "--set", "levels.abstract.algorithm.total_steps=1000",
+                      "--set", "levels.grid.algorithm.total_steps=2000")
+        many = _shell(folders[2], "--runs", str(1 + extra))
+    kernels = sum(kernel_run(exp, seed)[0] for seed in range(1, 1 + extra)) / extra
+    per_run_cpu, per_run_wall = (many[1] - one[1]) / extra, (many[0] - one[0]) / extra
+    print(f"`train` of the bundled default ({exp.name}) from the shell, numba's cache warm:")
+    for what, (wall, cpu) in (("one run", one), ("budgets cut to 1000 + 2000 steps", tiny), (f"{1 + extra} runs", many)):
+        print(f"  {what + ':':<34} {wall:6.2f} s wall {cpu:6.2f} s CPU")
+    print(f"  an extra run: {per_run_cpu:.3f} s CPU ({per_run_wall:.3f} s wall); its kernels and exact "
+          f"evaluations alone: {kernels:.3f} s CPU; ratio {per_run_cpu / kernels:.2f}x")
+    return {"one_run_s": one[0], "tiny_run_s": tiny[0], "runs_s": many[0], "extra_run_cpu_s": per_run_cpu,
+            "extra_run_wall_s": per_run_wall, "kernels_cpu_s": kernels, "extra_run_ratio": per_run_cpu / kernels}
+
+
 def bench_tabular(steps: int | None = None, seed: int = 0) -> dict:
     env = _rooms8_grid()
     # A meaningful potential: the exact abstract-like value of the grid itself is as good as any for timing.
@@ -73,4 +152,4 @@ def bench_tabular(steps: int | None = None, seed: int = 0) -> dict:
     print(f"  gymnasium loop + shaping wrapper + dict Q-tables: {baseline:12,.0f} env steps/s")
     print(f"  multinav compiled kernel on the exact model:      {ours:12,.0f} env steps/s")
     print(f"  ratio: {ours / baseline:.1f}x")
-    return result
+    return {**result, **bench_runs()}
