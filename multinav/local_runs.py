@@ -2,9 +2,10 @@
 
 A tabular run is a second or less of compiled kernels, while a local Ray instance and a Tune trial each take seconds
 to start (REPRODUCTION.md, "Cost"). So a command runs them itself: one after the other in this process when one
-worker would do (one run, or ``max_concurrent: 1``), else in worker processes, one per core (spawned, so that
-threads or a Ray instance of this process do not matter), each taking the next run as it ends one. A run is the same
-:func:`multinav.runs.train_run` a trial calls, so its outputs are the same.
+worker would do (one run, or ``max_concurrent: 1``), else in worker processes, one per core, each taking the next
+run as it ends one. Workers are forked, so that they start with this process's imports in milliseconds, unless
+this process runs other threads (a Ray instance, say), with which a fork can deadlock: then they are spawned. A run
+is the same :func:`multinav.runs.train_run` a trial calls, so its outputs are the same.
 
 Ctrl-C reaches a terminal's whole process group: workers ignore it (they start with SIGINT blocked and then ignore
 it), this process ends them (SIGTERM) and the command exits with 130; the runs they were in resume when the same
@@ -54,17 +55,28 @@ def _run_here(exp: ExperimentConfig, seed: int, origin: dict, progress: Progress
         progress.ended(run, None)
 
 
-class _Worker:
-    """A worker process and our end of its pipe; ``run`` is the run it is in (None: idle)."""
+def start_method() -> str:
+    """``fork`` if this process runs no other thread (counted by Linux, native ones too), else ``spawn``."""
+    try:
+        threads = len(os.listdir("/proc/self/task"))
+    except OSError:  # no /proc: the threads cannot be counted
+        return "spawn"
+    return "fork" if threads == 1 else "spawn"
 
-    def __init__(self, context, origin: dict):
+
+class _Worker:
+    """A worker process and our end of its pipe; ``run`` is the run it is in (None: idle). ``others``: our ends of
+    the other workers' pipes, which a forked child closes (else a worker would never see its pipe end)."""
+
+    def __init__(self, context, origin: dict, others: list):
         ours, theirs = context.Pipe()
+        inherited = [*others, ours] if context.get_start_method() == "fork" else []
         # Blocked here, SIGINT stays blocked in the child until it ignores it: a Ctrl-C during its start-up
         # cannot interrupt it half way (and print a traceback).
         blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
-            self.process = context.Process(target=_serve, args=(theirs, os.getpid(), origin), daemon=True,
-                                           name="multinav-run")
+            self.process = context.Process(target=_serve, args=(theirs, os.getpid(), origin, inherited),
+                                           daemon=True, name="multinav-run")
             self.process.start()
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
@@ -78,13 +90,13 @@ class _Worker:
 
 def _run_in_workers(pending: list[tuple[ExperimentConfig, int]], n_workers: int, origin: dict,
                     progress: Progress) -> None:
-    context = multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context(start_method())
     queue = deque(pending)
     workers: list[_Worker] = []
 
     def start_worker() -> _Worker:
         with deferred():  # a Ctrl-C while a worker starts waits until it is in the list of those to end
-            workers.append(_Worker(context, origin))
+            workers.append(_Worker(context, origin, [w.conn for w in workers]))
         return workers[-1]
 
     try:
@@ -140,10 +152,12 @@ def _receive(worker: _Worker, queue: deque, progress: Progress) -> bool:
 
 
 # ====================================================================================================== worker side
-def _serve(conn, parent: int, origin: dict) -> None:
+def _serve(conn, parent: int, origin: dict, inherited: list) -> None:
     """A worker: runs as they come through ``conn``, until its other end closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    for other in inherited:
+        other.close()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
     def send(message: tuple) -> None:

@@ -50,7 +50,8 @@ def wait_for(condition, timeout: float, what: str) -> None:
 
 
 def workers_of(proc: subprocess.Popen) -> list[psutil.Process]:
-    return [p for p in psutil.Process(proc.pid).children() if "spawn_main" in " ".join(p.cmdline())]
+    """The command's worker processes (forked: a command without other threads)."""
+    return psutil.Process(proc.pid).children()
 
 
 def ended(processes: list[psutil.Process], timeout: float) -> bool:
@@ -153,3 +154,28 @@ def test_only_a_local_commands_tabular_runs_run_outside_tune(tmp_path, monkeypat
     assert ran_here == (address is None and not grid)
     assert [(exp.name, seed) for exp, seed in trials] == ([] if ran_here else [(tabular.name, 0)]) + \
         [(deep.name, 0)]
+
+
+def test_a_process_with_other_threads_spawns_its_workers(tmp_path):
+    """A fork of a threaded process can deadlock in the child: with a thread running (Ray's, say), the workers are
+    spawned, and compute the same runs."""
+    import threading
+
+    from multinav import local_runs
+    from multinav.runs import Progress
+
+    stop = threading.Event()
+    thread = threading.Thread(target=stop.wait)
+    thread.start()
+    try:
+        assert local_runs.start_method() == "spawn"
+        exp = load_experiment(ROOMS4, [f"out={tmp_path / 'out'}", "runs=2"])
+        lines = []
+        local_runs.run_local([(exp, 0), (exp, 1)], None, provenance(), Progress(2, lines.append))
+    finally:
+        stop.set()
+        thread.join()
+    assert sorted(line.rpartition(": ")[2] for line in lines if " runs]" in line) == \
+        ["done [1/2 runs]", "done [2/2 runs]"]
+    for seed in (0, 1):
+        assert run_files(exp.run_dir(seed)) == alone(tmp_path / "alone", ROOMS4, seed)
