@@ -334,5 +334,5 @@ class EvaluationConfig:
 #: Bounds of an evaluation schedule: beyond them a level spends its time evaluating, and its log outgrows memory.
 MAX_EVALUATION_EPISODES = 100_000
 MAX_EVALUATIONS = 100_000
-#: Most runs of one experiment (each is a directory, a run record and a Tune report stream).
+#: Most runs of one experiment (each is a directory, a run record and a stream of progress reports).
 MAX_RUNS = 1_000_000

@@ -34,7 +34,7 @@ class ExperimentConfig:
     seed: int = 0  # seed of the first run
     seeds: list[int] | None = None  # explicit seeds (overrides runs and seed)
     out: str = "outputs"  # output root directory
-    max_concurrent: int | None = None  # runs (Tune trials) at once; null = one per CPU of the machine or cluster
+    max_concurrent: int | None = None  # runs at once (workers or Tune trials); null = one per CPU (machine, cluster)
     # Deep experiments: seeds trained together per trial (one process, one stacked module); null: 3 if the deep
     # levels update on env steps, 1 if on episodes (:attr:`seeds_per_trial`). Measured here, CPU time, office task:
     # * at the paper's ratio (`update_on: steps`, the C++ Q-net kernels; an AVX-512 machine, before the whole SGD

@@ -1,9 +1,10 @@
 """``python -m multinav reproduce <figure|tabular>``: train every missing run of a figure's curves, then plot it.
 
 A figure's curves are its ``experiments/<figure>/*.yaml``; an experiment shared by two figures (Fig. 3's "ours" is
-Fig. 2b's) is trained once. All runs of all requested figures go through one Ray Tune session. Figures and tables go
-next to the runs, ``<out>/figures/``, unless ``--figures DIR`` says otherwise (the committed ones were made with
-``--figures experiments/results``).
+Fig. 2b's) is trained once. All runs of all requested figures go through one call of
+:func:`multinav.runs.run_experiments` (tabular runs in this command's workers, deep ones in one Ray Tune session).
+Figures and tables go next to the runs, ``<out>/figures/``, unless ``--figures DIR`` says otherwise (the committed
+ones were made with ``--figures experiments/results``).
 """
 
 from __future__ import annotations

@@ -3,8 +3,9 @@
 A tune config names a base experiment, a grid of dotted keys (the ``--set`` syntax) with their values, the seeds
 of every grid point and the ranking metric. Each grid point is the experiment ``<tune name>-<key>=<value>,...``
 (named by its values, so inserting a value into the grid renames no other point) and each (point, seed) one Ray
-Tune trial whose config is the point's swept keys and the seed, reporting every evaluation; all of them go through
-one Tune session (files in ``<out>/.tune/<tune name>``). The points are then ranked on the bottom level's exact
+Tune trial whose config is the point's swept keys and the seed, reporting its evaluations (in batches, which Tune's
+files hold one result per evaluation); all of them go through one Tune session (files in ``<out>/.tune/<tune
+name>``). The points are then ranked on the bottom level's exact
 evaluations, as in the paper's own searches (appendix, "Hyper-parameter selection").
 
 Only complete points are ranked: ``<out>/<tune name>-ranking.{csv,md}`` when every run finished; otherwise the

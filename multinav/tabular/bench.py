@@ -129,7 +129,8 @@ def bench_runs(extra: int = 20) -> dict:
     kernels = sum(kernel_run(exp, seed)[0] for seed in range(1, 1 + extra)) / extra
     per_run_cpu, per_run_wall = (many[1] - one[1]) / extra, (many[0] - one[0]) / extra
     print(f"`train` of the bundled default ({exp.name}) from the shell, numba's cache warm:")
-    for what, (wall, cpu) in (("one run", one), ("budgets cut to 1000 + 2000 steps", tiny), (f"{1 + extra} runs", many)):
+    for what, (wall, cpu) in (("one run", one), ("budgets cut to 1000 + 2000 steps", tiny),
+                              (f"{1 + extra} runs", many)):
         print(f"  {what + ':':<34} {wall:6.2f} s wall {cpu:6.2f} s CPU")
     print(f"  an extra run: {per_run_cpu:.3f} s CPU ({per_run_wall:.3f} s wall); its kernels and exact "
           f"evaluations alone: {kernels:.3f} s CPU; ratio {per_run_cpu / kernels:.2f}x")

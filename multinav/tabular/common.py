@@ -6,8 +6,6 @@ A tabular learner is any class ``Learner(cfg, model, potential, shaping_gamma, r
 
 from __future__ import annotations
 
-import csv
-import io
 from typing import Iterator
 
 import numba
@@ -106,10 +104,8 @@ def run_tabular_level(ctx: LevelContext, learner_class) -> LevelResult:
 
 def _write_episodes(path, episodes: dict[str, np.ndarray]) -> None:
     """Training episodes: length and the discounted return seen by the acting and by the output learner (Fig. 3)."""
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
     names = list(episodes)
-    writer.writerow(["episode", *names])
-    for i, values in enumerate(zip(*(episodes[n] for n in names))):
-        writer.writerow([i, *(f"{v:.6g}" for v in values)])
-    atomic_write_text(path, buf.getvalue())
+    row = ",".join(["{}", *["{:.6g}"] * len(names)]) + "\n"  # one format per row: half the time of a csv writer's
+    columns = [episodes[name].tolist() for name in names]
+    atomic_write_text(path, ",".join(["episode", *names]) + "\n" +
+                      "".join(row.format(i, *values) for i, values in enumerate(zip(*columns))))
