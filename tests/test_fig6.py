@@ -38,12 +38,18 @@ def write_figure(root):
         (folder / f"{exp['name']}.yaml").write_text(yaml.safe_dump(exp, sort_keys=False))
 
 
+def reproduce_here(root, monkeypatch, capsys, figure: str, runs: int) -> str:
+    """``reproduce <figure> --out runs`` from ``root`` (relative paths, as a user types it): its output."""
+    monkeypatch.chdir(root)
+    assert main(["reproduce", figure, "--out", "runs"]) == 0
+    out = capsys.readouterr().out
+    assert f"{runs} runs" in out and f"done [{runs}/{runs} runs]" in out
+    return out
+
+
 def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatch, capsys):
     write_figure(tmp_path)
-    monkeypatch.chdir(tmp_path)
-    assert main(["reproduce", "fig6-reference", "--out", "runs"]) == 0
-    out = capsys.readouterr().out
-    assert "7 runs" in out and "done [7/7 runs]" in out
+    out = reproduce_here(tmp_path, monkeypatch, capsys, "fig6-reference", 7)
     assert "env steps/s, ETA" in out  # the progress line of a deep run
     progress = [line for line in out.splitlines() if "env steps/s, ETA" in line]
     for name, members in (("tiny-dqn-shaped", 2), ("tiny-dqn-tandem", 2), ("tiny-dqn", 1)):

@@ -14,14 +14,13 @@ import pytest
 import torch
 import yaml
 
-from multinav.__main__ import main
 from multinav.arm_comparison import _show
 from multinav.deep_plots import read_final
 from multinav.evaluation import read_csv
 from multinav.hierarchy import load_experiment
 from multinav.rllib import level as deep
 from test_dqn import context, corridor_level
-from test_fig6 import CONTINUOUS, CORRIDOR, GRID
+from test_fig6 import CONTINUOUS, CORRIDOR, GRID, reproduce_here
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -111,10 +110,7 @@ def _tiny_figure(root: Path) -> None:
 
 def test_reproduce_fig6_as_reference_on_a_tiny_profile(tmp_path, monkeypatch, capsys):
     _tiny_figure(tmp_path)
-    monkeypatch.chdir(tmp_path)
-    assert main(["reproduce", "fig6-as-reference", "--out", "runs"]) == 0
-    out = capsys.readouterr().out
-    assert "5 runs" in out and "done [5/5 runs]" in out
+    reproduce_here(tmp_path, monkeypatch, capsys, "fig6-as-reference", 5)
     figures = Path("runs/figures")
     lines = (figures / "fig6-as-reference-table.csv").read_text().splitlines()
     assert [line.split(",")[:3] for line in lines[1:]] == [
