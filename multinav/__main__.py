@@ -77,9 +77,7 @@ def _experiment_from_args(args):
         if args.runs is None:
             overrides.append(f"runs={len(load_experiment(args.params).run_seeds)}")
         overrides.append("seeds=null")
-    if args.out is not None:
-        overrides.append(f"out={args.out}")
-    return load_experiment(args.params, overrides)
+    return load_experiment(args.params, overrides, out=args.out)
 
 
 def cmd_train(args) -> int:

@@ -102,11 +102,45 @@ def read_utf8(path: Path) -> str:
         raise ValueError(f"not UTF-8 text (byte {err.object[err.start]:#04x} at offset {err.start})") from None
 
 
+class _StrictLoader(yaml.SafeLoader):
+    """safe_load that refuses a mapping with a key written twice (PyYAML keeps the last one, silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        firsts: dict = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *base` may override keys: that is its purpose
+                continue
+            key = self.construct_object(key_node, deep=True)
+            try:
+                first = firsts.setdefault(key, key_node)
+            except TypeError:  # an unhashable key: PyYAML's own error names it
+                continue
+            if first is not key_node:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r} (first on line {first.start_mark.line + 1})",
+                    key_node.start_mark)
+        return super().construct_mapping(node, deep)
+
+
+def load_yaml(text: str) -> Any:
+    """YAML data of ``text``, strictly: a duplicate key is an error (:class:`yaml.YAMLError`)."""
+    return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader
+
+
 def parse_yaml(text: str, where: str) -> Any:
+    """:func:`load_yaml`, errors as one line naming ``where``, the line and the column."""
     try:
-        return yaml.safe_load(text)
+        return load_yaml(text)
     except yaml.YAMLError as err:
-        raise ConfigError(where, f"not valid YAML: {err}".splitlines()[0]) from None
+        raise ConfigError(where, yaml_problem(err)) from None
+
+
+def yaml_problem(err: yaml.YAMLError) -> str:
+    """One line: what is wrong and where (line, column: 1-based)."""
+    mark = getattr(err, "problem_mark", None) or getattr(err, "context_mark", None)
+    problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+    at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    return f"not valid YAML: {problem}{at}"
 
 
 def check_writable_dir(path: str | Path, where: str) -> None:

@@ -19,8 +19,9 @@ import numpy as np
 import yaml
 
 from multinav.config import (INT64_LIMIT, MAX_RUNS, ConfigError, check, check_name, check_seeds, from_dict,
-                             parse_yaml, read_yaml, to_dict)
+                             load_yaml, parse_yaml, read_yaml, to_dict, yaml_problem)
 from multinav.evaluation import atomic_write_text, save_arrays
+from multinav.integrity import level_checksums, read_level_record, run_remedy
 from multinav.levels import LevelConfig, LevelContext, algorithm_runner
 
 
@@ -141,9 +142,9 @@ def apply_override(raw: dict, assignment: str, record: bool = True) -> None:
     key, sep, text = assignment.partition("=")
     check(bool(sep) and bool(key), f"--set {assignment}", "expected dotted.key=value")
     try:
-        value = yaml.safe_load(text) if text else ""
+        value = load_yaml(text) if text else ""
     except yaml.YAMLError as err:
-        raise ConfigError(f"--set {key}", f"value is not valid YAML: {err.problem}") from None
+        raise ConfigError(f"--set {key}", f"value is {yaml_problem(err)}") from None
     parts, node = key.split("."), raw
     for depth, part in enumerate(parts[:-1]):
         where = f"--set {'.'.join(parts[:depth + 1])}"
@@ -165,8 +166,9 @@ def apply_override(raw: dict, assignment: str, record: bool = True) -> None:
         raw["overrides"] = recorded + [f"{key}={json.dumps(value)}"]  # JSON is YAML: re-appliable
 
 
-def load_experiment(path: str | None, overrides: list[str] = ()) -> ExperimentConfig:
-    """Read, override and validate an experiment (the bundled default when ``path`` is None)."""
+def load_experiment(path: str | None, overrides: list[str] = (), out: str | None = None) -> ExperimentConfig:
+    """Read, override and validate an experiment (the bundled default when ``path`` is None); ``out`` (a path, taken
+    as written: never parsed as YAML) replaces the config's output root."""
     if path is None:
         from importlib import resources
 
@@ -180,6 +182,8 @@ def load_experiment(path: str | None, overrides: list[str] = ()) -> ExperimentCo
     _parse_levels(raw)
     for assignment in overrides:
         apply_override(raw, assignment)
+    if out is not None:
+        raw["out"] = out
     levels = [_named_level(level, i) for i, level in enumerate(raw["levels"])]
     exp = from_dict(ExperimentConfig, {**raw, "levels": levels}, "")
     return resolve_paths(exp)
@@ -247,11 +251,10 @@ def load_finished_level(run_dir: Path, level: LevelConfig) -> TrainedLevel | Non
     from multinav.envs.registration import make_env
 
     _, models = level_dirs(run_dir, level.name)
-    marker = models / "level.json"
-    if not marker.exists():
+    info = read_level_record(models, run_remedy(run_dir))
+    if info is None:
         return None
-    info = json.loads(marker.read_text())
-    value = np.load(models / "value.npy") if info.get("value") else None
+    value = np.load(models / "value.npy") if info["value"] else None
     return TrainedLevel(level.env.kind, make_env(level.env, level.task, f"levels.{level.name}"), value, info["steps"],
                         info["step_offset"])
 
@@ -327,7 +330,7 @@ def run_hierarchy(exp: ExperimentConfig, seed: int, report: Callable[[dict], Non
                 save_arrays(models, {"value": result.value_table})
             atomic_write_text(models / "level.json", json.dumps(
                 {"steps": result.steps, "step_offset": offset, "value": result.value_table is not None,
-                 "seconds": round(time.time() - start, 3)}))
+                 "seconds": round(time.time() - start, 3), "checksums": level_checksums(models)}))
             done = load_finished_level(run_dir, level)
         trained[level.name] = done
         summary[level.name] = {"steps": done.steps, "step_offset": done.step_offset}

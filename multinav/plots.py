@@ -104,7 +104,7 @@ def figure_experiments(figure: str, out: str, seed: int | None = None) -> list:
     from multinav.hierarchy import load_experiment
 
     paths = sorted(experiments_dir(figure).glob("*.yaml"))
-    experiments = [load_experiment(str(path), [f"out={out}"]) for path in paths]
+    experiments = [load_experiment(str(path), out=out) for path in paths]
     if seed is None:
         return experiments
     return [replace(exp, seed=seed, runs=len(exp.run_seeds), seeds=None) for exp in experiments]

@@ -24,6 +24,7 @@ import yaml
 from multinav.config import ConfigError, from_dict, to_dict
 from multinav.evaluation import atomic_write_text, read_csv
 from multinav.hierarchy import ExperimentConfig, run_hierarchy
+from multinav.integrity import check_run_files, difference, read_run_record, run_remedy, source_hashes
 from multinav.levels import LevelConfig
 
 
@@ -87,7 +88,8 @@ def run_identity(config: dict) -> dict:
 def write_run_record(exp: ExperimentConfig, seed: int, origin: dict) -> Path:
     run_dir = exp.run_dir(seed)
     record = to_dict(exp.for_seed(seed))
-    record["provenance"] = {**origin, "maps": map_hashes(exp)}
+    sources = source_hashes(exp)
+    record["provenance"] = {**origin, "maps": map_hashes(exp), **({"sources": sources} if sources else {})}
     _write_record(run_dir / "run.yaml", record)
     return run_dir
 
@@ -118,10 +120,15 @@ def run_one(exp: ExperimentConfig, seed: int, report=lambda row: None) -> dict:
 
 def _check_same_run(exp: ExperimentConfig, seed: int) -> None:
     """An existing run directory may only be resumed by the config that made it, on the same maps."""
-    record = exp.run_dir(seed) / "run.yaml"
+    run_dir = exp.run_dir(seed)
+    record = run_dir / "run.yaml"
     if not record.exists():
+        made = [name for name in ("models", "logs", "finished.json") if (run_dir / name).exists()]
+        if made:  # a record deleted after a kill: which config made these outputs is unknown
+            raise ConfigError(str(record), f"missing, but {run_dir} holds a run's {made[0]}: restore its run.yaml "
+                              f"or {run_remedy(run_dir)}")
         return
-    old = yaml.safe_load(record.read_text())
+    old = read_run_record(record)
     old_maps = (old.get("provenance") or {}).get("maps") or {}
     for level, digest in map_hashes(exp).items():
         if level in old_maps and old_maps[level] != digest:
@@ -132,9 +139,11 @@ def _check_same_run(exp: ExperimentConfig, seed: int) -> None:
     for level in old["levels"]:  # same content (checked above), however the map was named when it started
         if level["name"] in old_maps and level["name"] in specs:
             level["env"]["map"] = specs[level["name"]]
-    if run_identity(old) != run_identity(new):
-        raise ConfigError(str(record), "this run directory was made by a different config: "
+    change = difference(run_identity(old), run_identity(new))
+    if change is not None:
+        raise ConfigError(str(record), f"this run directory was made by a different config ({change}): "
                           "use another --out or experiment name")
+    check_run_files(exp, seed, old)
 
 
 def is_finished(exp: ExperimentConfig, seed: int) -> bool:

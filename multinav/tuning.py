@@ -86,9 +86,7 @@ def load_tune(path: str, out: str | None = None, overrides: list[str] = ()) -> t
         assignments = [*cfg.set, *overrides, *(f"{k}={json.dumps(v)}" for k, v in point.items()),
                        f"name={point_name(name, point)}", f"seeds={list(cfg.seeds)}", f"seed={cfg.seeds[0]}",
                        f"runs={len(cfg.seeds)}"]
-        if cfg.out is not None:
-            assignments.append(f"out={cfg.out}")
-        exp = load_experiment(cfg.experiment, assignments)
+        exp = load_experiment(cfg.experiment, assignments, out=cfg.out)
         check_levels(exp)
         points.append((point, exp))
     names = [exp.name for _, exp in points]

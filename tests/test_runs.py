@@ -8,11 +8,13 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
 from multinav.config import ConfigError
-from multinav.evaluation import read_csv
+from multinav.evaluation import read_csv, save_arrays
+from multinav.integrity import level_checksums
 from multinav.hierarchy import check_levels, load_experiment
 from multinav.runs import run_experiment, run_one, write_run_record, provenance
 
@@ -99,13 +101,17 @@ def test_kill_9_then_rerun_completes_identically(tmp_path):
 
 def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, ray_local):
     exp = rooms4(tmp_path, "runs=2")
-    broken = exp.run_dir(1) / "models/abstract/level.json"
-    broken.parent.mkdir(parents=True)
-    broken.write_text("{not json")  # a corrupted file from outside: loud failure, not silent retraining
+    # A finished upper level whose files are intact (they match their checksums) but whose V̂* fits no state of its
+    # env: what a bug would leave, found only when the level below reads it.
+    broken = exp.run_dir(1) / "models/abstract"
+    write_run_record(exp, 1, provenance())
+    save_arrays(broken, {"value": np.zeros(3)})
+    (broken / "level.json").write_text(json.dumps({"steps": 1, "step_offset": 0, "value": True,
+                                                   "checksums": level_checksums(broken)}))
     lines = []
     results = run_experiment(exp, log=lines.append)
     assert [r["seed"] for r in results] == [0]
-    assert any(line.startswith("rooms4-shaped/seed1: FAILED: JSONDecodeError") for line in lines), lines
+    assert any(line.startswith("rooms4-shaped/seed1: FAILED: IndexError") for line in lines), lines
     assert (exp.run_dir(0) / "finished.json").exists() and not (exp.run_dir(1) / "finished.json").exists()
 
 

@@ -195,14 +195,16 @@ def env_version_problem(loaded: Any, fresh: Any) -> str | None:
 
 def checkpoint_problem(path: Path) -> str | None:
     """What is wrong with checkpoint ``path`` (a file missing, or changed since it was written: truncated, overwritten),
-    naming the file; None if every file matches the checksum its meta.json recorded. A checkpoint written before
-    checksums were recorded has nothing to compare with: None."""
+    naming the file; None if every file matches the checksum its meta.json recorded. A meta.json without checksums
+    vouches for nothing (damaged, or written before they were recorded): a problem."""
     meta = Path(path) / "meta.json"
     try:
         recorded = json.loads(meta.read_text()).get("checksums")
-    except (OSError, UnicodeDecodeError, ValueError) as err:
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError) as err:
         return f"{meta}: unreadable ({type(err).__name__})"
-    for name, digest in (recorded or {}).items():
+    if not isinstance(recorded, dict) or not recorded:
+        return f"{meta}: records no checksums to verify the checkpoint's files against"
+    for name, digest in recorded.items():
         file = Path(path) / name
         if not file.is_file():
             return f"{file}: missing"
@@ -543,6 +545,19 @@ class DeepLevelTrainer:
         final = models / f"{CHECKPOINT_PREFIX}{run.step:09d}"
         tmp = models / f"{TMP_PREFIX}{run.step:09d}_{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)
+        try:
+            self._write_checkpoint(run, tmp)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)  # e.g. a disk that filled up: no half-written checkpoint left
+            raise
+        shutil.rmtree(final, ignore_errors=True)
+        os.replace(tmp, final)
+        for old in list_checkpoints(models)[:-keep]:
+            shutil.rmtree(old, ignore_errors=True)
+        return final
+
+    def _write_checkpoint(self, run: SeedRun, tmp: Path) -> None:
+        """Every file of a checkpoint into ``tmp``, fsynced, meta.json last."""
         tmp.mkdir()
         if len(self.runs) == 1:
             self.learner.save_to_path(tmp / "learner")
@@ -577,11 +592,6 @@ class DeepLevelTrainer:
             f.write(json.dumps(meta, indent=1, default=str))
             f.flush()
             os.fsync(f.fileno())
-        shutil.rmtree(final, ignore_errors=True)
-        os.replace(tmp, final)
-        for old in list_checkpoints(models)[:-keep]:
-            shutil.rmtree(old, ignore_errors=True)
-        return final
 
     def restore_checkpoints(self, checkpoints: dict[int, Path]) -> None:
         """Restore seeds (by group) from their checkpoints, all learner slices in one load."""
