@@ -55,6 +55,9 @@ def read_level_record(models: Path, remedy: str) -> dict | None:
         check(sha256_file(file) == digest, str(file),
               f"does not match its checksum in {LEVEL_RECORD} (truncated or changed since it was written); {remedy}")
     check(not info["value"] or "value.npy" in info["checksums"], str(marker), f"damaged (value.npy unlisted); {remedy}")
+    for name in level_checksums(models):  # a table put next to them would be read (`test --load` prefers passive.npy)
+        check(name in info["checksums"], str(Path(models) / name), f"not written by this level (not listed in "
+              f"{LEVEL_RECORD}): remove it, or {remedy}")
     return info
 
 

@@ -1,0 +1,263 @@
+"""A run is what it reads: resumed only by the config, maps and shaping sources that made it (a deleted run.yaml, a
+changed learning rate, a replaced source run: refused naming what changed); every file it reads is checked first
+(a damaged one: one line naming it and what to do, exit 2, nothing written); paths are strings and YAML is strict.
+
+Through the command line's main function, from a temporary working directory with relative paths. Runs that the
+commands find already trained are trained in this process beforehand (no Ray); where a command must train, its
+trials run in this process too (:func:`in_process_trials`), since what is tested is what the command reads.
+"""
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from multinav import runs
+from multinav.__main__ import main
+from multinav.hierarchy import load_experiment
+from multinav.runs import provenance, run_one, write_run_record
+
+ROOT = Path(__file__).resolve().parent.parent
+ROOMS4 = str(ROOT / "experiments/fig2a/rooms4-q.yaml")
+CORRIDOR = "#####\n#bbb#\n#aaa#\n#aaa#\n#aaa#\n#####"
+
+
+def snapshot(folder: Path) -> dict:
+    return {str(p): p.read_bytes() for p in sorted(Path(folder).rglob("*")) if p.is_file()}
+
+
+def trained(params: str, *overrides: str, out: str = "out", remove: tuple[str, ...] = ()) -> Path:
+    """Seed 0 of ``params`` trained here as `train` would, then ``remove``d files (a run killed before its end)."""
+    exp = load_experiment(params, ["runs=1", *overrides], out=out)
+    write_run_record(exp, 0, provenance())
+    run_one(exp, 0)
+    for name in remove:
+        (exp.run_dir(0) / name).unlink()
+    return exp.run_dir(0)
+
+
+@pytest.fixture
+def in_process_trials(monkeypatch):
+    """`train`'s pending runs trained in this process, as its trials would (record, then every level)."""
+    def trials(pending, *args, **kwargs):
+        for exp, seed in pending:
+            write_run_record(exp, seed, provenance())
+            run_one(exp, seed)
+
+    monkeypatch.setattr(runs, "_run_trials", trials)
+
+
+def error_of(capsys, argv) -> str:
+    capsys.readouterr()  # what the runs trained beforehand printed
+    code = main(list(argv))
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    return err
+
+
+def corridor(path: str = "corridor.yaml", **algorithm) -> str:
+    """A deep level small enough to train here in seconds (two checkpoints)."""
+    experiment = {"name": "corridor-dqn", "runs": 1, "levels": [{
+        "name": "continuous",
+        "env": {"kind": "continuous_rooms", "map": CORRIDOR, "start": [2, 4], "fail_p": 0.0, "time_limit": 30},
+        "task": {"kind": "reach", "goal": "b"},
+        "algorithm": {"kind": "dqn", "total_steps": 400, "gamma": 0.9, "learning_rate": 0.0005,
+                      "learning_starts": 100, "buffer_size": 2000, "updates_per_step": 1,
+                      "target_update_interval": 100, "checkpoint_interval": 200, **algorithm},
+        "evaluation": {"interval": 200, "episodes": 2}}]}
+    Path(path).write_text(yaml.safe_dump(experiment, sort_keys=False))
+    return path
+
+
+# ====================================================================================================== identity
+def test_a_deep_run_without_its_run_yaml_is_not_taken_over_by_another_config(tmp_path, monkeypatch, capsys):
+    """The probe's case: a deep run killed, its run.yaml deleted, then `train` with the learning rate 0.0005 -> 0.01.
+    Before: exit 0, a new run.yaml saying 0.01 over an optimiser and learner.csv of 0.0005."""
+    monkeypatch.chdir(tmp_path)
+    run = trained(corridor(), remove=("finished.json",))
+    record = (run / "run.yaml").read_bytes()
+    corridor(learning_rate=0.01)  # the experiment file edited
+    argv = ["train", "--params", "corridor.yaml", "--out", "out"]
+
+    # With its run.yaml, the change is named.
+    before = snapshot(tmp_path / "out")
+    err = error_of(capsys, argv)
+    assert err.startswith(f"error: {run.resolve() / 'run.yaml'}: this run directory was made by a different config "
+                          "(levels.continuous.algorithm.learning_rate: 0.0005 in the run, 0.01 now)"), err
+
+    # Without it, the outputs are nobody's: refused, not a fresh start.
+    (run / "run.yaml").unlink()
+    err = error_of(capsys, argv)
+    assert err.startswith(f"error: {run.resolve() / 'run.yaml'}: missing, but {run.resolve()} holds a run's models")
+    assert "delete the run directory" in err
+
+    # A run.yaml of the new config put there: the checkpoints' own record of their config disagrees.
+    write_run_record(load_experiment("corridor.yaml", out="out"), 0, provenance())
+    err = error_of(capsys, argv)
+    assert "/models/continuous/checkpoint_" in err and "meta.json: written under another config " \
+        "(levels.continuous.algorithm.learning_rate: 0.0005 in this checkpoint, 0.01 now)" in err, err
+
+    (run / "run.yaml").write_bytes(record)
+    assert snapshot(tmp_path / "out") == before  # nothing of the run was touched on the way
+
+
+def test_a_run_shaped_from_a_replaced_run_directory_is_refused(tmp_path, monkeypatch, capsys):
+    """`shaping.from: <run dir>` is identified by that run's content, not by the path's text: the source replaced by
+    another run (here: trained longer) under the same path is refused, finished or not."""
+    monkeypatch.chdir(tmp_path)
+    shaped = str(ROOT / "experiments/fig2a/rooms4-shaped.yaml")
+    upper = load_experiment(shaped, ["runs=1", "name=upper", "levels.abstract.algorithm.total_steps=2000"], out="src")
+    upper.levels = upper.levels[:1]
+    write_run_record(upper, 0, provenance())
+    run_one(upper, 0)
+    raw = yaml.safe_load(Path(shaped).read_text())
+    raw["name"], raw["levels"] = "lower", raw["levels"][1:]
+    source = upper.run_dir(0).relative_to(tmp_path)
+    raw["levels"][0]["shaping"]["from"] = str(source)
+    raw["levels"][0]["algorithm"]["total_steps"] = 3000
+    Path("lower.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+    argv = ["train", "--params", "lower.yaml", "--out", "out"]
+    run = trained("lower.yaml")
+    recorded = yaml.safe_load((run / "run.yaml").read_text())["provenance"]["sources"]
+    assert list(recorded) == ["grid"]
+
+    assert main(argv) == 0  # the same source: finished earlier, skipped
+    assert "lower/seed0: finished earlier, skipped" in capsys.readouterr().out
+
+    # The source run retrained longer, in the same directory.
+    for path in sorted(source.rglob("*"), reverse=True):
+        path.rmdir() if path.is_dir() else path.unlink()
+    upper.levels[0].algorithm.total_steps = 3000
+    write_run_record(upper, 0, provenance())
+    run_one(upper, 0)
+    (run / "finished.json").unlink()  # unfinished or finished: refused the same way
+    err = error_of(capsys, argv)
+    assert err.startswith(f"error: {run.resolve() / 'run.yaml'}: the run that shapes level 'grid' "
+                          f"({tmp_path / source}) changed since this run started"), err
+
+
+# ====================================================================================================== paths, YAML
+@pytest.mark.parametrize("out", ["run #2", "0123", "null", "on", "123", "[x]", "a: b"])
+def test_out_is_a_path_as_written(tmp_path, monkeypatch, capsys, in_process_trials, out):
+    """Before: `--out "run #2"` wrote to `run`; `0123` was refused as "must be a string, got 83"."""
+    monkeypatch.chdir(tmp_path)
+    argv = ["train", "--params", ROOMS4, "--runs", "1", "--out", out,
+            "--set", "levels.grid.algorithm.total_steps=2000"]
+    assert main(argv) == 0, capsys.readouterr().err
+    assert [p.name for p in tmp_path.iterdir()] == [out]
+    assert len(list((tmp_path / out).glob("rooms4-q*/seed0/finished.json"))) == 1
+
+
+def test_a_key_written_twice_is_an_error_naming_it_and_its_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    text = Path(ROOMS4).read_text()
+    lines = text.splitlines()
+    number = next(i for i, line in enumerate(lines, 1) if line.startswith("runs:"))
+    Path("twice.yaml").write_text(text + "runs: 1\n")
+    err = error_of(capsys, ["train", "--params", "twice.yaml", "--out", "out"])
+    assert err.startswith(f"error: twice.yaml: not valid YAML: duplicate key 'runs' (first on line {number}) at line "
+                          f"{len(lines) + 1}, column 1"), err
+    # Nested, and inside a flow mapping of a --set value.
+    line = "    evaluation: {interval: 1000, episodes: 10}\n"
+    assert line in text
+    Path("nested.yaml").write_text(text.replace(line, line + "    evaluation: {interval: 500}\n"))
+    assert "duplicate key 'evaluation' (first on line" in error_of(capsys, ["train", "--params", "nested.yaml",
+                                                                           "--out", "out"])
+    err = error_of(capsys, ["train", "--params", ROOMS4, "--out", "out",
+                            "--set", "levels.grid.evaluation={interval: 10, interval: 20}"])
+    assert err.startswith("error: --set levels.grid.evaluation: value is not valid YAML: duplicate key 'interval' "
+                          "(first on line 1) at line 1, column 16"), err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["nested.yaml", "twice.yaml"]
+
+
+@pytest.mark.parametrize("text, where", [
+    ("name: x\nlevels: [\n  {name: a}\n", "line 4, column 1"),
+    ("name: x\n  levels: []\n", "line 2, column 9"),
+    ("name: x\nseeds: [1, 2\nruns: 2\n", "line 3, column 5"),
+    ("name: 'x\n", "line 2, column 1"),
+])
+def test_invalid_yaml_names_line_and_column(tmp_path, monkeypatch, capsys, text, where):
+    monkeypatch.chdir(tmp_path)
+    Path("bad.yaml").write_text(text)
+    err = error_of(capsys, ["train", "--params", "bad.yaml", "--out", "out"])
+    assert err.startswith("error: bad.yaml: not valid YAML: ") and err.rstrip().endswith(f"at {where}"), err
+
+
+# ====================================================================================================== damaged files
+FINISHED_DAMAGE = [
+    ("finished.json", b'{"seed": 0, "lev', "not JSON"),
+    ("finished.json", b"\xff\xfe{}", "not UTF-8"),
+    ("finished.json", b'{"seed": 3, "levels": {}}', "not the record of seed 0's finished run"),
+    ("finished.json", b"[]", "not the record of seed 0's finished run"),
+    ("run.yaml", b"name: rooms4-q\nlevels:\n- name: gr", "damaged"),
+    ("run.yaml", b"name: rooms4-q\nlevels: 3\n", "damaged (not a run record)"),
+    ("run.yaml", b"name: rooms4-q\nlev", "damaged (not valid YAML"),
+    ("run.yaml", b"name: [\xff", "damaged (not UTF-8"),
+    ("run.yaml", b"name: x\nlevels: [\n", "damaged (not valid YAML: "),
+    ("models/grid/level.json", b'{"steps": 20', "damaged (not JSON"),
+    ("models/grid/level.json", b'{"steps": 2000, "step_offset": 0, "value": true}', "no 'checksums'"),
+    ("models/grid/value.npy", None, "does not match its checksum in level.json"),
+    ("models/grid/q.npy", b"", "does not match its checksum in level.json"),
+    ("models/grid/passive.npy", b"", "not written by this level"),
+]
+
+
+@pytest.mark.parametrize("name, damage, what", FINISHED_DAMAGE, ids=[f"{n}: {w}" for n, _, w in FINISHED_DAMAGE])
+def test_a_damaged_file_of_a_run_is_one_line_naming_it_and_what_to_do(tmp_path, monkeypatch, capsys, name, damage,
+                                                                     what):
+    """Before: JSONDecodeError, YAMLError, UnicodeDecodeError tracebacks, or an error naming no file."""
+    monkeypatch.chdir(tmp_path)
+    run = trained(ROOMS4, "levels.grid.algorithm.total_steps=2000")
+    path = run / name
+    path.write_bytes(path.read_bytes()[:100] if damage is None else damage)  # None: truncated
+    before = snapshot(tmp_path)
+    err = error_of(capsys, ["train", "--params", ROOMS4, "--runs", "1", "--out", "out",
+                            "--set", "levels.grid.algorithm.total_steps=2000"])
+    assert err.startswith(f"error: {path.resolve()}: ") and what in err, err
+    assert ("delete" in err or "restore" in err), err
+    assert snapshot(tmp_path) == before
+
+
+def test_a_damaged_upper_level_of_a_shaping_source_is_named(tmp_path, monkeypatch, capsys):
+    """A truncated value.npy of the run a level is shaped `from:`: one line naming it (before: an error naming no
+    file)."""
+    monkeypatch.chdir(tmp_path)
+    shaped = str(ROOT / "experiments/fig2a/rooms4-shaped.yaml")
+    source = trained(shaped, "name=upper", "levels.abstract.algorithm.total_steps=2000",
+                     "levels.grid.algorithm.total_steps=2000", out="src")
+    value = source / "models/grid/value.npy"
+    value.write_bytes(value.read_bytes()[:-8])
+    raw = yaml.safe_load(Path(shaped).read_text())
+    raw["name"], raw["levels"] = "lower", raw["levels"][1:]
+    raw["levels"][0]["shaping"]["from"] = str(source.relative_to(tmp_path))
+    Path("lower.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+    err = error_of(capsys, ["train", "--params", "lower.yaml", "--out", "out"])
+    assert err.startswith(f"error: {value.resolve()}: does not match its checksum"), err
+    assert not Path("out").exists()
+
+
+def test_a_checkpoint_without_checksums_is_damaged_and_passed_over(tmp_path, monkeypatch, capsys):
+    """Before: a meta.json without checksums counted as intact, so its damaged trainer.pkl failed every resume
+    although an older intact checkpoint was there."""
+    monkeypatch.chdir(tmp_path)
+    run = trained(corridor(), remove=("finished.json", "models/continuous/level.json"))
+    whole = (run / "logs/continuous/evaluation.csv").read_text()
+    newest = run / "models/continuous/checkpoint_000000400"
+    meta = json.loads((newest / "meta.json").read_text())
+    del meta["checksums"]
+    (newest / "meta.json").write_text(json.dumps(meta))
+    (newest / "trainer.pkl").write_bytes(b"\x80")
+    err = error_of(capsys, ["test", "--params", str(run / "run.yaml"), "--load", str(newest)])
+    assert err.startswith(f"error: --load: damaged checkpoint {newest.resolve() / 'meta.json'}: records no checksums")
+    assert "intact: checkpoint_000000200" in err
+
+    notices = []
+    exp = load_experiment(str(run / "run.yaml"))
+    run_one(exp, 0, report=lambda row: notices.append(row["message"]) if row.get("event") == "notice" else None)
+    assert notices == [f"damaged checkpoint {newest / 'meta.json'}: records no checksums to verify the checkpoint's "
+                       "files against; resuming from checkpoint_000000200"]
+    assert (run / "logs/continuous/evaluation.csv").read_text() == whole  # the same run as the uninterrupted one
