@@ -6,7 +6,6 @@ Bad input (config, map, path, flag) prints one line ``error: <where>: <what>`` a
 from __future__ import annotations
 
 import argparse
-import errno
 import os
 import sys
 from pathlib import Path
@@ -19,8 +18,6 @@ from multinav.config import (INT64_LIMIT, MAX_EVALUATION_EPISODES, ConfigError, 
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command ended by Ctrl-C
-#: errno of a write that no retry can fix: the disk is full, read-only or not ours.
-DISK_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -290,10 +287,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {err}", file=sys.stderr)
             return EXIT_BAD_INPUT
         except OSError as err:
-            if err.errno not in DISK_ERRORS:
-                raise
-            # A full or read-only disk, met while writing: our writes are atomic, so nothing half-written is left.
-            print(f"error: {err.filename or 'output'}: {err.strerror}", file=sys.stderr)
+            # A full or read-only disk, a name too long, a permission: our writes are atomic, so nothing half-written
+            # is left, and the same command resumes once the cause is fixed.
+            names = " -> ".join(str(name) for name in (err.filename, err.filename2) if name is not None)
+            print(f"error: {names or 'output'}: {err.strerror or err}", file=sys.stderr)
             return EXIT_BAD_INPUT
         except KeyboardInterrupt:
             print("interrupted: finished runs are kept; the same command resumes the others", file=sys.stderr)

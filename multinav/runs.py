@@ -191,8 +191,13 @@ def _trial(config: dict, plan: dict) -> None:
         if err is None:
             tune.report({"event": "finished", "run": run})
         else:
-            failures.append(f"{run}: {type(err).__name__}: {err}")
-            tune.report({"event": "failed", "run": run, "error": f"{type(err).__name__}: {err}"})
+            failed = {"event": "failed", "run": run, "error": f"{type(err).__name__}: {err}"}
+            if isinstance(err, OSError) and err.errno is not None:
+                # The disk or the OS, not the code: the driver ends with one line naming the file (no traceback).
+                failed["os_error"] = json.dumps([err.errno, os.strerror(err.errno), err.filename])
+            else:
+                failures.append(f"{run}: {type(err).__name__}: {err}")
+            tune.report(failed)
 
     if batched:
         from multinav.rllib.batch import run_batch
@@ -306,6 +311,7 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
             return f"{names[trial_key(trial.config)]}-{trial.trial_id}"
 
         first = pending[0][0]
+        progress = _progress_callback(len(pending), log)
         tuner = tune.Tuner(
             tune.with_resources(tune.with_parameters(_trial, plan=plan), {"cpu": 1}),
             # Each trial's config exactly as given; Tune resolves a preset config against the space's keys.
@@ -317,11 +323,13 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
             run_config=tune.RunConfig(storage_path=str(Path(first.out) / ".tune"),
                                       name=session or (first.name if len({e.name for e, _ in pending}) == 1
                                                        else "multi"),
-                                      verbose=0, callbacks=[_progress_callback(len(pending), log), _json_logger(),
+                                      verbose=0, callbacks=[progress, _json_logger(),
                                                             _interrupt_callback()],
                                       failure_config=tune.FailureConfig(max_failures=0)),
         )
         tuner.fit()
+    if progress.os_errors:  # e.g. a disk that filled up: what finished is kept, the same command resumes the rest
+        raise OSError(*progress.os_errors[0])
 
 
 def _interrupt_callback():
@@ -361,7 +369,7 @@ def _progress_callback(total: int, log):
 
     class Progress(Callback):
         def __init__(self):
-            self.done, self.last = 0, {}
+            self.done, self.last, self.os_errors = 0, {}, []
 
         def on_trial_result(self, iteration, trials, trial, result, **info):
             run, event = result.get("run"), result.get("event")
@@ -369,6 +377,8 @@ def _progress_callback(total: int, log):
                 log(f"{run}: {result['message']}")
                 return
             if event in ("finished", "failed"):
+                if "os_error" in result:
+                    self.os_errors.append(json.loads(result["os_error"]))
                 self.done += 1
                 tail = "done" if event == "finished" else f"FAILED: {result['error']}"
                 log(f"{run}: {tail} [{self.done}/{total} runs]")

@@ -8,7 +8,8 @@ trials run in this process too (:func:`in_process_trials`), since what is tested
 """
 
 import json
-import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ from multinav import runs
 from multinav.__main__ import main
 from multinav.hierarchy import load_experiment
 from multinav.runs import provenance, run_one, write_run_record
+from test_validation import tmpfs  # noqa: F401 - a fixture: a small tmpfs (root only)
 
 ROOT = Path(__file__).resolve().parent.parent
 ROOMS4 = str(ROOT / "experiments/fig2a/rooms4-q.yaml")
@@ -261,3 +263,30 @@ def test_a_checkpoint_without_checksums_is_damaged_and_passed_over(tmp_path, mon
     assert notices == [f"damaged checkpoint {newest / 'meta.json'}: records no checksums to verify the checkpoint's "
                        "files against; resuming from checkpoint_000000200"]
     assert (run / "logs/continuous/evaluation.csv").read_text() == whole  # the same run as the uninterrupted one
+
+
+# ====================================================================================================== OS failures
+def test_a_disk_filling_up_during_a_deep_run_is_one_line_and_the_resume_is_the_same_run(tmp_path, monkeypatch,
+                                                                                       tmpfs):
+    """Before: Ray and Tune tracebacks, exit 1, a stray .tmp_checkpoint. Now: one line naming the checkpoint, exit 2,
+    nothing partial; with space again, the same command ends the run as an uninterrupted one does."""
+    monkeypatch.chdir(tmp_path)
+    corridor(total_steps=1000)
+    whole = trained("corridor.yaml", out="whole")
+    disk = tmpfs("size=1200k")  # two checkpoints (about 450 kB each) fit, not a third
+    out = str(disk.relative_to(tmp_path) / "out")
+    command = [sys.executable, "-m", "multinav", "train", "--params", "corridor.yaml", "--out", out]
+    full = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert full.returncode == 2, full.stderr[-3000:]
+    checkpoint = tmp_path / out / "corridor-dqn/seed0/models/continuous/checkpoint_000000600"
+    assert full.stderr.splitlines()[-1] == f"error: {checkpoint}: No space left on device", full.stderr[-3000:]
+    assert "Traceback" not in full.stderr and "ERROR" not in full.stderr, full.stderr[-3000:]
+    assert not [p for p in (tmp_path / out).rglob("*") if p.name.startswith(".") and ".tmp" in p.name]
+    assert not (tmp_path / out / "corridor-dqn/seed0/finished.json").exists()
+
+    subprocess.run(["mount", "-o", "remount,size=8m", str(disk)], check=True)
+    resumed = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    for log in ("evaluation.csv", "episodes.csv"):
+        assert (tmp_path / out / f"corridor-dqn/seed0/logs/continuous/{log}").read_bytes() == \
+            (whole / f"logs/continuous/{log}").read_bytes(), log

@@ -547,8 +547,10 @@ class DeepLevelTrainer:
         shutil.rmtree(tmp, ignore_errors=True)
         try:
             self._write_checkpoint(run, tmp)
-        except BaseException:
+        except BaseException as err:
             shutil.rmtree(tmp, ignore_errors=True)  # e.g. a disk that filled up: no half-written checkpoint left
+            if isinstance(err, OSError) and err.errno is not None and err.filename is None:  # pyarrow's: say where
+                raise OSError(err.errno, os.strerror(err.errno), str(final)) from err
             raise
         shutil.rmtree(final, ignore_errors=True)
         os.replace(tmp, final)
