@@ -286,6 +286,9 @@ class EnvConfig:
                   "edges can only be changed on an abstract_rooms level")
 
 
+LOGIC_NAMES = {"ltlf": "LTLf", "ldlf": "LDLf"}
+
+
 @dataclass
 class TaskConfig:
     """The task composed with the dynamics: an LTLf or LDLf formula over a fluent set, or an alias of the paper's.
@@ -320,7 +323,13 @@ class TaskConfig:
         try:
             parse(self.formula, self.kind)
         except FormulaError as err:
-            raise ConfigError(f"{where}.formula", str(err)) from None
+            other = "ltlf" if self.kind == "ldlf" else "ldlf"
+            try:
+                parse(self.formula, other)
+                hint = f"; it parses as {LOGIC_NAMES[other]}: set {where}.kind={other}"
+            except FormulaError:
+                hint = ""
+            raise ConfigError(f"{where}.formula", f"{err} (read as {LOGIC_NAMES[self.kind]}, the task's kind{hint})") from None
 
     def formula_form(self) -> tuple[str, str, str]:
         """(logic, formula, fluent set) of this task, aliases included (a config built in code is not validated)."""

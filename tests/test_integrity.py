@@ -290,3 +290,32 @@ def test_a_disk_filling_up_during_a_deep_run_is_one_line_and_the_resume_is_the_s
     for log in ("evaluation.csv", "episodes.csv"):
         assert (tmp_path / out / f"corridor-dqn/seed0/logs/continuous/{log}").read_bytes() == \
             (whole / f"logs/continuous/{log}").read_bytes(), log
+
+
+@pytest.mark.parametrize("formula, what", [
+    ("(" * 5000 + "yellow" + ")" * 5000, "nested more than 200 levels deep"),
+    ("!" * 5000 + "yellow", "nested more than 200 levels deep"),
+    (" -> ".join(["yellow"] * 3000), "nested more than 200 levels deep"),
+    (" & ".join(["F yellow"] * 3000), "a syntax tree 3001 operators deep, at most 200"),
+    ("<" + ";".join(["true"] * 3000) + ">end", "a syntax tree 3001 operators deep, at most 200"),
+])
+def test_formulas_too_deep_or_too_long_are_one_line(tmp_path, monkeypatch, capsys, formula, what):
+    """Before: RecursionError tracebacks. The same shapes within the limit compile (tests/test_logic.py)."""
+    monkeypatch.chdir(tmp_path)
+    kind = "ldlf" if formula.startswith("<") else "ltlf"
+    err = error_of(capsys, ["train", "--out", "out", "--set", f"levels.grid.task.kind={kind}",
+                            "--set", f"levels.grid.task.formula={json.dumps(formula)}"])
+    assert err.startswith("error: levels.grid.task.formula: position ") and what in err, err
+    err = error_of(capsys, ["automaton", "--logic", kind, "--formula", formula])
+    assert err.startswith("error: --formula: position ") and what in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_formula_of_the_wrong_logic_says_which_it_was_read_as(tmp_path, monkeypatch, capsys):
+    """Before: `position 2: expected an operator...` on an LDLf task, with no word of LDLf."""
+    monkeypatch.chdir(tmp_path)
+    err = error_of(capsys, ["train", "--out", "out", "--set", "levels.grid.task.formula=F(magenta)"])
+    assert err == ("error: levels.grid.task.formula: position 2: expected an operator or the end of the formula, "
+                   "got '(' (read as LDLf, the task's kind; it parses as LTLf: set levels.grid.task.kind=ltlf)\n")
+    err = error_of(capsys, ["train", "--out", "out", "--set", "levels.grid.task.formula=F(magenta"])
+    assert err.endswith("(read as LDLf, the task's kind)\n"), err

@@ -384,3 +384,18 @@ def test_flloat_cross_check():
             trace = random_trace(rng, rng.randint(1, 5))
             assert accepts(dfa, trace) == theirs.truth([{a: a in s for a in ATOMS} for s in trace], 0), \
                 (flloat_text(tree), trace)
+
+
+def test_formulas_at_the_depth_limit_compile_from_a_deep_stack():
+    """Nesting and chains up to MAX_DEPTH compile, also from a caller already deep in its stack (a Tune trial)."""
+    from multinav.envs.logic import MAX_DEPTH, compile_formula
+
+    n = MAX_DEPTH - 2
+    formulas = [("(" * n + "yellow" + ")" * n, "ltlf"), ("!" * n + "yellow", "ltlf"),
+                (" -> ".join(["yellow"] * n), "ltlf"), (" & ".join(["F yellow"] * n), "ltlf"),
+                ("<true>" * n + "end", "ldlf"), ("<" + ";".join(["true"] * n) + ">end", "ldlf")]
+
+    def deep(k: int) -> list:
+        return deep(k - 1) if k else [len(compile_formula(text, logic).delta) for text, logic in formulas]
+
+    assert deep(600) == [3, 3, 2, 2, n + 2, n + 2]

@@ -307,7 +307,7 @@ def test_formula_task_config_errors():
     assert error({"kind": "ltlf", "fluents": "rooms"}) == "lvl.task.formula: an ltlf task needs a formula"
     assert error({"kind": "ltlf", "formula": "F gray"}).startswith("lvl.task.fluents: a formula needs")
     assert error({"kind": "ltlf", "formula": "F (gray", "fluents": "rooms"}) == (
-        "lvl.task.formula: position 8: expected ')', got the end of the formula")
+        "lvl.task.formula: position 8: expected ')', got the end of the formula (read as LTLf, the task's kind)")
     assert error({"kind": "ltlf", "formula": "F purple", "fluents": "rooms"}) == (
         "lvl.task.formula: atom 'purple' is not a fluent of rooms (its fluents: brown, gray, blue, green, orange, "
         "pink, red, yellow)")

@@ -34,6 +34,8 @@ failure sink (a rejecting state that loops on everything) explicit.
 from __future__ import annotations
 
 import re
+import sys
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from multinav.envs.tasks import DFA
@@ -41,6 +43,9 @@ from multinav.envs.tasks import DFA
 LOGICS = ("ltlf", "ldlf")
 #: The automaton reads all 2^n interpretations of its n atoms: beyond this many atoms the table is too large.
 MAX_ATOMS = 12
+#: Deepest nesting (parentheses, prefix operators, modalities, right-associative chains) and deepest syntax tree
+#: (each operator of a chain one level) of a formula: parsing and compiling recurse along them.
+MAX_DEPTH = 200
 
 
 class FormulaError(ValueError):
@@ -226,7 +231,7 @@ class _Parser:
     def __init__(self, text: str, logic: str):
         if logic not in LOGICS:
             raise ValueError(f"logic must be one of {list(LOGICS)}, got {logic!r}")
-        self.tokens, self.i, self.logic = _tokens(text), 0, logic
+        self.tokens, self.i, self.logic, self.depth = _tokens(text), 0, logic, 0
         self.keywords = KEYWORDS[logic]
 
     # ---------------------------------------------------------------- tokens
@@ -263,7 +268,7 @@ class _Parser:
         left = operand()
         while self.peek in ops:
             token, pos = self.take()
-            right = self.ltlf_binary(ops, operand, right_assoc) if right_assoc else operand()
+            right = self.nested(lambda: self.ltlf_binary(ops, operand, right_assoc)) if right_assoc else operand()
             left = ops[token](left, right, pos=pos)
             if right_assoc:
                 break
@@ -284,7 +289,21 @@ class _Parser:
     def ltlf_until(self) -> Node:
         return self.ltlf_binary({"U": Until, "R": Release}, self.ltlf_unary, right_assoc=True)
 
+    def nested(self, parse_level) -> Node:
+        """``parse_level()`` one nesting level deeper: every recursion of the grammar goes through here."""
+        if self.depth == MAX_DEPTH:
+            raise FormulaError(self.pos + 1, f"nested more than {MAX_DEPTH} levels deep (parentheses, prefix operators, "
+                                             "modalities, chains of -> U R)")
+        self.depth += 1
+        try:
+            return parse_level()
+        finally:
+            self.depth -= 1
+
     def ltlf_unary(self) -> Node:
+        return self.nested(self._ltlf_unary)
+
+    def _ltlf_unary(self) -> Node:
         unary = {"!": Not, "X": Next, "WX": WeakNext, "F": Eventually, "G": Always}
         if self.peek in unary:
             token, pos = self.take()
@@ -346,13 +365,16 @@ class _Parser:
         while self.peek in ops:
             token, pos = self.take()
             right_assoc = token == "->"
-            right = self.ldlf_bool(level if right_assoc else level + 1)
+            right = self.nested(lambda: self.ldlf_bool(level)) if right_assoc else self.ldlf_bool(level + 1)
             left = ops[token](self.as_formula(left), self.as_formula(right), pos=pos)
             if right_assoc:
                 break
         return left
 
     def ldlf_prefix(self) -> Node:
+        return self.nested(self._ldlf_prefix)
+
+    def _ldlf_prefix(self) -> Node:
         token, pos = self.peek, self.pos
         if token == "!":
             self.take()
@@ -381,7 +403,37 @@ class _Parser:
 
 def parse(text: str, logic: str) -> Node:
     """The syntax tree of an LTLf or LDLf formula; :class:`FormulaError` (position, what was expected) otherwise."""
-    return _Parser(text, logic).parse()
+    with _deep_recursion():
+        tree = _Parser(text, logic).parse()
+    depth = _depth(tree)
+    if depth > MAX_DEPTH:
+        raise FormulaError(1, f"a syntax tree {depth} operators deep, at most {MAX_DEPTH}: write it with fewer "
+                              "nested or chained operators")
+    return tree
+
+
+def _depth(tree: Node) -> int:
+    """Height of a syntax tree, without recursion (the tree may be too deep for it)."""
+    deepest, stack = 0, [(tree, 1)]
+    while stack:
+        node, depth = stack.pop()
+        deepest = max(deepest, depth)
+        stack.extend((child, depth + 1) for child in vars(node).values() if isinstance(child, Node))
+    return deepest
+
+
+@contextmanager
+def _deep_recursion():
+    """Room for the recursive descent over a formula of :data:`MAX_DEPTH` levels (a dozen frames per level at most),
+    wherever the caller's stack already is (e.g. inside a Tune trial)."""
+    limit, depth, frame = sys.getrecursionlimit(), 0, sys._getframe()
+    while frame is not None:
+        depth, frame = depth + 1, frame.f_back
+    sys.setrecursionlimit(max(limit, depth + 16 * MAX_DEPTH))
+    try:
+        yield
+    finally:
+        sys.setrecursionlimit(limit)
 
 
 # ====================================================================================================== printer
@@ -747,6 +799,11 @@ def canonical(rows: list[list[int]], accepting: list[bool], initial: int, atoms:
 
 def compile_tree(tree: Node, logic: str) -> DFA:
     """The minimal DFA (canonical numbering) of a parsed formula: it accepts the nonempty traces satisfying it."""
+    with _deep_recursion():
+        return _compile_tree(tree, logic)
+
+
+def _compile_tree(tree: Node, logic: str) -> DFA:
     atoms = atoms_of(tree)
     if len(atoms) > MAX_ATOMS:
         raise FormulaError(1, f"{len(atoms)} atoms, at most {MAX_ATOMS}: the automaton reads all 2^n "
