@@ -83,7 +83,7 @@ def check_seeds(seeds: list[int], where: str) -> None:
 def read_yaml(path: str | Path) -> Any:
     """A YAML file's data; a missing file, text that is not UTF-8 and bad YAML are one-line errors naming it."""
     file = Path(path)
-    check(file.is_file(), str(path), "no such file")
+    check(file.is_file(), str(path), "not a regular file" if file.exists() else "no such file")
     try:
         text = read_utf8(file)
     except ValueError as err:
@@ -154,7 +154,10 @@ def check_writable_dir(path: str | Path, where: str) -> None:
     check(existing.is_dir(), where, f"cannot create {target}: {existing} is not a directory")
     check(os.access(existing, os.W_OK | os.X_OK), where, f"cannot write to {existing} "
           f"({'read-only file system' if _read_only(existing) else 'permission denied'})")
-    check(shutil.disk_usage(existing).free > 0, where, f"no space left on the device of {existing}")
+    usage = shutil.disk_usage(existing)
+    check(usage.total > 0, where, f"cannot create {target}: {existing} is on a virtual file system, "
+          "which holds no files")
+    check(usage.free > 0, where, f"no space left on the device of {existing}")
 
 
 def _read_only(path: Path) -> bool:

@@ -211,14 +211,22 @@ def _derived(raw: dict, folder: Path, where: str) -> dict:
 def resolve_paths(exp: ExperimentConfig) -> ExperimentConfig:
     """Absolute ``out`` and ``shaping.from`` run directories: libraries below (pyarrow under RLlib's checkpoints,
     Tune's trial actors in their own working directories) must never see a path relative to some cwd."""
-    exp.out = str(Path(exp.out).expanduser().resolve())
+    exp.out = resolve_path(exp.out, "out")
     names = {level.name for level in exp.levels}
     for level in exp.levels:
         if "\n" not in level.env.map and Path(level.env.map).is_file():
-            level.env.map = str(Path(level.env.map).resolve())
+            level.env.map = resolve_path(level.env.map, f"levels.{level.name}.env.map")
         if level.shaping is not None and level.shaping.source not in names:
-            level.shaping.source = str(Path(level.shaping.source).expanduser().resolve())
+            level.shaping.source = resolve_path(level.shaping.source, f"levels.{level.name}.shaping.from")
     return exp
+
+
+def resolve_path(path: str, where: str) -> str:
+    """``path`` absolute, symbolic links followed; a loop of links is a :class:`ConfigError`."""
+    try:
+        return str(Path(path).expanduser().resolve())
+    except RuntimeError as err:  # pathlib's "Symlink loop from ..."
+        raise ConfigError(where, f"{path}: a loop of symbolic links ({err})") from None
 
 
 def _named_level(raw: dict, index: int) -> LevelConfig:

@@ -8,6 +8,7 @@ trials run in this process too (:func:`in_process_trials`), since what is tested
 """
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -319,3 +320,31 @@ def test_a_formula_of_the_wrong_logic_says_which_it_was_read_as(tmp_path, monkey
                    "got '(' (read as LDLf, the task's kind; it parses as LTLf: set levels.grid.task.kind=ltlf)\n")
     err = error_of(capsys, ["train", "--out", "out", "--set", "levels.grid.task.formula=F(magenta"])
     assert err.endswith("(read as LDLf, the task's kind)\n"), err
+
+
+LONG = "x" * 300  # longer than a file name may be (255 bytes on Linux file systems)
+OS_FAULTS = [
+    (["train", "--out", LONG], LONG, "File name too long"),
+    (["train", "--out", f"{LONG}/out"], LONG, "File name too long"),
+    (["plot", "fig2a", "--out", LONG], LONG, "File name too long"),
+    (["reproduce", "fig2a", "--figures", LONG], LONG, "File name too long"),
+    (["train", "--params", f"{LONG}.yaml"], f"{LONG}.yaml", "File name too long"),
+    (["test", "--params", ROOMS4, "--load", LONG], LONG, "File name too long"),
+    (["train", "--out", "/proc/nope"], "--out: cannot create /proc/nope", "virtual file system"),
+    (["reproduce", "fig2a", "--figures", "/proc/nope"], "--figures: cannot create", "virtual file system"),
+    (["train", "--out", "loop/out"], "out: loop/out", "a loop of symbolic links"),
+    (["train", "--params", "folder"], "folder", "not a regular file"),
+    (["train", "--params", "/dev/null"], "/dev/null", "not a regular file"),
+]
+
+
+@pytest.mark.parametrize("argv, where, what", OS_FAULTS, ids=[" ".join(a)[:60] for a, _, _ in OS_FAULTS])
+def test_operating_system_limits_on_paths_are_one_line(tmp_path, monkeypatch, capsys, argv, where, what):
+    """Before: `--out /proc/nope` said "no space left on the device", a symbolic-link loop was a traceback."""
+    monkeypatch.chdir(tmp_path)
+    os.symlink("loop", "loop")
+    Path("folder").mkdir()
+    before = sorted(tmp_path.rglob("*"))
+    err = error_of(capsys, argv)
+    assert err.startswith("error: ") and where in err and what in err, err
+    assert sorted(tmp_path.rglob("*")) == before
