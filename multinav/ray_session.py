@@ -2,11 +2,12 @@
 
 A local instance lives in ``<root>/<driver pid>/`` (``root`` = ``$MULTINAV_RAY_TEMP``, default
 ``/tmp/multinav-ray-<uid>``; short, since Ray's socket paths must stay under 108 bytes), with ``owner.json`` naming
-the driver. Every Ray process of that instance carries the directory in its command line, so on any exit of ours (an
-error, Ctrl-C, even during ``ray.init``) the ones ``ray.shutdown`` left behind are ended by it; and a driver killed
-with SIGKILL, which cannot clean up, leaves a directory whose owner is gone: the next command ends that directory's
-processes and removes it before starting its own instance. Processes of other users, other directories, or a live
-driver's instance are never touched. A cluster given by ``--address`` is someone else's: we only connect to it.
+the driver and the mark its instance's processes inherit in their environment. On any exit of ours (an error,
+Ctrl-C, even during ``ray.init``) the marked processes ``ray.shutdown`` left behind are ended; and a driver killed
+with SIGKILL, which cannot clean up, leaves a directory whose owner is gone: the next command ends that instance's
+marked processes and removes the directory before starting its own instance. Processes without the mark (even one
+naming the directory, such as a ``tail -f`` of its log), of other users, or of a live driver's instance are never
+touched. A cluster given by ``--address`` is someone else's: we only connect to it.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0
 TERMINATE_GRACE = 3.0
 #: What ray.init raises when the raylet has not registered within Ray's own wait (30 s, fixed in ray._private.node).
 STARTUP_TIMEOUT = "timed out during startup"
+#: The environment variable marking every process of one local instance (see :func:`_session_processes`).
+INSTANCE_VARIABLE = "MULTINAV_RAY_INSTANCE"
 
 
 class RayStartError(RuntimeError):
@@ -145,11 +148,15 @@ def _start_local(session: Path) -> None:
     started once more, said on stderr; a second timeout is a :class:`RayStartError`."""
     import ray
 
+    started = _start_time(os.getpid())
+    instance = f"{session}@{started}"
     for attempt in (1, 2):
         session.mkdir(parents=True, exist_ok=True)
-        (session / "owner.json").write_text(json.dumps({"pid": os.getpid(), "started": _start_time(os.getpid())}))
+        (session / "owner.json").write_text(json.dumps({"pid": os.getpid(), "started": started,
+                                                        "instance": instance}))
         try:
-            ray.init(num_cpus=local_cpus(), include_dashboard=False, log_to_driver=False, _temp_dir=str(session))
+            with _marked(instance):
+                ray.init(num_cpus=local_cpus(), include_dashboard=False, log_to_driver=False, _temp_dir=str(session))
             return
         except Exception as err:  # Ray raises a bare Exception for it
             if STARTUP_TIMEOUT not in str(err):
@@ -164,8 +171,24 @@ def _start_local(session: Path) -> None:
                         "machine is overloaded; run the command again when it is not")
 
 
+@contextmanager
+def _marked(instance: str) -> Iterator[None]:
+    """Processes started in the block (Ray's, and the workers they start) inherit :data:`INSTANCE_VARIABLE`; this
+    process keeps no trace of it, so that what it starts later is not taken for Ray's."""
+    before = os.environ.get(INSTANCE_VARIABLE)
+    os.environ[INSTANCE_VARIABLE] = instance
+    try:
+        yield
+    finally:
+        if before is None:
+            del os.environ[INSTANCE_VARIABLE]
+        else:
+            os.environ[INSTANCE_VARIABLE] = before
+
+
 def end_session(session: Path) -> None:
-    """End every process of ours still running in ``session`` and remove the directory."""
+    """End every process that the instance of ``session`` started, if any is still running, and remove the
+    directory."""
     import psutil
 
     procs = _session_processes(session)
@@ -220,17 +243,24 @@ def _start_time(pid: int) -> float | None:
 
 
 def _session_processes(session: Path) -> list:
-    """Our user's processes (not this one) whose command line names ``session``: Ray's, for that instance."""
+    """The processes that the instance of ``session`` started and that still run: those of our user whose
+    environment carries the instance's mark (``owner.json``'s ``instance``: the directory and its driver's start time,
+    so never a later driver's). A command line naming the directory proves nothing (a ``tail -f`` of its log; Ray's
+    workers rename theirs), and a list of pids written after ``ray.init`` would miss what a driver killed during it
+    had started."""
     import psutil
 
-    path = str(session)
-    inside = path + os.sep
+    try:
+        instance = json.loads((session / "owner.json").read_text())["instance"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []  # owner.json is written before Ray starts: without it, nothing was started
     found = []
-    for proc in psutil.process_iter(["pid", "uids", "cmdline"]):
-        info = proc.info
-        if info["pid"] == os.getpid() or not info["cmdline"] or info["uids"] is None \
-                or info["uids"].real != os.getuid():
+    for proc in psutil.process_iter(["pid", "uids"]):
+        if proc.info["pid"] == os.getpid() or proc.info["uids"] is None or proc.info["uids"].real != os.getuid():
             continue
-        if any(arg == path or arg.endswith("=" + path) or inside in arg for arg in info["cmdline"]):
-            found.append(proc)
+        try:
+            if proc.environ().get(INSTANCE_VARIABLE) == instance:
+                found.append(proc)
+        except psutil.Error:  # ended meanwhile, or a process whose environment is not ours to read
+            continue
     return found

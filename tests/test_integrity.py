@@ -9,8 +9,10 @@ trials run in this process too (:func:`in_process_trials`), since what is tested
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -348,3 +350,39 @@ def test_operating_system_limits_on_paths_are_one_line(tmp_path, monkeypatch, ca
     err = error_of(capsys, argv)
     assert err.startswith("error: ") and where in err and what in err, err
     assert sorted(tmp_path.rglob("*")) == before
+
+
+# ====================================================================================================== Ray clean-up
+def test_a_stale_ray_directory_is_cleaned_of_its_instances_processes_only(tmp_path, monkeypatch):
+    """Before: every process of the user whose command line named the stale directory was ended (a `tail -f` of its
+    log). Now: only the processes its instance started (they carry its mark), not another instance's either."""
+    from multinav.ray_session import INSTANCE_VARIABLE, _start_time
+
+    monkeypatch.chdir(tmp_path)
+    root = Path(tempfile.mkdtemp(prefix="mnray", dir="/tmp"))  # short: Ray's socket paths
+    gone = subprocess.Popen(["sleep", "0"])  # the driver, killed long ago
+    started = _start_time(gone.pid)
+    gone.wait()
+    stale = root / str(gone.pid)
+    (stale / "logs").mkdir(parents=True)
+    (stale / "logs/raylet.out").write_text("")
+    instance = f"{stale}@{started}"
+    (stale / "owner.json").write_text(json.dumps({"pid": gone.pid, "started": started, "instance": instance}))
+    env = {k: v for k, v in os.environ.items() if k != INSTANCE_VARIABLE}
+    raylet = subprocess.Popen(["sleep", "600"], env={**env, INSTANCE_VARIABLE: instance})  # what it started
+    other = subprocess.Popen(["sleep", "600"], env={**env, INSTANCE_VARIABLE: f"{stale}@{started + 1}"})
+    tail = subprocess.Popen(["tail", "-f", str(stale / "logs/raylet.out")], env=env)
+    try:
+        command = [sys.executable, "-m", "multinav", "train", "--params", ROOMS4, "--runs", "1", "--out", "out",
+                   "--set", "levels.grid.algorithm.total_steps=1000"]
+        done = subprocess.run(command, env={**env, "MULTINAV_RAY_TEMP": str(root)}, capture_output=True, text=True,
+                              timeout=600)
+        assert done.returncode == 0, done.stderr[-3000:]
+        assert raylet.wait(timeout=10) is not None and not stale.exists()
+        assert tail.poll() is None and other.poll() is None
+        assert list(root.iterdir()) == []  # the command's own instance ended too
+    finally:
+        for proc in (raylet, other, tail):
+            proc.kill()
+            proc.wait()
+        shutil.rmtree(root, ignore_errors=True)
