@@ -58,7 +58,7 @@ def check_address(address: str) -> None:
     """One-line error, within :data:`CONNECT_TIMEOUT`, if no Ray cluster answers at ``address``; checked before
     anything is written. ``ray.init`` would retry for minutes, on an address where nothing listens as well as on one
     where something else does (measured: over 200 s on a port that accepts and stays silent); Ray's GCS and Ray
-    Client server speak gRPC, so an HTTP/2 server answering our connection preface is what is asked of the
+    Client server speak gRPC, so a gRPC server answering a call (:func:`_grpc_request`) is what is asked of the
     address."""
     host_port = _bootstrap_address(address)
     host, _, port = host_port.rpartition(":")
@@ -67,20 +67,64 @@ def check_address(address: str) -> None:
     deadline = time.monotonic() + CONNECT_TIMEOUT
     try:
         with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT) as sock:
-            sock.sendall(HTTP2_PREFACE)
-            answer = b""
-            while len(answer) < 9:  # the header of the server's first frame, which must be SETTINGS (type 4)
-                sock.settimeout(max(0.01, deadline - time.monotonic()))
-                chunk = sock.recv(9 - len(answer))
-                if not chunk:
-                    break
-                answer += chunk
+            sock.sendall(HTTP2_PREFACE + _grpc_request(host_port))
+            status = _response_status(sock, deadline)
     except OSError as err:
         reason = "no answer" if isinstance(err, (socket.timeout, TimeoutError)) else err.strerror or str(err)
         raise ConfigError("--address", f"no Ray cluster reachable at {host_port} within {CONNECT_TIMEOUT:g} s "
                           f"({reason})") from None
-    if len(answer) < 9 or answer[3] != 4:
+    if status != HPACK_STATUS_200:
         raise ConfigError("--address", f"{host_port} answers, but not as a Ray cluster (no gRPC server there)")
+
+
+#: The first byte of a response header block whose status is 200 (HPACK's static table, entry 8): what a gRPC
+#: server answers to any call, an unknown method included. An HTTP/2 server or proxy that is no gRPC server answers
+#: another status (a proxy seen here accepts every address and says 404, which made ray.init retry for 24 s).
+HPACK_STATUS_200 = 0x88
+
+
+def _grpc_request(authority: str) -> bytes:
+    """An HTTP/2 HEADERS frame (stream 1) of a gRPC call, HPACK literals without Huffman coding, then its DATA frame
+    (an empty message, end of stream)."""
+    def literal(index: int, value: str) -> bytes:  # a literal header field without indexing, name from the table
+        head = bytes([index]) if index < 15 else bytes([15, index - 15])
+        return head + bytes([len(value)]) + value.encode()
+
+    block = (bytes([0x83, 0x86])  # :method POST, :scheme http
+             + literal(4, "/ray.rpc.NodeInfoGcsService/GetClusterId") + literal(1, authority)
+             + literal(31, "application/grpc") + b"\x00\x02te\x08trailers")
+    headers = len(block).to_bytes(3, "big") + bytes([1, 4]) + (1).to_bytes(4, "big") + block  # END_HEADERS
+    data = (5).to_bytes(3, "big") + bytes([0, 1]) + (1).to_bytes(4, "big") + bytes(5)  # END_STREAM
+    return headers + data
+
+
+def _response_status(sock: socket.socket, deadline: float) -> int | None:
+    """The first byte of the server's response header block on stream 1, or None if it ends the connection or the
+    stream first (frames: 9-byte header, then the payload)."""
+    def read(n: int) -> bytes:
+        out = b""
+        while len(out) < n:
+            sock.settimeout(max(0.01, deadline - time.monotonic()))
+            chunk = sock.recv(n - len(out))
+            if not chunk:
+                return b""
+            out += chunk
+        return out
+
+    first = True
+    while True:
+        header = read(9)
+        if len(header) < 9 or (first and header[3] != 4):  # an HTTP/2 server's first frame is SETTINGS
+            return None
+        first = False
+        length, kind, flags, stream = int.from_bytes(header[:3], "big"), header[3], header[4], \
+            int.from_bytes(header[5:9], "big") & 0x7FFFFFFF
+        payload = read(length) if length else b""
+        if len(payload) < length or kind == 7 or (kind == 3 and stream == 1):  # GOAWAY, RST_STREAM
+            return None
+        if kind == 1 and stream == 1:  # HEADERS: skip the padding length and priority fields if flagged
+            skip = (1 if flags & 0x8 else 0) + (5 if flags & 0x20 else 0)
+            return payload[skip] if len(payload) > skip else None
 
 
 def _bootstrap_address(address: str) -> str:

@@ -21,6 +21,7 @@ from multinav import evaluation, ray_session
 from multinav.__main__ import main
 from multinav.evaluation import TABULAR_COLUMNS, EvaluationLog
 from multinav.hierarchy import load_experiment
+from multinav.runs import provenance, write_run_record
 from multinav.tuning import load_tune
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -189,15 +190,16 @@ def test_tune_exits_1_and_ranks_nothing_when_no_point_is_complete(tmp_path, monk
     assert list(Path("out").glob("grid-ranking*")) == []
 
 
-def _finished_run(run_dir: Path, level: str = "grid") -> Path:
-    """A run as `train` leaves it (finished.json, the bottom level's evaluation.csv), without training it."""
+def _finished_run(exp, seed: int, level: str = "grid") -> Path:
+    """A run as `train` leaves it (run.yaml, finished.json, the bottom level's evaluation.csv), without training it."""
+    run_dir = write_run_record(exp, seed, provenance())
     log = EvaluationLog(run_dir / "logs" / level / "evaluation.csv", TABULAR_COLUMNS)
     for step, exact in ((0, 50.0), (1000, 20.0), (2000, 12.0)):
         log.append({"step": step, "total_step": step, "length_mean": exact, "length_std": 0.0, "success_rate": 1.0,
                     "return_mean": 0.5, "exact_length": exact, "optimal_length": 11.48, "exact_value": 0.5,
                     "optimal_value": 0.8})
     log.write()
-    (run_dir / "finished.json").write_text(json.dumps({"seed": 0}))
+    (run_dir / "finished.json").write_text(json.dumps({"seed": seed, "levels": {}}))
     return run_dir / "logs" / level / "evaluation.csv"
 
 
@@ -211,7 +213,7 @@ def test_a_damaged_evaluation_csv_of_a_finished_run_is_an_error_naming_it(tmp_pa
                                                                           what):
     monkeypatch.chdir(tmp_path)
     exp = load_experiment(ROOMS4, ["out=out", "runs=1"])
-    path = _finished_run(exp.run_dir(0))
+    path = _finished_run(exp, 0)
     path.write_text(damage)
     assert main(["train", "--params", ROOMS4, "--runs", "1", "--out", "out"]) == 2
     err = capsys.readouterr().err
@@ -225,7 +227,7 @@ def test_a_full_disk_while_writing_is_one_line_and_leaves_no_file(tmp_path, monk
     _, _, points = load_tune("grid.yaml", "out")
     for _, exp in points:
         for seed in exp.run_seeds:
-            _finished_run(exp.run_dir(seed))
+            _finished_run(exp, seed)
 
     def full(fd):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
