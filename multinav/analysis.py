@@ -232,7 +232,7 @@ def support_report(runs: list[str], episodes: int, step: int | None = None) -> s
     for run in runs:
         for r in support_of_run(run, episodes, step):
             end = "-" if r["failed_end_rows"] is None else f"{r['failed_end_rows']:.0f}"
-            lines.append(f"| {r['run']} | {r['step']} | {r['member']} | {r['success']:.2f} ({r['episodes']} episodes) "
+            lines.append(f"| {r['run']} | {r['step']} | {r['member']} | {r['success']:.2f} ({r['episodes']} episode{'s' if r['episodes'] != 1 else ''}) "
                          f"| {100 * r['sparse_share']:.0f}% | {r['median_rows']:.0f} | {end} |")
     lines.append("")
     lines.append(f"Near: same automaton state, within {SUPPORT_RADIUS} cells in (x, y); of the replay's rows at the "

@@ -103,7 +103,7 @@ def load_arm(exp, runs: str = "all", directory: Path | None = None) -> Arm | Non
     shaped = level.shaping is not None
     pair = level.algorithm.members(shaped) == 2
     kind = "DQN + our RS" if shaped else "Dueling DQN + a passive DQN (tandem)" if pair else "Dueling DQN"
-    return Arm(exp.name, f"{kind} ({exp.name}, {len(loaded)} seeds)", pair, level.env.time_limit,
+    return Arm(exp.name, f"{kind} ({exp.name}, {len(loaded)} seed{'s' if len(loaded) != 1 else ''})", pair, level.env.time_limit,
                level.evaluation.episodes, loaded)
 
 

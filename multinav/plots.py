@@ -328,7 +328,7 @@ def table_markdown(rows: list[dict], tolerance: float) -> str:
         if row["gap_area"] is None:
             gap, area = "-", "-"
         else:
-            gap, area = f"{row['final_gap_percent']:.2f}%", f"{row['gap_area']:.4g}"
+            gap, area = f"{round(row['final_gap_percent'], 2) + 0.0:.2f}%", f"{row['gap_area']:.4g}"  # no -0.00%
         lines.append(f"| {row['curve']} | {row['method']} | {cells[0]} | {cells[1]} | {gap} | {area} |")
     return "\n".join(lines) + "\n"
 

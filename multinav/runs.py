@@ -417,7 +417,7 @@ def summary_table(exp: ExperimentConfig, tolerance: float = 0.05) -> str:
             last = rows[-1]
             exact, optimal = last.get("exact_length"), last.get("optimal_length")
             if exact is not None and optimal:
-                gap = f"{100 * (exact - optimal) / optimal:6.1f}%"
+                gap = f"{round(100 * (exact - optimal) / optimal, 1) + 0.0:6.1f}%"  # + 0.0: no "-0.0%"
                 hit = next((r["total_step"] for r in rows if r["exact_length"] <= (1 + tolerance) * optimal), None)
                 exact_s, optimal_s, hit_s = f"{exact:7.2f}", f"{optimal:7.2f}", "never" if hit is None else str(hit)
             else:

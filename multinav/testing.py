@@ -63,7 +63,7 @@ def test_level(params: str, load: str, episodes: int | None, render: bool, level
               f"({env.model.n_states} states × {env.model.n_actions} actions)")
         outcomes = greedy_episodes(env, table.argmax(axis=1), episodes, seed, render, level.algorithm.gamma)
     lengths = [o[0] for o in outcomes]
-    print(f"{name}: {episodes} greedy episodes: length mean {np.mean(lengths):.2f} ± {np.std(lengths):.2f}, "
+    print(f"{name}: {episodes} greedy episode{'s' if episodes != 1 else ''}: length mean {np.mean(lengths):.2f} ± {np.std(lengths):.2f}, "
           f"success {np.mean([o[2] for o in outcomes]):.2f}, return mean {np.mean([o[1] for o in outcomes]):.4f}")
     return 0
 
@@ -74,15 +74,29 @@ def greedy_episodes(env, policy: np.ndarray, episodes: int, seed: int, render: b
     for episode in range(episodes):
         obs, _ = env.reset(seed=seed + episode)
         ret, discount, length, success = 0.0, 1.0, 0, False
+        if render:
+            print(episode_header(episode, episodes))
         while True:
             obs, reward, terminated, truncated, _ = env.step(int(policy[env.state_id(obs)]))
             ret += discount * reward
             discount *= gamma
             length += 1
             if render:
-                print(env.render(), end="\n\n")
+                print(f"step {length}:\n{env.render()}", end="\n\n")
             if terminated or truncated:
                 success = terminated
                 break
+        if render:
+            print(episode_footer(episode, episodes, length, success))
         outcomes.append((length, ret, success))
     return outcomes
+
+
+def episode_header(episode: int, episodes: int) -> str:
+    """The line before a rendered episode's frames (hundreds of frames look alike: where one ends must show)."""
+    return f"===== episode {episode + 1}/{episodes} ====="
+
+
+def episode_footer(episode: int, episodes: int, length: int, success: bool) -> str:
+    return f"===== end of episode {episode + 1}/{episodes}: {length} steps, " \
+           f"{'task done' if success else 'truncated at the time limit'} ====="

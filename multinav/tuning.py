@@ -202,7 +202,8 @@ def tune_command(path: str, address: str | None = None, out: str | None = None, 
     if address:
         check_address(address)
     exps = [exp for _, exp in points]
-    print(f"{name}: {len(points)} grid points × {len(cfg.seeds)} seeds = {len(points) * len(cfg.seeds)} runs; "
+    print(f"{name}: {len(points)} grid point{'s' if len(points) != 1 else ''} × {len(cfg.seeds)} "
+          f"seed{'s' if len(cfg.seeds) != 1 else ''} = {len(points) * len(cfg.seeds)} runs; "
           f"Tune's files (results, TensorBoard): {root / '.tune' / name}")
     # One trial per run, its config the point's swept keys and the seed (TensorBoard's HParams, ResultGrid).
     configs = {(exp.name, seed): {**{k: _hparam(v) for k, v in point.items()}, "seed": seed}

@@ -13,6 +13,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ import yaml
 from multinav import runs
 from multinav.__main__ import main
 from multinav.hierarchy import load_experiment
+from multinav.ray_session import CONNECT_TIMEOUT
 from multinav.runs import provenance, run_one, write_run_record
 from test_validation import tmpfs  # noqa: F401 - a fixture: a small tmpfs (root only)
 
@@ -386,3 +388,22 @@ def test_a_stale_ray_directory_is_cleaned_of_its_instances_processes_only(tmp_pa
             proc.kill()
             proc.wait()
         shutil.rmtree(root, ignore_errors=True)
+
+
+def test_an_address_answering_http2_but_not_grpc_is_one_line_at_once(tmp_path):
+    """Before: a proxy accepting every address and answering HTTP/2 with status 404 passed the check, and ray.init
+    printed 20 lines of gcs_client RpcErrors for 24 s."""
+    from test_validation import _listener
+
+    settings = bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+    not_found = bytes([0, 0, 1, 1, 4, 0, 0, 0, 1, 0x8D])  # HEADERS on stream 1: :status 404 (HPACK static entry 13)
+    server, held = _listener(settings + not_found)
+    start = time.monotonic()
+    result = subprocess.run([sys.executable, "-m", "multinav", "train", "--params", ROOMS4, "--out", "out",
+                             "--address", "127.0.0.1:%d" % server.getsockname()[1]], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=120)
+    elapsed = time.monotonic() - start
+    server.close()
+    assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr[-2000:]
+    assert result.stderr.startswith("error: --address: ") and "answers, but not as a Ray cluster" in result.stderr
+    assert list(tmp_path.iterdir()) == [] and elapsed < CONNECT_TIMEOUT + 30

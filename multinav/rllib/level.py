@@ -647,21 +647,25 @@ class DeepLevelTrainer:
 def run_episodes(env, policy: Callable[[Any], int], seeds: list[int], gamma: float,
                  render: bool = False) -> list[tuple[int, float, bool]]:
     """Episodes of a deterministic policy, episode i reset with ``seeds[i]``: (length, discounted return, success)."""
+    from multinav.testing import episode_footer, episode_header
+
     results = []
-    for seed in seeds:
+    for episode, seed in enumerate(seeds):
         obs, _ = env.reset(seed=seed)
         length, ret, discount = 0, 0.0, 1.0
         if render:
-            print(env.render())
+            print(f"{episode_header(episode, len(seeds))}\nstep 0:\n{env.render()}")
         while True:
             obs, reward, terminated, truncated, _ = env.step(policy(obs))
             length += 1
             ret += discount * reward
             discount *= gamma
             if render:
-                print(env.render())
+                print(f"step {length}:\n{env.render()}")
             if terminated or truncated:
                 results.append((length, ret, bool(terminated)))
+                if render:
+                    print(episode_footer(episode, len(seeds), length, bool(terminated)))
                 break
     return results
 

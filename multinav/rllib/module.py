@@ -36,6 +36,7 @@ seed's (an input with a leading group axis), or shared by all (no group axis).
 from __future__ import annotations
 
 import copy
+import logging
 import math
 from typing import Any
 
@@ -49,6 +50,17 @@ from ray.rllib.core.rl_module.apis import TargetNetworkAPI
 from ray.rllib.core.rl_module.torch.torch_rl_module import TorchRLModule
 
 from multinav.rllib.per_state import dueling_q, per_state_relu
+
+
+class _RLlibOwnDeprecation(logging.Filter):
+    """Drops the DeprecationWarning that RLlib's own ``RLModule.__init__`` logs on every module it builds (it makes
+    the ``RLModuleConfig`` it deprecates): it is about RLlib's code, not ours, and `test`/`analyze` printed it."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "RLModule(config=[RLModuleConfig object])" not in record.getMessage()
+
+
+logging.getLogger("ray._common.deprecation").addFilter(_RLlibOwnDeprecation())
 
 ACTIVE, PASSIVE = 0, 1
 STATE, AUTOMATON = "state", "automaton"
