@@ -46,8 +46,14 @@ DEEP = {"total_steps": 600, "learning_starts": 100, "checkpoint_interval": 300, 
 
 def readme_commands(text: str) -> tuple[list[str], int]:
     """The commands of the README's bash blocks in order, and how many blocks were skipped by a marker."""
-    commands, skipped, skip_next, block = [], 0, False, None
-    for number, line in enumerate(text.splitlines(), 1):
+    blocks = bash_blocks(text)
+    return [c for commands, skip in blocks if not skip for c in commands], sum(skip for _, skip in blocks)
+
+
+def bash_blocks(text: str) -> list[tuple[list[str], bool]]:
+    """The README's bash blocks in order: each one's commands, and whether a marker skips it."""
+    blocks, skip_next, block = [], False, None
+    for line in text.splitlines():
         stripped = line.strip()
         if block is None:
             if stripped.startswith(SKIP_MARKER):
@@ -58,15 +64,13 @@ def readme_commands(text: str) -> tuple[list[str], int]:
         if stripped != "```":
             block.append(line)
             continue
-        if skip_next:
-            skipped += 1
-        else:
-            joined = re.sub(r"\\\n\s*", "", "\n".join(block))  # continuation lines
-            commands += [c.strip() for c in joined.splitlines() if c.strip() and not c.strip().startswith("#")]
+        joined = re.sub(r"\\\n\s*", "", "\n".join(block))  # continuation lines
+        blocks.append(([c.strip() for c in joined.splitlines() if c.strip() and not c.strip().startswith("#")],
+                       skip_next))
         skip_next, block = False, None
     assert block is None, "README.md: a ```bash block is not closed"
     assert not skip_next, f"README.md: a {SKIP_MARKER} ...--> marker is not followed by a ```bash block"
-    return commands, skipped
+    return blocks
 
 
 def rewrite(command: str) -> str:
@@ -191,4 +195,69 @@ def test_readme_walkthrough(tmp_path):
     # What the README says of `test` without --episodes: one rendered episode of a deep level (the one it trained).
     deep = next(c for c in commands if c.startswith("python -m multinav test") and "models/continuous" in c)
     code, output = run(re.sub(r"--episodes \d+", "--render", deep), root, env)
-    assert code == 0 and "continuous: 1 greedy episodes" in output, output[-2000:]
+    assert code == 0 and "continuous: 1 greedy episode:" in output, output[-2000:]
+    assert "===== episode 1/1 =====" in output and "===== end of episode 1/1: " in output, output[-2000:]
+
+
+#: Options of the multinav commands whose value is a path the command reads.
+READ_OPTIONS = {"--params", "--load", "--replay"}
+
+
+def paths_read(argv: list[str]) -> list[str]:
+    """The paths a multinav command line reads: option values, `analyze`'s run directories, `plot`'s directory
+    targets (a target without '/' is a figure name)."""
+    read = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg in READ_OPTIONS]
+    positional = [a for i, a in enumerate(argv) if not a.startswith("-") and (i == 0 or not argv[i - 1].startswith("-"))]
+    if argv[0] == "analyze":
+        read += positional[2:]
+    if argv[0] == "plot":
+        read += [a for a in positional[1:] if "/" in a]
+    return read
+
+
+def run_dirs_made(argv: list[str]) -> list[Path]:
+    """The run directories a `train`, `reproduce` or `tune` command line makes (relative to the repository)."""
+    from multinav.__main__ import _experiment_from_args, build_parser
+    from multinav.plots import figure_experiments
+    from multinav.reproduce import TABULAR
+    from multinav.tuning import load_tune
+
+    args = build_parser().parse_args(argv)
+    if argv[0] == "train":
+        experiments = [_experiment_from_args(args)]
+    elif argv[0] == "reproduce":
+        figures = TABULAR if args.figure == "tabular" else [args.figure]
+        experiments = [exp for figure in figures for exp in figure_experiments(figure, args.out, args.seed)]
+    elif argv[0] == "tune":
+        experiments = [exp for _, exp in load_tune(args.params, args.out, args.overrides)[2]]
+    else:
+        return []
+    return [exp.run_dir(seed) for exp in experiments for seed in exp.run_seeds]
+
+
+def test_every_path_a_readme_command_reads_was_made_by_an_earlier_one(monkeypatch):
+    """A path a command reads (skipped blocks included: `bench dqn --replay` pointed at a directory that only the
+    hours-long `reproduce fig6` makes) is in the repository, or under or above a run directory that an earlier
+    command of a block that is run makes."""
+    import shlex
+
+    monkeypatch.chdir(REPO)
+    made: list[Path] = []
+    checked = 0
+    for command, skipped in [(c, skip) for commands, skip in bash_blocks(README.read_text()) for c in commands]:
+        words = shlex.split(command, comments=True)
+        if words[:3] != ["python", "-m", "multinav"]:
+            if words[:1] == ["cp"]:
+                made.append(Path(words[-1]).absolute())
+            continue
+        argv = words[3:]
+        for path in paths_read(argv):
+            target = Path(path).absolute()
+            checked += 1
+            assert target.exists() and not str(target).startswith(str(REPO / "outputs")) or any(
+                target == d or d in target.parents or target in d.parents for d in made), \
+                f"README: `{command}` reads {path}, which no earlier README command makes"
+        # A skipped block (hours of training) is not run by a reader following the README: it makes nothing.
+        if not skipped and not any(Path(p).absolute().is_relative_to(REPO / "outputs") for p in paths_read(argv)):
+            made += [d.absolute() for d in run_dirs_made(argv)]
+    assert checked >= 8
