@@ -407,3 +407,43 @@ def test_an_address_answering_http2_but_not_grpc_is_one_line_at_once(tmp_path):
     assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr[-2000:]
     assert result.stderr.startswith("error: --address: ") and "answers, but not as a Ray cluster" in result.stderr
     assert list(tmp_path.iterdir()) == [] and elapsed < CONNECT_TIMEOUT + 30
+
+
+# ====================================================================================================== output
+def test_rendered_episodes_are_separated_and_a_deep_test_prints_no_rllib_warning(tmp_path, monkeypatch):
+    """Before: `test --render` printed its frames without episode separators (1800 lines), and a deep `test`
+    printed RLlib's DeprecationWarning of its own RLModuleConfig."""
+    monkeypatch.chdir(tmp_path)
+    tabular = trained(ROOMS4, "levels.grid.algorithm.total_steps=2000")
+    deep = trained(corridor())
+    command = [sys.executable, "-m", "multinav", "test", "--render"]
+    shown = subprocess.run([*command, "--params", str(tabular / "run.yaml"), "--episodes", "2",
+                            "--load", str(tabular / "models/grid")], capture_output=True, text=True, timeout=300)
+    assert shown.returncode == 0 and shown.stderr == "", shown.stderr
+    lines = shown.stdout.splitlines()
+    assert lines[0] == "===== episode 1/2 =====" and lines[1] == "step 1:"
+    ends = [line for line in lines if line.startswith("===== end of episode")]
+    assert len(ends) == 2 and "===== episode 2/2 =====" in lines and ends[1].startswith("===== end of episode 2/2: ")
+    shown = subprocess.run([*command, "--params", str(deep / "run.yaml"), "--load", str(deep / "models/continuous")],
+                           capture_output=True, text=True, timeout=300)
+    assert shown.returncode == 0 and shown.stderr == "", shown.stderr
+    assert shown.stdout.startswith("===== episode 1/1 =====\nstep 0:\n")
+    assert "continuous: 1 greedy episode: " in shown.stdout
+
+
+def test_a_gap_that_rounds_to_zero_prints_no_minus_sign(tmp_path, monkeypatch, capsys):
+    """Before: an exact length a hair below the optimum (float rounding) printed a -0.0% gap."""
+    from multinav.evaluation import TABULAR_COLUMNS, EvaluationLog
+
+    monkeypatch.chdir(tmp_path)
+    exp = load_experiment(ROOMS4, ["runs=1"], out="out")
+    run = write_run_record(exp, 0, provenance())
+    log = EvaluationLog(run / "logs/grid/evaluation.csv", TABULAR_COLUMNS)
+    log.append({"step": 0, "total_step": 0, "length_mean": 11.48, "length_std": 0.0, "success_rate": 1.0,
+                "return_mean": 0.5, "exact_length": 11.4799999, "optimal_length": 11.48, "exact_value": 0.5,
+                "optimal_value": 0.5})
+    log.write()
+    (run / "finished.json").write_text(json.dumps({"seed": 0, "levels": {}}))
+    assert main(["train", "--params", ROOMS4, "--runs", "1", "--out", "out"]) == 0
+    out = capsys.readouterr().out
+    assert "   0.0%" in out and "-0.0%" not in out, out
