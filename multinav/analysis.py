@@ -56,13 +56,14 @@ def optimal_occupancy(model, policy: np.ndarray) -> np.ndarray:
 def potential_strength(run_dir: str | Path) -> dict:
     """The comparison above for one run (see the module docstring)."""
     from multinav.envs.registration import make_env
-    from multinav.hierarchy import load_experiment, load_finished_level
+    from multinav.hierarchy import load_finished_level
+    from multinav.integrity import load_run
     from multinav.mappings import make_mapping
     from multinav.tabular.value_iteration import greedy_policy, value_iteration
 
     run_dir = Path(run_dir)
     check((run_dir / "run.yaml").is_file(), str(run_dir), "not a run directory (no run.yaml)")
-    exp = load_experiment(str(run_dir / "run.yaml"))
+    exp = load_run(run_dir / "run.yaml")
     bottom = exp.levels[-1]
     names = [level.name for level in exp.levels]
     check(bottom.shaping is not None and bottom.shaping.source in names, str(run_dir),
@@ -133,13 +134,13 @@ def episodes_report(runs: list[str], window: int) -> str:
     """A markdown table of :func:`episode_windows` for the bottom level of each run: ``goal/episodes`` per window
     and the share of the window's episodes that entered the failure sink."""
     from multinav.evaluation import read_csv
-    from multinav.hierarchy import load_experiment
+    from multinav.integrity import load_run
 
     per_run = []
     for run in runs:
         run_dir = Path(run)
         check((run_dir / "run.yaml").is_file(), str(run_dir), "not a run directory (no run.yaml)")
-        level = load_experiment(str(run_dir / "run.yaml")).levels[-1].name
+        level = load_run(run_dir / "run.yaml").levels[-1].name
         path = run_dir / "logs" / level / "episodes.csv"
         check(path.is_file(), str(path), "no episode log: has the level started and reached a checkpoint?")
         rows = read_csv(path, ("step", "success", "sink"))
@@ -176,13 +177,13 @@ def support_of_run(run_dir: str | Path, episodes: int, step: int | None = None) 
     import json
 
     from multinav.envs.registration import make_env
-    from multinav.hierarchy import load_experiment
+    from multinav.integrity import load_run
     from multinav.rllib.level import (CHECKPOINT_PREFIX, evaluation_seeds, latest_checkpoint, list_checkpoints,
                                       load_policy, run_episodes, stored_eval_seed)
 
     run_dir = Path(run_dir)
     check((run_dir / "run.yaml").is_file(), str(run_dir), "not a run directory (no run.yaml)")
-    level = load_experiment(str(run_dir / "run.yaml")).levels[-1]
+    level = load_run(run_dir / "run.yaml").levels[-1]
     check(level.env.kind == "continuous_rooms", str(run_dir), f"its bottom level is {level.env.kind}, not a deep level")
     models = run_dir / "models" / level.name
     check(models.is_dir(), str(models), "no checkpoints: has the level reached its first checkpoint?")

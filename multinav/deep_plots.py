@@ -30,9 +30,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from multinav.config import ConfigError, check
+from multinav.config import ConfigError, check, read_yaml
 from multinav.evaluation import atomic_write_text, read_csv
 from multinav.plots import DEEP_FIGURE_NAMES, SUCCESS_CRITERION, band
 
@@ -286,7 +285,8 @@ def directory_experiment(directory: Path):
     record = runs[0] / "run.yaml" if runs else None
     if record is None or not record.is_file():  # not runs: plots.py's reading of the directory says what is wrong
         return None
-    levels = (yaml.safe_load(record.read_text()) or {}).get("levels") or [{}]
+    raw = read_yaml(record)
+    levels = (raw.get("levels") if isinstance(raw, dict) else None) or [{}]
     if ((levels[-1] or {}).get("algorithm") or {}).get("kind") != "dqn":
         return None
     exp = load_experiment(str(record))

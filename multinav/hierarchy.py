@@ -21,7 +21,7 @@ import yaml
 from multinav.config import (INT64_LIMIT, MAX_RUNS, ConfigError, check, check_name, check_seeds, from_dict,
                              load_yaml, parse_yaml, read_yaml, to_dict, yaml_problem)
 from multinav.evaluation import atomic_write_text, save_arrays
-from multinav.integrity import level_checksums, read_level_record, run_remedy
+from multinav.integrity import level_checksums, load_run, read_level_record, run_remedy
 from multinav.levels import LevelConfig, LevelContext, algorithm_runner
 
 
@@ -271,7 +271,7 @@ def load_run_level(path: str, where: str) -> TrainedLevel:
     """The bottom level of a finished run directory, for ``shaping.from: <run dir>``."""
     run_dir = Path(path)
     check((run_dir / "run.yaml").is_file(), where, f"{path} has no run.yaml: not a run directory")
-    exp = load_experiment(str(run_dir / "run.yaml"))
+    exp = load_run(run_dir / "run.yaml")
     level = exp.levels[-1]
     trained = load_finished_level(run_dir, level)
     check(trained is not None and trained.value is not None, where,
@@ -296,7 +296,7 @@ def check_levels(exp: ExperimentConfig) -> None:
             if upper is None:
                 trained = load_run_level(src, f"{where}.shaping.from")
                 upper = (trained.kind, trained.env)
-                upper_map = load_experiment(str(Path(src) / "run.yaml")).levels[-1].env.map
+                upper_map = load_run(Path(src) / "run.yaml").levels[-1].env.map
             check(level.shaping.different_map or read_map_text(upper_map) == read_map_text(level.env.map),
                   f"{where}.env.map", f"differs from the map of the level shaping it ({src}); set "
                   f"shaping.different_map: true if the mapping between the two maps is intended")

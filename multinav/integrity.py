@@ -104,6 +104,15 @@ def read_run_record(path: Path) -> dict:
     return record
 
 
+def load_run(record: str | Path):
+    """The experiment of one run from its ``run.yaml``, checked by :func:`read_run_record` first (so that a damaged
+    record is named as such, not read as a config with a field missing)."""
+    from multinav.hierarchy import load_experiment
+
+    read_run_record(Path(record))
+    return load_experiment(str(record))
+
+
 def difference(old: Any, new: Any, where: str = "", then: str = "in the run") -> str | None:
     """The first dotted key at which ``old`` and ``new`` differ, with both values (levels matched by name): ``<key>:
     <old> <then>, <new> now``."""

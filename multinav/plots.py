@@ -35,9 +35,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from multinav.config import ConfigError, check
+from multinav.config import ConfigError, check, read_yaml
 from multinav.evaluation import atomic_write_text
 
 FIGURES = ("fig2a", "fig2b", "fig3", "fig4")
@@ -187,7 +186,7 @@ def method_name(levels: list[dict]) -> str:
 def describe_run(run: Path, target: str) -> RunInfo:
     record = run / "run.yaml"
     check(record.is_file(), target, f"{record}: no such file")
-    raw = yaml.safe_load(record.read_text())
+    raw = read_yaml(record)
     levels = raw.get("levels") if isinstance(raw, dict) else None
     check(isinstance(levels, list) and bool(levels) and all(isinstance(level, dict) for level in levels)
           and isinstance(levels[-1].get("name"), str), target, f"{record} lists no named levels")

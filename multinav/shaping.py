@@ -169,11 +169,12 @@ def potential_from_run(run_dir: str | Path, level: str | None = None, where: str
     Bad input (not a run directory, no such level, a level that has not finished or has no value table) is a
     :class:`ConfigError` at ``where``.
     """
-    from multinav.hierarchy import load_experiment, load_finished_level
+    from multinav.hierarchy import load_finished_level
+    from multinav.integrity import load_run
 
     run = Path(run_dir).expanduser().resolve()
     check((run / "run.yaml").is_file(), where, f"{run_dir} has no run.yaml: not a run directory")
-    exp = load_experiment(str(run / "run.yaml"))
+    exp = load_run(run / "run.yaml")
     names = [lvl.name for lvl in exp.levels]
     name = names[-1] if level is None else level
     check(name in names, where, f"{run_dir} has no level {name!r} (levels: {', '.join(names)})")

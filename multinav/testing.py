@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from multinav.config import ConfigError, check
+from multinav.integrity import LEVEL_RECORD, read_level_record, run_remedy
 
 
 def infer_level(load: Path) -> str | None:
@@ -21,6 +22,8 @@ def load_table(load: Path) -> np.ndarray:
         candidates = [load / "passive.npy", load / "q.npy"]
         load = next((c for c in candidates if c.exists()), None)
         check(load is not None, "--load", "the directory holds no passive.npy or q.npy table")
+    if (load.parent / LEVEL_RECORD).is_file():  # a finished level's table: checked against its checksum first
+        read_level_record(load.parent, run_remedy(load.parent.parent.parent))
     try:
         table = np.load(load)
     except (OSError, ValueError) as err:
@@ -33,8 +36,10 @@ def test_level(params: str, load: str, episodes: int | None, render: bool, level
                member: str = "output") -> int:
     from multinav.envs.registration import make_env
     from multinav.hierarchy import load_experiment
+    from multinav.integrity import load_run
 
-    exp = load_experiment(params)
+    # A run's record is checked as one (a truncated run.yaml is named, not read as a config missing a field).
+    exp = load_run(params) if Path(params).name == "run.yaml" else load_experiment(params)
     path = Path(load)
     check(path.exists(), "--load", f"no such file or directory: {load}")
     name = level_name or infer_level(path)

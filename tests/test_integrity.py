@@ -447,3 +447,22 @@ def test_a_gap_that_rounds_to_zero_prints_no_minus_sign(tmp_path, monkeypatch, c
     assert main(["train", "--params", ROOMS4, "--runs", "1", "--out", "out"]) == 0
     out = capsys.readouterr().out
     assert "   0.0%" in out and "-0.0%" not in out, out
+
+
+@pytest.mark.parametrize("name, argv", [
+    ("run.yaml", ["test", "--params", "{run}/run.yaml", "--load", "{run}/models/grid"]),
+    ("models/grid/q.npy", ["test", "--params", "{run}/run.yaml", "--load", "{run}/models/grid/q.npy"]),
+    ("models/grid/q.npy", ["test", "--params", "{run}/run.yaml", "--load", "{run}/models/grid"]),
+    ("run.yaml", ["analyze", "episodes", "{run}"]),
+    ("run.yaml", ["plot", "{experiment}"]),
+])
+def test_the_files_of_a_run_that_other_commands_read_are_checked_too(tmp_path, monkeypatch, capsys, name, argv):
+    """`test`, `analyze` and `plot` read a finished run: a truncated run.yaml or table is named, not half-read."""
+    monkeypatch.chdir(tmp_path)
+    run = trained(ROOMS4, "levels.grid.algorithm.total_steps=2000").relative_to(tmp_path)
+    path = run / name
+    path.write_bytes(path.read_bytes()[:len(path.read_bytes()) // 2])
+    argv = [a.format(run=run, experiment=run.parent) for a in argv]
+    err = error_of(capsys, argv)
+    assert err.startswith(f"error: {path}") or err.startswith(f"error: {path.resolve()}"), err
+    assert "damaged" in err or "does not match its checksum" in err or "not valid YAML" in err, err
