@@ -39,6 +39,17 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
                         "(e.g. auto or 10.0.0.1:6379) instead of a local one")
 
 
+#: Options whose value is a path (taken as written, never parsed as YAML).
+PATH_OPTIONS = ("params", "load", "out", "figures", "outputs")
+
+
+def _check_paths(args) -> None:
+    """An empty path would silently mean the working directory."""
+    for name in PATH_OPTIONS:
+        if getattr(args, name, None) == "":
+            raise ConfigError(f"--{name}", "must not be empty (a path)")
+
+
 def _check_count(value: int, flag: str, limit: int) -> None:
     if not 0 < value <= limit:
         raise ConfigError(flag, f"must be in [1, {limit}], got {value}")
@@ -280,6 +291,7 @@ def main(argv: list[str] | None = None) -> int:
     with interrupts.command():
         try:
             args = build_parser().parse_args(argv)
+            _check_paths(args)
             code = args.func(args)
             interrupts.raise_if_interrupted()  # a Ctrl-C whose KeyboardInterrupt was lost on the way still counts
             return code

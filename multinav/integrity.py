@@ -50,6 +50,8 @@ def read_level_record(models: Path, remedy: str) -> dict | None:
         check(isinstance(info, dict) and isinstance(info.get(key), kind), str(marker),
               f"damaged or written by an older multinav (no {key!r}{' to verify the level files against' if key == 'checksums' else ''}); {remedy}")
     for name, digest in info["checksums"].items():
+        check(isinstance(name, str) and Path(name).name == name and isinstance(digest, str), str(marker),
+              f"damaged (lists {name!r}, not a file of this level); {remedy}")
         file = Path(models) / name
         check(file.is_file(), str(file), f"missing (listed in {LEVEL_RECORD}); {remedy}")
         check(sha256_file(file) == digest, str(file),

@@ -159,6 +159,26 @@ def test_out_is_a_path_as_written(tmp_path, monkeypatch, capsys, in_process_tria
     assert len(list((tmp_path / out).glob("rooms4-q*/seed0/finished.json"))) == 1
 
 
+def test_tune_and_reproduce_out_are_paths_as_written(tmp_path, monkeypatch, capsys, in_process_trials):
+    monkeypatch.chdir(tmp_path)
+    Path("grid.yaml").write_text(yaml.safe_dump({"experiment": ROOMS4, "seeds": [0], "metric": "gap_area",
+                                                 "grid": {"levels.grid.algorithm.learning_rate": [0.1]},
+                                                 "set": ["levels.grid.algorithm.total_steps=2000"]}))
+    assert main(["tune", "--params", "grid.yaml", "--out", "0123 #t"]) == 0, capsys.readouterr().err
+    assert (tmp_path / "0123 #t/grid-ranking.md").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["0123 #t", "grid.yaml"]
+
+
+@pytest.mark.parametrize("argv", [["train", "--out", ""], ["train", "--params", ""], ["plot", "fig2a", "--out", ""],
+                                  ["reproduce", "fig2a", "--figures", ""], ["test", "--params", ROOMS4, "--load", ""]])
+def test_an_empty_path_is_refused(tmp_path, monkeypatch, capsys, argv):
+    """It would have meant the working directory, silently."""
+    monkeypatch.chdir(tmp_path)
+    err = error_of(capsys, argv)
+    assert err.startswith("error: --") and "must not be empty (a path)" in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_key_written_twice_is_an_error_naming_it_and_its_line(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     text = Path(ROOMS4).read_text()
@@ -208,6 +228,8 @@ FINISHED_DAMAGE = [
     ("models/grid/level.json", b'{"steps": 20', "damaged (not JSON"),
     ("models/grid/level.json", b'{"steps": 2000, "step_offset": 0, "value": true}', "no 'checksums'"),
     ("models/grid/value.npy", None, "does not match its checksum in level.json"),
+    ("models/grid/level.json", b'{"steps": 1, "step_offset": 0, "value": false, "checksums": {"../../run.yaml": "0"}}',
+     "lists '../../run.yaml', not a file of this level"),
     ("models/grid/q.npy", b"", "does not match its checksum in level.json"),
     ("models/grid/passive.npy", b"", "not written by this level"),
 ]
