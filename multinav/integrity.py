@@ -47,8 +47,9 @@ def read_level_record(models: Path, remedy: str) -> dict | None:
     info = read_json(marker, remedy)
     fields = {"steps": int, "step_offset": int, "value": bool, "checksums": dict}
     for key, kind in fields.items():
+        what = " to verify the level's files against" if key == "checksums" else ""
         check(isinstance(info, dict) and isinstance(info.get(key), kind), str(marker),
-              f"damaged or written by an older multinav (no {key!r}{' to verify the level files against' if key == 'checksums' else ''}); {remedy}")
+              f"damaged or written by an older multinav (no {key!r}{what}); {remedy}")
     for name, digest in info["checksums"].items():
         check(isinstance(name, str) and Path(name).name == name and isinstance(digest, str), str(marker),
               f"damaged (lists {name!r}, not a file of this level); {remedy}")

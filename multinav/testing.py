@@ -68,7 +68,8 @@ def test_level(params: str, load: str, episodes: int | None, render: bool, level
               f"({env.model.n_states} states × {env.model.n_actions} actions)")
         outcomes = greedy_episodes(env, table.argmax(axis=1), episodes, seed, render, level.algorithm.gamma)
     lengths = [o[0] for o in outcomes]
-    print(f"{name}: {episodes} greedy episode{'s' if episodes != 1 else ''}: length mean {np.mean(lengths):.2f} ± {np.std(lengths):.2f}, "
+    print(f"{name}: {episodes} greedy episode{'s' if episodes != 1 else ''}: length mean {np.mean(lengths):.2f} "
+          f"± {np.std(lengths):.2f}, "
           f"success {np.mean([o[2] for o in outcomes]):.2f}, return mean {np.mean([o[1] for o in outcomes]):.4f}")
     return 0
 

@@ -207,7 +207,8 @@ def paths_read(argv: list[str]) -> list[str]:
     """The paths a multinav command line reads: option values, `analyze`'s run directories, `plot`'s directory
     targets (a target without '/' is a figure name)."""
     read = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg in READ_OPTIONS]
-    positional = [a for i, a in enumerate(argv) if not a.startswith("-") and (i == 0 or not argv[i - 1].startswith("-"))]
+    positional = [a for i, a in enumerate(argv)
+                  if not a.startswith("-") and (i == 0 or not argv[i - 1].startswith("-"))]
     if argv[0] == "analyze":
         read += positional[2:]
     if argv[0] == "plot":
