@@ -86,9 +86,17 @@ HPACK_STATUS_200 = 0x88
 def _grpc_request(authority: str) -> bytes:
     """An HTTP/2 HEADERS frame (stream 1) of a gRPC call, HPACK literals without Huffman coding, then its DATA frame
     (an empty message, end of stream)."""
+    def integer(value: int, prefix_bits: int) -> bytes:  # HPACK's integer: a prefix, then 7 bits a byte
+        limit = (1 << prefix_bits) - 1
+        if value < limit:
+            return bytes([value])
+        out, value = [limit], value - limit
+        while value >= 128:
+            out, value = out + [value & 127 | 128], value >> 7
+        return bytes(out + [value])
+
     def literal(index: int, value: str) -> bytes:  # a literal header field without indexing, name from the table
-        head = bytes([index]) if index < 15 else bytes([15, index - 15])
-        return head + bytes([len(value)]) + value.encode()
+        return integer(index, 4) + integer(len(value.encode()), 7) + value.encode()
 
     block = (bytes([0x83, 0x86])  # :method POST, :scheme http
              + literal(4, "/ray.rpc.NodeInfoGcsService/GetClusterId") + literal(1, authority)

@@ -119,7 +119,8 @@ def run_one(exp: ExperimentConfig, seed: int, report=lambda row: None) -> dict:
 
 
 def _check_same_run(exp: ExperimentConfig, seed: int) -> None:
-    """An existing run directory may only be resumed by the config that made it, on the same maps."""
+    """An existing run directory may only be resumed (or skipped as finished) by the config that made it, on the
+    same maps and shaping sources, with its files intact (:func:`multinav.integrity.check_run_files`)."""
     run_dir = exp.run_dir(seed)
     record = run_dir / "run.yaml"
     if not record.exists():
