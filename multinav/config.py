@@ -102,8 +102,35 @@ def read_utf8(path: Path) -> str:
         raise ValueError(f"not UTF-8 text (byte {err.object[err.start]:#04x} at offset {err.start})") from None
 
 
+#: Deepest nesting of a YAML document, and most values it may expand to through aliases: beyond them PyYAML's
+#: recursive composer overflows the stack, and a few aliases of aliases make billions of values (configs have tens).
+MAX_YAML_DEPTH = 100
+MAX_YAML_VALUES = 1_000_000
+
+
 class _StrictLoader(yaml.SafeLoader):
-    """safe_load that refuses a mapping with a key written twice (PyYAML keeps the last one, silently)."""
+    """safe_load that refuses a mapping with a key written twice (PyYAML keeps the last one, silently), a document
+    nested deeper than :data:`MAX_YAML_DEPTH` and one expanding to more than :data:`MAX_YAML_VALUES` values."""
+
+    depth = 0
+
+    def compose_node(self, parent, index):
+        if self.depth == MAX_YAML_DEPTH:
+            raise yaml.composer.ComposerError(None, None, f"nested more than {MAX_YAML_DEPTH} levels deep",
+                                              self.peek_event().start_mark)
+        self.depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self.depth -= 1
+
+    def construct_document(self, node):
+        values, height = _expanded(node)
+        if values > MAX_YAML_VALUES or height > MAX_YAML_DEPTH:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"aliases expand it to more than {MAX_YAML_VALUES} values or {MAX_YAML_DEPTH} levels",
+                node.start_mark)
+        return super().construct_document(node)
 
     def construct_mapping(self, node, deep=False):
         firsts: dict = {}
@@ -120,6 +147,34 @@ class _StrictLoader(yaml.SafeLoader):
                     None, None, f"duplicate key {key!r} (first on line {first.start_mark.line + 1})",
                     key_node.start_mark)
         return super().construct_mapping(node, deep)
+
+
+def _expanded(root: yaml.Node) -> tuple[int, int]:
+    """Values under a composed YAML node and its height, aliases expanded (a shared node counts at every use),
+    computed without recursion; an alias inside its own anchor is an error."""
+    done: dict[int, tuple[int, int]] = {}
+    open_nodes: set[int] = set()
+    stack = [root]
+    while stack:
+        node = stack[-1]
+        if isinstance(node, yaml.MappingNode):
+            children = [item for pair in node.value for item in pair]
+        else:
+            children = node.value if isinstance(node, yaml.SequenceNode) else []
+        pending = [child for child in children if id(child) not in done]
+        if pending and id(node) not in open_nodes:
+            open_nodes.add(id(node))
+            for child in pending:
+                if id(child) in open_nodes:
+                    raise yaml.constructor.ConstructorError(None, None, "an alias inside its own anchor",
+                                                            child.start_mark)
+            stack.extend(pending)
+            continue
+        stack.pop()
+        if id(node) not in done:
+            done[id(node)] = (min(1 + sum(done[id(c)][0] for c in children), MAX_YAML_VALUES + 1),
+                              1 + max((done[id(c)][1] for c in children), default=0))
+    return done[id(root)]
 
 
 def load_yaml(text: str) -> Any:

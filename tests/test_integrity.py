@@ -200,6 +200,28 @@ def test_a_key_written_twice_is_an_error_naming_it_and_its_line(tmp_path, monkey
     assert sorted(p.name for p in tmp_path.iterdir()) == ["nested.yaml", "twice.yaml"]
 
 
+def bomb() -> str:
+    """Nine aliases of nine aliases, nine times over: 9**10 values from a few hundred bytes."""
+    lines = ["a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1]"]
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]" for i in range(1, 10)]
+    return "\n".join(lines) + "\nname: x\nlevels: []\n"
+
+
+@pytest.mark.parametrize("text, what", [
+    ("name: x\nlevels: " + "[" * 3000 + "]" * 3000 + "\n", "nested more than 100 levels deep at line 2"),
+    (bomb(), "aliases expand it to more than 1000000 values"),
+    ("a: &a [1, *a]\nname: x\n", "an alias inside its own anchor at line 1"),
+])
+def test_yaml_too_deep_or_too_large_is_one_line(tmp_path, monkeypatch, capsys, text, what):
+    """Found beyond the list: a deeply nested document was a RecursionError, an alias bomb hung the command."""
+    monkeypatch.chdir(tmp_path)
+    Path("bad.yaml").write_text(text)
+    err = error_of(capsys, ["train", "--params", "bad.yaml", "--out", "out"])
+    assert err.startswith("error: bad.yaml: not valid YAML: ") and what in err, err
+    err = error_of(capsys, ["train", "--out", "out", "--set", "levels.grid.env.params=" + "[" * 3000 + "]" * 3000])
+    assert err.startswith("error: --set levels.grid.env.params: value is not valid YAML: nested more than 100")
+
+
 @pytest.mark.parametrize("text, where", [
     ("name: x\nlevels: [\n  {name: a}\n", "line 4, column 1"),
     ("name: x\n  levels: []\n", "line 2, column 9"),
