@@ -6,7 +6,6 @@ Bad input (config, map, path, flag) prints one line ``error: <where>: <what>`` a
 from __future__ import annotations
 
 import argparse
-import errno
 import os
 import sys
 from pathlib import Path
@@ -19,8 +18,6 @@ from multinav.config import (INT64_LIMIT, MAX_EVALUATION_EPISODES, ConfigError, 
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command ended by Ctrl-C
-#: errno of a write that no retry can fix: the disk is full, read-only or not ours.
-DISK_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -40,6 +37,17 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override a config value, e.g. levels.grid.algorithm.total_steps=20000 (repeatable)")
     parser.add_argument("--address", metavar="ADDR", help="run the trials on an existing Ray cluster "
                         "(e.g. auto or 10.0.0.1:6379) instead of a local one")
+
+
+#: Options whose value is a path (taken as written, never parsed as YAML).
+PATH_OPTIONS = ("params", "load", "out", "figures", "outputs")
+
+
+def _check_paths(args) -> None:
+    """An empty path would silently mean the working directory."""
+    for name in PATH_OPTIONS:
+        if getattr(args, name, None) == "":
+            raise ConfigError(f"--{name}", "must not be empty (a path)")
 
 
 def _check_count(value: int, flag: str, limit: int) -> None:
@@ -77,9 +85,7 @@ def _experiment_from_args(args):
         if args.runs is None:
             overrides.append(f"runs={len(load_experiment(args.params).run_seeds)}")
         overrides.append("seeds=null")
-    if args.out is not None:
-        overrides.append(f"out={args.out}")
-    return load_experiment(args.params, overrides)
+    return load_experiment(args.params, overrides, out=args.out)
 
 
 def cmd_train(args) -> int:
@@ -287,6 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     with interrupts.command():
         try:
             args = build_parser().parse_args(argv)
+            _check_paths(args)
             code = args.func(args)
             interrupts.raise_if_interrupted()  # a Ctrl-C whose KeyboardInterrupt was lost on the way still counts
             return code
@@ -294,10 +301,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {err}", file=sys.stderr)
             return EXIT_BAD_INPUT
         except OSError as err:
-            if err.errno not in DISK_ERRORS:
-                raise
-            # A full or read-only disk, met while writing: our writes are atomic, so nothing half-written is left.
-            print(f"error: {err.filename or 'output'}: {err.strerror}", file=sys.stderr)
+            # A full or read-only disk, a name too long, a permission: our writes are atomic, so nothing half-written
+            # is left, and the same command resumes once the cause is fixed.
+            names = " -> ".join(str(name) for name in (err.filename, err.filename2) if name is not None)
+            print(f"error: {names or 'output'}: {err.strerror or err}", file=sys.stderr)
             return EXIT_BAD_INPUT
         except KeyboardInterrupt:
             print("interrupted: finished runs are kept; the same command resumes the others", file=sys.stderr)

@@ -37,7 +37,8 @@ import numpy as np
 from multinav.config import check
 from multinav.envs.factory import make_env
 from multinav.evaluation import read_csv
-from multinav.hierarchy import load_experiment, load_finished_level
+from multinav.hierarchy import load_finished_level
+from multinav.integrity import load_run
 from multinav.mappings import make_mapping
 from multinav.tabular.value_iteration import greedy_policy, value_iteration
 
@@ -63,7 +64,7 @@ def potential_strength(run_dir: str | Path) -> dict:
 
     run_dir = Path(run_dir)
     check((run_dir / "run.yaml").is_file(), str(run_dir), "not a run directory (no run.yaml)")
-    exp = load_experiment(str(run_dir / "run.yaml"))
+    exp = load_run(run_dir / "run.yaml")
     bottom = exp.levels[-1]
     names = [level.name for level in exp.levels]
     check(bottom.shaping is not None and bottom.shaping.source in names, str(run_dir),
@@ -138,7 +139,7 @@ def episodes_report(runs: list[str], window: int) -> str:
     for run in runs:
         run_dir = Path(run)
         check((run_dir / "run.yaml").is_file(), str(run_dir), "not a run directory (no run.yaml)")
-        level = load_experiment(str(run_dir / "run.yaml")).levels[-1].name
+        level = load_run(run_dir / "run.yaml").levels[-1].name
         path = run_dir / "logs" / level / "episodes.csv"
         check(path.is_file(), str(path), "no episode log: has the level started and reached a checkpoint?")
         rows = read_csv(path, ("step", "success", "sink"))
@@ -179,7 +180,7 @@ def support_of_run(run_dir: str | Path, episodes: int, step: int | None = None) 
 
     run_dir = Path(run_dir)
     check((run_dir / "run.yaml").is_file(), str(run_dir), "not a run directory (no run.yaml)")
-    level = load_experiment(str(run_dir / "run.yaml")).levels[-1]
+    level = load_run(run_dir / "run.yaml").levels[-1]
     check(level.env.kind == "continuous_rooms", str(run_dir), f"its bottom level is {level.env.kind}, not a deep level")
     models = run_dir / "models" / level.name
     check(models.is_dir(), str(models), "no checkpoints: has the level reached its first checkpoint?")
@@ -229,7 +230,7 @@ def support_report(runs: list[str], episodes: int, step: int | None = None) -> s
     for run in runs:
         for r in support_of_run(run, episodes, step):
             end = "-" if r["failed_end_rows"] is None else f"{r['failed_end_rows']:.0f}"
-            lines.append(f"| {r['run']} | {r['step']} | {r['member']} | {r['success']:.2f} ({r['episodes']} episodes) "
+            lines.append(f"| {r['run']} | {r['step']} | {r['member']} | {r['success']:.2f} ({r['episodes']} episode{'s' if r['episodes'] != 1 else ''}) "
                          f"| {100 * r['sparse_share']:.0f}% | {r['median_rows']:.0f} | {end} |")
     lines.append("")
     lines.append(f"Near: same automaton state, within {SUPPORT_RADIUS} cells in (x, y); of the replay's rows at the "

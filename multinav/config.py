@@ -74,7 +74,7 @@ def check_seeds(seeds: list[int], where: str) -> None:
 def read_yaml(path: str | Path) -> Any:
     """A YAML file's data; a missing file, text that is not UTF-8 and bad YAML are one-line errors naming it."""
     file = Path(path)
-    check(file.is_file(), str(path), "no such file")
+    check(file.is_file(), str(path), "not a regular file" if file.exists() else "no such file")
     try:
         text = read_utf8(file)
     except ValueError as err:
@@ -84,11 +84,100 @@ def read_yaml(path: str | Path) -> Any:
     return parse_yaml(text, str(path))
 
 
+#: Deepest nesting of a YAML document, and most values it may expand to through aliases: beyond them PyYAML's
+#: recursive composer overflows the stack, and a few aliases of aliases make billions of values (configs have tens).
+MAX_YAML_DEPTH = 100
+MAX_YAML_VALUES = 1_000_000
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """safe_load that refuses a mapping with a key written twice (PyYAML keeps the last one, silently), a document
+    nested deeper than :data:`MAX_YAML_DEPTH` and one expanding to more than :data:`MAX_YAML_VALUES` values."""
+
+    depth = 0
+
+    def compose_node(self, parent, index):
+        if self.depth == MAX_YAML_DEPTH:
+            raise yaml.composer.ComposerError(None, None, f"nested more than {MAX_YAML_DEPTH} levels deep",
+                                              self.peek_event().start_mark)
+        self.depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self.depth -= 1
+
+    def construct_document(self, node):
+        values, height = _expanded(node)
+        if values > MAX_YAML_VALUES or height > MAX_YAML_DEPTH:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"aliases expand it to more than {MAX_YAML_VALUES} values or {MAX_YAML_DEPTH} levels",
+                node.start_mark)
+        return super().construct_document(node)
+
+    def construct_mapping(self, node, deep=False):
+        firsts: dict = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *base` may override keys: that is its purpose
+                continue
+            key = self.construct_object(key_node, deep=True)
+            try:
+                first = firsts.setdefault(key, key_node)
+            except TypeError:  # an unhashable key: PyYAML's own error names it
+                continue
+            if first is not key_node:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r} (first on line {first.start_mark.line + 1})",
+                    key_node.start_mark)
+        return super().construct_mapping(node, deep)
+
+
+def _expanded(root: yaml.Node) -> tuple[int, int]:
+    """Values under a composed YAML node and its height, aliases expanded (a shared node counts at every use),
+    computed without recursion; an alias inside its own anchor is an error."""
+    done: dict[int, tuple[int, int]] = {}
+    open_nodes: set[int] = set()
+    stack = [root]
+    while stack:
+        node = stack[-1]
+        if isinstance(node, yaml.MappingNode):
+            children = [item for pair in node.value for item in pair]
+        else:
+            children = node.value if isinstance(node, yaml.SequenceNode) else []
+        pending = [child for child in children if id(child) not in done]
+        if pending and id(node) not in open_nodes:
+            open_nodes.add(id(node))
+            for child in pending:
+                if id(child) in open_nodes:
+                    raise yaml.constructor.ConstructorError(None, None, "an alias inside its own anchor",
+                                                            child.start_mark)
+            stack.extend(pending)
+            continue
+        stack.pop()
+        if id(node) not in done:
+            done[id(node)] = (min(1 + sum(done[id(c)][0] for c in children), MAX_YAML_VALUES + 1),
+                              1 + max((done[id(c)][1] for c in children), default=0))
+    return done[id(root)]
+
+
+def load_yaml(text: str) -> Any:
+    """YAML data of ``text``, strictly: a duplicate key is an error (:class:`yaml.YAMLError`)."""
+    return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader
+
+
 def parse_yaml(text: str, where: str) -> Any:
+    """:func:`load_yaml`, errors as one line naming ``where``, the line and the column."""
     try:
-        return yaml.safe_load(text)
+        return load_yaml(text)
     except yaml.YAMLError as err:
-        raise ConfigError(where, f"not valid YAML: {err}".splitlines()[0]) from None
+        raise ConfigError(where, yaml_problem(err)) from None
+
+
+def yaml_problem(err: yaml.YAMLError) -> str:
+    """One line: what is wrong and where (line, column: 1-based)."""
+    mark = getattr(err, "problem_mark", None) or getattr(err, "context_mark", None)
+    problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+    at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    return f"not valid YAML: {problem}{at}"
 
 
 def check_writable_dir(path: str | Path, where: str) -> None:
@@ -102,7 +191,10 @@ def check_writable_dir(path: str | Path, where: str) -> None:
     check(existing.is_dir(), where, f"cannot create {target}: {existing} is not a directory")
     check(os.access(existing, os.W_OK | os.X_OK), where, f"cannot write to {existing} "
           f"({'read-only file system' if _read_only(existing) else 'permission denied'})")
-    check(shutil.disk_usage(existing).free > 0, where, f"no space left on the device of {existing}")
+    usage = shutil.disk_usage(existing)
+    check(usage.total > 0, where, f"cannot create {target}: {existing} is on a virtual file system, "
+          "which holds no files")
+    check(usage.free > 0, where, f"no space left on the device of {existing}")
 
 
 def _read_only(path: Path) -> bool:
@@ -234,6 +326,9 @@ class EnvConfig:
                   "edges can only be changed on an abstract_rooms level")
 
 
+LOGIC_NAMES = {"ltlf": "LTLf", "ldlf": "LDLf"}
+
+
 @dataclass
 class TaskConfig:
     """The task composed with the dynamics: an LTLf or LDLf formula over a fluent set, or an alias of the paper's.
@@ -266,7 +361,13 @@ class TaskConfig:
         try:
             parse(self.formula, self.kind)
         except FormulaError as err:
-            raise ConfigError(f"{where}.formula", str(err)) from None
+            other = "ltlf" if self.kind == "ldlf" else "ldlf"
+            try:
+                parse(self.formula, other)
+                hint = f"; it parses as {LOGIC_NAMES[other]}: set {where}.kind={other}"
+            except FormulaError:
+                hint = ""
+            raise ConfigError(f"{where}.formula", f"{err} (read as {LOGIC_NAMES[self.kind]}, the task's kind{hint})") from None
 
     def formula_form(self) -> tuple[str, str, str]:
         """(logic, formula, fluent set) of this task, aliases included (a config built in code is not validated)."""

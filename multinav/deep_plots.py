@@ -29,10 +29,9 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from multinav.arm_comparison import BASELINES, comparison_markdown, comparison_rows
-from multinav.config import ConfigError, check
+from multinav.config import ConfigError, check, read_yaml
 from multinav.evaluation import atomic_write_text, read_csv
 from multinav.figures import COMPARED, figure_experiments
 from multinav.hierarchy import load_experiment
@@ -100,7 +99,7 @@ def load_arm(exp, runs: str = "all", directory: Path | None = None) -> Arm | Non
     shaped = level.shaping is not None
     pair = level.algorithm.members(shaped) == 2
     kind = "DQN + our RS" if shaped else "Dueling DQN + a passive DQN (tandem)" if pair else "Dueling DQN"
-    return Arm(exp.name, f"{kind} ({exp.name}, {len(loaded)} seeds)", pair, level.env.time_limit,
+    return Arm(exp.name, f"{kind} ({exp.name}, {len(loaded)} seed{'s' if len(loaded) != 1 else ''})", pair, level.env.time_limit,
                level.evaluation.episodes, loaded)
 
 
@@ -279,7 +278,8 @@ def directory_experiment(directory: Path):
     record = runs[0] / "run.yaml" if runs else None
     if record is None or not record.is_file():  # not runs: plots.py's reading of the directory says what is wrong
         return None
-    levels = (yaml.safe_load(record.read_text()) or {}).get("levels") or [{}]
+    raw = read_yaml(record)
+    levels = (raw.get("levels") if isinstance(raw, dict) else None) or [{}]
     if ((levels[-1] or {}).get("algorithm") or {}).get("kind") != "dqn":
         return None
     exp = load_experiment(str(record))

@@ -19,8 +19,9 @@ import numpy as np
 import yaml
 
 from multinav.config import (INT64_LIMIT, MAX_RUNS, ConfigError, check, check_name, check_seeds, from_dict,
-                             parse_yaml, read_yaml, to_dict)
+                             load_yaml, parse_yaml, read_yaml, to_dict, yaml_problem)
 from multinav.evaluation import atomic_write_text, save_arrays
+from multinav.integrity import level_checksums, load_run, read_level_record, run_remedy
 from multinav.levels import LevelConfig, LevelContext, algorithm_runner
 
 
@@ -127,9 +128,9 @@ def apply_override(raw: dict, assignment: str, record: bool = True) -> None:
     key, sep, text = assignment.partition("=")
     check(bool(sep) and bool(key), f"--set {assignment}", "expected dotted.key=value")
     try:
-        value = yaml.safe_load(text) if text else ""
+        value = load_yaml(text) if text else ""
     except yaml.YAMLError as err:
-        raise ConfigError(f"--set {key}", f"value is not valid YAML: {err.problem}") from None
+        raise ConfigError(f"--set {key}", f"value is {yaml_problem(err)}") from None
     parts, node = key.split("."), raw
     for depth, part in enumerate(parts[:-1]):
         where = f"--set {'.'.join(parts[:depth + 1])}"
@@ -151,8 +152,9 @@ def apply_override(raw: dict, assignment: str, record: bool = True) -> None:
         raw["overrides"] = recorded + [f"{key}={json.dumps(value)}"]  # JSON is YAML: re-appliable
 
 
-def load_experiment(path: str | None, overrides: list[str] = ()) -> ExperimentConfig:
-    """Read, override and validate an experiment (the bundled default when ``path`` is None)."""
+def load_experiment(path: str | None, overrides: list[str] = (), out: str | None = None) -> ExperimentConfig:
+    """Read, override and validate an experiment (the bundled default when ``path`` is None); ``out`` (a path, taken
+    as written: never parsed as YAML) replaces the config's output root."""
     if path is None:
         from importlib import resources
 
@@ -166,6 +168,8 @@ def load_experiment(path: str | None, overrides: list[str] = ()) -> ExperimentCo
     _parse_levels(raw)
     for assignment in overrides:
         apply_override(raw, assignment)
+    if out is not None:
+        raw["out"] = out
     levels = [_named_level(level, i) for i, level in enumerate(raw["levels"])]
     exp = from_dict(ExperimentConfig, {**raw, "levels": levels}, "")
     return resolve_paths(exp)
@@ -193,14 +197,22 @@ def _derived(raw: dict, folder: Path, where: str) -> dict:
 def resolve_paths(exp: ExperimentConfig) -> ExperimentConfig:
     """Absolute ``out`` and ``shaping.from`` run directories: libraries below (pyarrow under RLlib's checkpoints,
     Tune's trial actors in their own working directories) must never see a path relative to some cwd."""
-    exp.out = str(Path(exp.out).expanduser().resolve())
+    exp.out = resolve_path(exp.out, "out")
     names = {level.name for level in exp.levels}
     for level in exp.levels:
         if "\n" not in level.env.map and Path(level.env.map).is_file():
-            level.env.map = str(Path(level.env.map).resolve())
+            level.env.map = resolve_path(level.env.map, f"levels.{level.name}.env.map")
         if level.shaping is not None and level.shaping.source not in names:
-            level.shaping.source = str(Path(level.shaping.source).expanduser().resolve())
+            level.shaping.source = resolve_path(level.shaping.source, f"levels.{level.name}.shaping.from")
     return exp
+
+
+def resolve_path(path: str, where: str) -> str:
+    """``path`` absolute, symbolic links followed; a loop of links is a :class:`ConfigError`."""
+    try:
+        return str(Path(path).expanduser().resolve())
+    except RuntimeError as err:  # pathlib's "Symlink loop from ..."
+        raise ConfigError(where, f"{path}: a loop of symbolic links ({err})") from None
 
 
 def _named_level(raw: dict, index: int) -> LevelConfig:
@@ -233,11 +245,10 @@ def load_finished_level(run_dir: Path, level: LevelConfig) -> TrainedLevel | Non
     from multinav.envs.factory import make_env
 
     _, models = level_dirs(run_dir, level.name)
-    marker = models / "level.json"
-    if not marker.exists():
+    info = read_level_record(models, run_remedy(run_dir))
+    if info is None:
         return None
-    info = json.loads(marker.read_text())
-    value = np.load(models / "value.npy") if info.get("value") else None
+    value = np.load(models / "value.npy") if info["value"] else None
     return TrainedLevel(level.env.kind, make_env(level.env, level.task, f"levels.{level.name}"), value, info["steps"],
                         info["step_offset"])
 
@@ -246,7 +257,7 @@ def load_run_level(path: str, where: str) -> TrainedLevel:
     """The bottom level of a finished run directory, for ``shaping.from: <run dir>``."""
     run_dir = Path(path)
     check((run_dir / "run.yaml").is_file(), where, f"{path} has no run.yaml: not a run directory")
-    exp = load_experiment(str(run_dir / "run.yaml"))
+    exp = load_run(run_dir / "run.yaml")
     level = exp.levels[-1]
     trained = load_finished_level(run_dir, level)
     check(trained is not None and trained.value is not None, where,
@@ -271,7 +282,7 @@ def check_levels(exp: ExperimentConfig) -> None:
             if upper is None:
                 trained = load_run_level(src, f"{where}.shaping.from")
                 upper = (trained.kind, trained.env)
-                upper_map = load_experiment(str(Path(src) / "run.yaml")).levels[-1].env.map
+                upper_map = load_run(Path(src) / "run.yaml").levels[-1].env.map
             check(level.shaping.different_map or read_map_text(upper_map) == read_map_text(level.env.map),
                   f"{where}.env.map", f"differs from the map of the level shaping it ({src}); set "
                   f"shaping.different_map: true if the mapping between the two maps is intended")
@@ -313,7 +324,7 @@ def run_hierarchy(exp: ExperimentConfig, seed: int, report: Callable[[dict], Non
                 save_arrays(models, {"value": result.value_table})
             atomic_write_text(models / "level.json", json.dumps(
                 {"steps": result.steps, "step_offset": offset, "value": result.value_table is not None,
-                 "seconds": round(time.time() - start, 3)}))
+                 "seconds": round(time.time() - start, 3), "checksums": level_checksums(models)}))
             done = load_finished_level(run_dir, level)
         trained[level.name] = done
         summary[level.name] = {"steps": done.steps, "step_offset": done.step_offset}

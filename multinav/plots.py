@@ -36,9 +36,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from multinav.config import ConfigError, check
+from multinav.config import ConfigError, check, read_yaml
 from multinav.figures import experiments_dir, figure_experiments
 from multinav.runs import is_finished
 
@@ -165,7 +164,7 @@ def method_name(levels: list[dict]) -> str:
 def describe_run(run: Path, target: str) -> RunInfo:
     record = run / "run.yaml"
     check(record.is_file(), target, f"{record}: no such file")
-    raw = yaml.safe_load(record.read_text())
+    raw = read_yaml(record)
     levels = raw.get("levels") if isinstance(raw, dict) else None
     check(isinstance(levels, list) and bool(levels) and all(isinstance(level, dict) for level in levels)
           and isinstance(levels[-1].get("name"), str), target, f"{record} lists no named levels")
@@ -306,7 +305,7 @@ def table_markdown(rows: list[dict], tolerance: float) -> str:
         if row["gap_area"] is None:
             gap, area = "-", "-"
         else:
-            gap, area = f"{row['final_gap_percent']:.2f}%", f"{row['gap_area']:.4g}"
+            gap, area = f"{round(row['final_gap_percent'], 2) + 0.0:.2f}%", f"{row['gap_area']:.4g}"  # no -0.00%
         lines.append(f"| {row['curve']} | {row['method']} | {cells[0]} | {cells[1]} | {gap} | {area} |")
     return "\n".join(lines) + "\n"
 

@@ -2,11 +2,12 @@
 
 A local instance lives in ``<root>/<driver pid>/`` (``root`` = ``$MULTINAV_RAY_TEMP``, default
 ``/tmp/multinav-ray-<uid>``; short, since Ray's socket paths must stay under 108 bytes), with ``owner.json`` naming
-the driver. Every Ray process of that instance carries the directory in its command line, so on any exit of ours (an
-error, Ctrl-C, even during ``ray.init``) the ones ``ray.shutdown`` left behind are ended by it; and a driver killed
-with SIGKILL, which cannot clean up, leaves a directory whose owner is gone: the next command ends that directory's
-processes and removes it before starting its own instance. Processes of other users, other directories, or a live
-driver's instance are never touched. A cluster given by ``--address`` is someone else's: we only connect to it.
+the driver and the mark its instance's processes inherit in their environment. On any exit of ours (an error,
+Ctrl-C, even during ``ray.init``) the marked processes ``ray.shutdown`` left behind are ended; and a driver killed
+with SIGKILL, which cannot clean up, leaves a directory whose owner is gone: the next command ends that instance's
+marked processes and removes the directory before starting its own instance. Processes without the mark (even one
+naming the directory, such as a ``tail -f`` of its log), of other users, or of a live driver's instance are never
+touched. A cluster given by ``--address`` is someone else's: we only connect to it.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0
 TERMINATE_GRACE = 3.0
 #: What ray.init raises when the raylet has not registered within Ray's own wait (30 s, fixed in ray._private.node).
 STARTUP_TIMEOUT = "timed out during startup"
+#: The environment variable marking every process of one local instance (see :func:`_session_processes`).
+INSTANCE_VARIABLE = "MULTINAV_RAY_INSTANCE"
 
 
 class RayStartError(RuntimeError):
@@ -55,7 +58,7 @@ def check_address(address: str) -> None:
     """One-line error, within :data:`CONNECT_TIMEOUT`, if no Ray cluster answers at ``address``; checked before
     anything is written. ``ray.init`` would retry for minutes, on an address where nothing listens as well as on one
     where something else does (measured: over 200 s on a port that accepts and stays silent); Ray's GCS and Ray
-    Client server speak gRPC, so an HTTP/2 server answering our connection preface is what is asked of the
+    Client server speak gRPC, so a gRPC server answering a call (:func:`_grpc_request`) is what is asked of the
     address."""
     host_port = _bootstrap_address(address)
     host, _, port = host_port.rpartition(":")
@@ -64,20 +67,72 @@ def check_address(address: str) -> None:
     deadline = time.monotonic() + CONNECT_TIMEOUT
     try:
         with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT) as sock:
-            sock.sendall(HTTP2_PREFACE)
-            answer = b""
-            while len(answer) < 9:  # the header of the server's first frame, which must be SETTINGS (type 4)
-                sock.settimeout(max(0.01, deadline - time.monotonic()))
-                chunk = sock.recv(9 - len(answer))
-                if not chunk:
-                    break
-                answer += chunk
+            sock.sendall(HTTP2_PREFACE + _grpc_request(host_port))
+            status = _response_status(sock, deadline)
     except OSError as err:
         reason = "no answer" if isinstance(err, (socket.timeout, TimeoutError)) else err.strerror or str(err)
         raise ConfigError("--address", f"no Ray cluster reachable at {host_port} within {CONNECT_TIMEOUT:g} s "
                           f"({reason})") from None
-    if len(answer) < 9 or answer[3] != 4:
+    if status != HPACK_STATUS_200:
         raise ConfigError("--address", f"{host_port} answers, but not as a Ray cluster (no gRPC server there)")
+
+
+#: The first byte of a response header block whose status is 200 (HPACK's static table, entry 8): what a gRPC
+#: server answers to any call, an unknown method included. An HTTP/2 server or proxy that is no gRPC server answers
+#: another status (a proxy seen here accepts every address and says 404, which made ray.init retry for 24 s).
+HPACK_STATUS_200 = 0x88
+
+
+def _grpc_request(authority: str) -> bytes:
+    """An HTTP/2 HEADERS frame (stream 1) of a gRPC call, HPACK literals without Huffman coding, then its DATA frame
+    (an empty message, end of stream)."""
+    def integer(value: int, prefix_bits: int) -> bytes:  # HPACK's integer: a prefix, then 7 bits a byte
+        limit = (1 << prefix_bits) - 1
+        if value < limit:
+            return bytes([value])
+        out, value = [limit], value - limit
+        while value >= 128:
+            out, value = out + [value & 127 | 128], value >> 7
+        return bytes(out + [value])
+
+    def literal(index: int, value: str) -> bytes:  # a literal header field without indexing, name from the table
+        return integer(index, 4) + integer(len(value.encode()), 7) + value.encode()
+
+    block = (bytes([0x83, 0x86])  # :method POST, :scheme http
+             + literal(4, "/ray.rpc.NodeInfoGcsService/GetClusterId") + literal(1, authority)
+             + literal(31, "application/grpc") + b"\x00\x02te\x08trailers")
+    headers = len(block).to_bytes(3, "big") + bytes([1, 4]) + (1).to_bytes(4, "big") + block  # END_HEADERS
+    data = (5).to_bytes(3, "big") + bytes([0, 1]) + (1).to_bytes(4, "big") + bytes(5)  # END_STREAM
+    return headers + data
+
+
+def _response_status(sock: socket.socket, deadline: float) -> int | None:
+    """The first byte of the server's response header block on stream 1, or None if it ends the connection or the
+    stream first (frames: 9-byte header, then the payload)."""
+    def read(n: int) -> bytes:
+        out = b""
+        while len(out) < n:
+            sock.settimeout(max(0.01, deadline - time.monotonic()))
+            chunk = sock.recv(n - len(out))
+            if not chunk:
+                return b""
+            out += chunk
+        return out
+
+    first = True
+    while True:
+        header = read(9)
+        if len(header) < 9 or (first and header[3] != 4):  # an HTTP/2 server's first frame is SETTINGS
+            return None
+        first = False
+        length, kind, flags, stream = int.from_bytes(header[:3], "big"), header[3], header[4], \
+            int.from_bytes(header[5:9], "big") & 0x7FFFFFFF
+        payload = read(length) if length else b""
+        if len(payload) < length or kind == 7 or (kind == 3 and stream == 1):  # GOAWAY, RST_STREAM
+            return None
+        if kind == 1 and stream == 1:  # HEADERS: skip the padding length and priority fields if flagged
+            skip = (1 if flags & 0x8 else 0) + (5 if flags & 0x20 else 0)
+            return payload[skip] if len(payload) > skip else None
 
 
 def _bootstrap_address(address: str) -> str:
@@ -145,11 +200,15 @@ def _start_local(session: Path) -> None:
     started once more, said on stderr; a second timeout is a :class:`RayStartError`."""
     import ray
 
+    started = _start_time(os.getpid())
+    instance = f"{session}@{started}"
     for attempt in (1, 2):
         session.mkdir(parents=True, exist_ok=True)
-        (session / "owner.json").write_text(json.dumps({"pid": os.getpid(), "started": _start_time(os.getpid())}))
+        (session / "owner.json").write_text(json.dumps({"pid": os.getpid(), "started": started,
+                                                        "instance": instance}))
         try:
-            ray.init(num_cpus=local_cpus(), include_dashboard=False, log_to_driver=False, _temp_dir=str(session))
+            with _marked(instance):
+                ray.init(num_cpus=local_cpus(), include_dashboard=False, log_to_driver=False, _temp_dir=str(session))
             return
         except Exception as err:  # Ray raises a bare Exception for it
             if STARTUP_TIMEOUT not in str(err):
@@ -164,8 +223,24 @@ def _start_local(session: Path) -> None:
                         "machine is overloaded; run the command again when it is not")
 
 
+@contextmanager
+def _marked(instance: str) -> Iterator[None]:
+    """Processes started in the block (Ray's, and the workers they start) inherit :data:`INSTANCE_VARIABLE`; this
+    process keeps no trace of it, so that what it starts later is not taken for Ray's."""
+    before = os.environ.get(INSTANCE_VARIABLE)
+    os.environ[INSTANCE_VARIABLE] = instance
+    try:
+        yield
+    finally:
+        if before is None:
+            del os.environ[INSTANCE_VARIABLE]
+        else:
+            os.environ[INSTANCE_VARIABLE] = before
+
+
 def end_session(session: Path) -> None:
-    """End every process of ours still running in ``session`` and remove the directory."""
+    """End every process that the instance of ``session`` started, if any is still running, and remove the
+    directory."""
     import psutil
 
     procs = _session_processes(session)
@@ -220,17 +295,24 @@ def _start_time(pid: int) -> float | None:
 
 
 def _session_processes(session: Path) -> list:
-    """Our user's processes (not this one) whose command line names ``session``: Ray's, for that instance."""
+    """The processes that the instance of ``session`` started and that still run: those of our user whose
+    environment carries the instance's mark (``owner.json``'s ``instance``: the directory and its driver's start time,
+    so never a later driver's). A command line naming the directory proves nothing (a ``tail -f`` of its log; Ray's
+    workers rename theirs), and a list of pids written after ``ray.init`` would miss what a driver killed during it
+    had started."""
     import psutil
 
-    path = str(session)
-    inside = path + os.sep
+    try:
+        instance = json.loads((session / "owner.json").read_text())["instance"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []  # owner.json is written before Ray starts: without it, nothing was started
     found = []
-    for proc in psutil.process_iter(["pid", "uids", "cmdline"]):
-        info = proc.info
-        if info["pid"] == os.getpid() or not info["cmdline"] or info["uids"] is None \
-                or info["uids"].real != os.getuid():
+    for proc in psutil.process_iter(["pid", "uids"]):
+        if proc.info["pid"] == os.getpid() or proc.info["uids"] is None or proc.info["uids"].real != os.getuid():
             continue
-        if any(arg == path or arg.endswith("=" + path) or inside in arg for arg in info["cmdline"]):
-            found.append(proc)
+        try:
+            if proc.environ().get(INSTANCE_VARIABLE) == instance:
+                found.append(proc)
+        except psutil.Error:  # ended meanwhile, or a process whose environment is not ours to read
+            continue
     return found

@@ -16,7 +16,8 @@ import numpy as np
 
 from multinav.config import ConfigError, check, from_dict
 from multinav.envs.factory import describe, env_kind
-from multinav.hierarchy import load_experiment, load_finished_level
+from multinav.hierarchy import load_finished_level
+from multinav.integrity import load_run
 from multinav.mappings import make_mapping, make_potential
 from multinav.shaping import ShapedReward, product_of, shape_level
 
@@ -86,7 +87,7 @@ def potential_from_run(run_dir: str | Path, level: str | None = None, where: str
     """
     run = Path(run_dir).expanduser().resolve()
     check((run / "run.yaml").is_file(), where, f"{run_dir} has no run.yaml: not a run directory")
-    exp = load_experiment(str(run / "run.yaml"))
+    exp = load_run(run / "run.yaml")
     names = [lvl.name for lvl in exp.levels]
     name = names[-1] if level is None else level
     check(name in names, where, f"{run_dir} has no level {name!r} (levels: {', '.join(names)})")

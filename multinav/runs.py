@@ -28,6 +28,7 @@ import yaml
 from multinav.config import ConfigError, from_dict, to_dict
 from multinav.evaluation import atomic_write_text, read_csv
 from multinav.hierarchy import ExperimentConfig, run_hierarchy
+from multinav.integrity import check_run_files, difference, read_run_record, run_remedy, source_hashes
 from multinav.levels import LevelConfig
 
 
@@ -91,7 +92,8 @@ def run_identity(config: dict) -> dict:
 def write_run_record(exp: ExperimentConfig, seed: int, origin: dict) -> Path:
     run_dir = exp.run_dir(seed)
     record = to_dict(exp.for_seed(seed))
-    record["provenance"] = {**origin, "maps": map_hashes(exp)}
+    sources = source_hashes(exp)
+    record["provenance"] = {**origin, "maps": map_hashes(exp), **({"sources": sources} if sources else {})}
     _write_record(run_dir / "run.yaml", record)
     return run_dir
 
@@ -135,11 +137,17 @@ def run_label(exp: ExperimentConfig, seed: int) -> str:
 
 
 def _check_same_run(exp: ExperimentConfig, seed: int) -> None:
-    """An existing run directory may only be resumed by the config that made it, on the same maps."""
-    record = exp.run_dir(seed) / "run.yaml"
+    """An existing run directory may only be resumed (or skipped as finished) by the config that made it, on the
+    same maps and shaping sources, with its files intact (:func:`multinav.integrity.check_run_files`)."""
+    run_dir = exp.run_dir(seed)
+    record = run_dir / "run.yaml"
     if not record.exists():
+        made = [name for name in ("models", "logs", "finished.json") if (run_dir / name).exists()]
+        if made:  # a record deleted after a kill: which config made these outputs is unknown
+            raise ConfigError(str(record), f"missing, but {run_dir} holds a run's {made[0]}: restore its run.yaml "
+                              f"or {run_remedy(run_dir)}")
         return
-    old = yaml.safe_load(record.read_text())
+    old = read_run_record(record)
     old_maps = (old.get("provenance") or {}).get("maps") or {}
     for level, digest in map_hashes(exp).items():
         if level in old_maps and old_maps[level] != digest:
@@ -150,9 +158,11 @@ def _check_same_run(exp: ExperimentConfig, seed: int) -> None:
     for level in old["levels"]:  # same content (checked above), however the map was named when it started
         if level["name"] in old_maps and level["name"] in specs:
             level["env"]["map"] = specs[level["name"]]
-    if run_identity(old) != run_identity(new):
-        raise ConfigError(str(record), "this run directory was made by a different config: "
+    change = difference(run_identity(old), run_identity(new))
+    if change is not None:
+        raise ConfigError(str(record), f"this run directory was made by a different config ({change}): "
                           "use another --out or experiment name")
+    check_run_files(exp, seed, old)
 
 
 def is_finished(exp: ExperimentConfig, seed: int) -> bool:
@@ -220,8 +230,13 @@ def _trial(config: dict, plan: dict) -> None:
         if err is None:
             tune.report({"event": "finished", "run": run})
         else:
-            failures.append(f"{run}: {type(err).__name__}: {err}")
-            tune.report({"event": "failed", "run": run, "error": f"{type(err).__name__}: {err}"})
+            failed = {"event": "failed", "run": run, "error": f"{type(err).__name__}: {err}"}
+            if isinstance(err, OSError) and err.errno is not None:
+                # The disk or the OS, not the code: the driver ends with one line naming the file (no traceback).
+                failed["os_error"] = json.dumps([err.errno, os.strerror(err.errno), err.filename])
+            else:
+                failures.append(f"{run}: {type(err).__name__}: {err}")
+            tune.report(failed)
 
     if batched:
         from multinav.rllib.batch import run_batch
@@ -348,6 +363,7 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
             return f"{names[trial_key(trial.config)]}-{trial.trial_id}"
 
         first = pending[0][0]
+        progress = _progress_callback(len(pending), log)
         tuner = tune.Tuner(
             tune.with_resources(tune.with_parameters(_trial, plan=plan), {"cpu": 1}),
             # Each trial's config exactly as given; Tune resolves a preset config against the space's keys.
@@ -368,6 +384,8 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
                                       failure_config=tune.FailureConfig(max_failures=0)),
         )
         tuner.fit()
+    if progress.os_errors:  # e.g. a disk that filled up: what finished is kept, the same command resumes the rest
+        raise OSError(*progress.os_errors[0])
 
 
 def _interrupt_callback():
@@ -438,6 +456,7 @@ class Progress:
 
     def __init__(self, total: int, log):
         self.total, self.log, self.done, self.last = total, log, 0, {}
+        self.os_errors: list[list] = []  # (errno, strerror, filename) of runs that failed on the file system
 
     def evaluation(self, run: str, row: dict) -> None:
         now = time.monotonic()
@@ -459,8 +478,10 @@ class Progress:
     def notice(self, run: str, message: str) -> None:  # e.g. a damaged checkpoint passed over on resume
         self.log(f"{run}: {message}")
 
-    def ended(self, run: str, error: str | None) -> None:
-        """The run's end: finished (``error`` None) or failed."""
+    def ended(self, run: str, error: str | None, os_error: str | None = None) -> None:
+        """The run's end: finished (``error`` None) or failed (``os_error``: an OSError's errno, message, file)."""
+        if os_error is not None:
+            self.os_errors.append(json.loads(os_error))
         self.done += 1
         self.log(f"{run}: {'done' if error is None else f'FAILED: {error}'} [{self.done}/{self.total} runs]")
 
@@ -475,7 +496,7 @@ def _progress_callback(progress: Progress):
             if event == "notice":
                 progress.notice(run, result["message"])
             elif event in ("finished", "failed"):
-                progress.ended(run, result.get("error"))
+                progress.ended(run, result.get("error"), result.get("os_error"))
             elif event in ("evaluation", "evaluations"):  # a batch's last row stands for it
                 progress.evaluation(run, result)
 
@@ -497,7 +518,7 @@ def summary_table(exp: ExperimentConfig, tolerance: float = 0.05) -> str:
             last = rows[-1]
             exact, optimal = last.get("exact_length"), last.get("optimal_length")
             if exact is not None and optimal:
-                gap = f"{100 * (exact - optimal) / optimal:6.1f}%"
+                gap = f"{round(100 * (exact - optimal) / optimal, 1) + 0.0:6.1f}%"  # + 0.0: no "-0.0%"
                 hit = next((r["total_step"] for r in rows if r["exact_length"] <= (1 + tolerance) * optimal), None)
                 exact_s, optimal_s, hit_s = f"{exact:7.2f}", f"{optimal:7.2f}", "never" if hit is None else str(hit)
             else:

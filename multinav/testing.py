@@ -9,6 +9,7 @@ import numpy as np
 from multinav.config import ConfigError, check
 from multinav.envs.factory import make_env
 from multinav.hierarchy import load_experiment
+from multinav.integrity import LEVEL_RECORD, load_run, read_level_record, run_remedy
 
 
 def infer_level(load: Path) -> str | None:
@@ -23,6 +24,8 @@ def load_table(load: Path) -> np.ndarray:
         candidates = [load / "passive.npy", load / "q.npy"]
         load = next((c for c in candidates if c.exists()), None)
         check(load is not None, "--load", "the directory holds no passive.npy or q.npy table")
+    if (load.parent / LEVEL_RECORD).is_file():  # a finished level's table: checked against its checksum first
+        read_level_record(load.parent, run_remedy(load.parent.parent.parent))
     try:
         table = np.load(load)
     except (OSError, ValueError) as err:
@@ -34,7 +37,8 @@ def load_table(load: Path) -> np.ndarray:
 def test_level(params: str, load: str, episodes: int | None, render: bool, level_name: str | None,
                member: str = "output") -> int:
 
-    exp = load_experiment(params)
+    # A run's record is checked as one (a truncated run.yaml is named, not read as a config missing a field).
+    exp = load_run(params) if Path(params).name == "run.yaml" else load_experiment(params)
     path = Path(load)
     check(path.exists(), "--load", f"no such file or directory: {load}")
     name = level_name or infer_level(path)
@@ -63,7 +67,8 @@ def test_level(params: str, load: str, episodes: int | None, render: bool, level
               f"({env.model.n_states} states × {env.model.n_actions} actions)")
         outcomes = greedy_episodes(env, table.argmax(axis=1), episodes, seed, render, level.algorithm.gamma)
     lengths = [o[0] for o in outcomes]
-    print(f"{name}: {episodes} greedy episodes: length mean {np.mean(lengths):.2f} ± {np.std(lengths):.2f}, "
+    print(f"{name}: {episodes} greedy episode{'s' if episodes != 1 else ''}: length mean {np.mean(lengths):.2f} "
+          f"± {np.std(lengths):.2f}, "
           f"success {np.mean([o[2] for o in outcomes]):.2f}, return mean {np.mean([o[1] for o in outcomes]):.4f}")
     return 0
 
@@ -74,15 +79,29 @@ def greedy_episodes(env, policy: np.ndarray, episodes: int, seed: int, render: b
     for episode in range(episodes):
         obs, _ = env.reset(seed=seed + episode)
         ret, discount, length, success = 0.0, 1.0, 0, False
+        if render:
+            print(episode_header(episode, episodes))
         while True:
             obs, reward, terminated, truncated, _ = env.step(int(policy[env.state_id(obs)]))
             ret += discount * reward
             discount *= gamma
             length += 1
             if render:
-                print(env.render(), end="\n\n")
+                print(f"step {length}:\n{env.render()}", end="\n\n")
             if terminated or truncated:
                 success = terminated
                 break
+        if render:
+            print(episode_footer(episode, episodes, length, success))
         outcomes.append((length, ret, success))
     return outcomes
+
+
+def episode_header(episode: int, episodes: int) -> str:
+    """The line before a rendered episode's frames (hundreds of frames look alike: where one ends must show)."""
+    return f"===== episode {episode + 1}/{episodes} ====="
+
+
+def episode_footer(episode: int, episodes: int, length: int, success: bool) -> str:
+    return f"===== end of episode {episode + 1}/{episodes}: {length} steps, " \
+           f"{'task done' if success else 'truncated at the time limit'} ====="

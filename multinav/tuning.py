@@ -87,9 +87,7 @@ def load_tune(path: str, out: str | None = None, overrides: list[str] = ()) -> t
         assignments = [*cfg.set, *overrides, *(f"{k}={json.dumps(v)}" for k, v in point.items()),
                        f"name={point_name(name, point)}", f"seeds={list(cfg.seeds)}", f"seed={cfg.seeds[0]}",
                        f"runs={len(cfg.seeds)}"]
-        if cfg.out is not None:
-            assignments.append(f"out={cfg.out}")
-        exp = load_experiment(cfg.experiment, assignments)
+        exp = load_experiment(cfg.experiment, assignments, out=cfg.out)
         check_levels(exp)
         points.append((point, exp))
     names = [exp.name for _, exp in points]
@@ -205,7 +203,8 @@ def tune_command(path: str, address: str | None = None, out: str | None = None, 
     if address:
         check_address(address)
     exps = [exp for _, exp in points]
-    print(f"{name}: {len(points)} grid points × {len(cfg.seeds)} seeds = {len(points) * len(cfg.seeds)} runs; "
+    print(f"{name}: {len(points)} grid point{'s' if len(points) != 1 else ''} × {len(cfg.seeds)} "
+          f"seed{'s' if len(cfg.seeds) != 1 else ''} = {len(points) * len(cfg.seeds)} runs; "
           f"Tune's files (results, TensorBoard): {root / '.tune' / name}")
     # One trial per run, its config the point's swept keys and the seed (TensorBoard's HParams, ResultGrid).
     configs = {(exp.name, seed): {**{k: _hparam(v) for k, v in point.items()}, "seed": seed}
