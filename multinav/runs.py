@@ -363,7 +363,6 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
             return f"{names[trial_key(trial.config)]}-{trial.trial_id}"
 
         first = pending[0][0]
-        progress = _progress_callback(len(pending), log)
         tuner = tune.Tuner(
             tune.with_resources(tune.with_parameters(_trial, plan=plan), {"cpu": 1}),
             # Each trial's config exactly as given; Tune resolves a preset config against the space's keys.
