@@ -191,8 +191,10 @@ def describe_run(run: Path, target: str) -> RunInfo:
     check(isinstance(levels, list) and bool(levels) and all(isinstance(level, dict) for level in levels)
           and isinstance(levels[-1].get("name"), str), target, f"{record} lists no named levels")
     bottom = levels[-1]
-    episodes = (bottom.get("evaluation") or {}).get("episodes")
-    time_limit = (bottom.get("env") or {}).get("time_limit")
+    sections = [bottom.get(key) or {} for key in ("evaluation", "env")]
+    check(all(isinstance(section, dict) for section in sections), target,
+          f"{record}: level {bottom['name']!r} is damaged (its evaluation or env is not a mapping)")
+    episodes, time_limit = sections[0].get("episodes"), sections[1].get("time_limit")
     check(isinstance(episodes, int) and isinstance(time_limit, int), target,
           f"{record}: level {bottom['name']!r} has no evaluation.episodes or env.time_limit")
     return RunInfo(bottom["name"], method_name(levels), episodes, time_limit)
