@@ -507,5 +507,5 @@ def test_the_files_of_a_run_that_other_commands_read_are_checked_too(tmp_path, m
     path.write_bytes(path.read_bytes()[:len(path.read_bytes()) // 2])
     argv = [a.format(run=run, experiment=run.parent) for a in argv]
     err = error_of(capsys, argv)
-    assert err.startswith(f"error: {path}") or err.startswith(f"error: {path.resolve()}"), err
+    assert err.startswith("error: ") and (str(path) in err or str(path.resolve()) in err), err  # plot: target first
     assert "damaged" in err or "does not match its checksum" in err or "not valid YAML" in err, err
