@@ -38,7 +38,7 @@ from multinav.config import check
 from multinav.envs.factory import make_env
 from multinav.evaluation import read_csv
 from multinav.hierarchy import load_finished_level
-from multinav.integrity import load_run
+from multinav.hierarchy import load_run
 from multinav.mappings import make_mapping
 from multinav.tabular.value_iteration import greedy_policy, value_iteration
 

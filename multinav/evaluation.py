@@ -115,3 +115,13 @@ def _number(text: str) -> float | int | str:
             return float(text)
         except ValueError:
             return text
+
+
+def episode_header(episode: int, episodes: int) -> str:
+    """The line before a rendered episode's frames (hundreds of frames look alike: where one ends must show)."""
+    return f"===== episode {episode + 1}/{episodes} ====="
+
+
+def episode_footer(episode: int, episodes: int, length: int, success: bool) -> str:
+    return f"===== end of episode {episode + 1}/{episodes}: {length} steps, " \
+           f"{'task done' if success else 'truncated at the time limit'} ====="

@@ -21,8 +21,11 @@ import yaml
 from multinav.config import (INT64_LIMIT, MAX_RUNS, ConfigError, check, check_name, check_seeds, from_dict,
                              load_yaml, parse_yaml, read_yaml, to_dict, yaml_problem)
 from multinav.evaluation import atomic_write_text, save_arrays
-from multinav.integrity import level_checksums, load_run, read_level_record, run_remedy
+from multinav.envs.maps import MapError, RoomsMap, read_map_text
+from multinav.integrity import level_checksums, read_level_record, run_remedy
 from multinav.levels import LevelConfig, LevelContext, algorithm_runner
+from multinav.envs.factory import make_env
+from multinav.mappings import make_mapping, make_potential
 
 
 @dataclass
@@ -242,7 +245,6 @@ def level_dirs(run_dir: Path, name: str) -> tuple[Path, Path]:
 
 def load_finished_level(run_dir: Path, level: LevelConfig) -> TrainedLevel | None:
     """A level that finished in an earlier attempt: ``models/<level>/level.json`` is written last."""
-    from multinav.envs.factory import make_env
 
     _, models = level_dirs(run_dir, level.name)
     info = read_level_record(models, run_remedy(run_dir))
@@ -251,6 +253,57 @@ def load_finished_level(run_dir: Path, level: LevelConfig) -> TrainedLevel | Non
     value = np.load(models / "value.npy") if info["value"] else None
     return TrainedLevel(level.env.kind, make_env(level.env, level.task, f"levels.{level.name}"), value, info["steps"],
                         info["step_offset"])
+
+
+# ====================================================================================================== run records
+def map_hashes(exp: ExperimentConfig) -> dict[str, str]:
+    """sha256 of each level's map *text* (a map is data: the same name or path with edited content is another
+    map)."""
+    return {level.name: _map_digest(level.env.map) for level in exp.levels}
+
+
+def _map_digest(spec: str) -> str:
+
+    try:
+        return hashlib.sha256("\n".join(RoomsMap.load(spec).rows).encode()).hexdigest()
+    except MapError:  # a map that no longer loads: its spec is all that identifies it
+        return f"missing:{spec}"
+
+
+def run_identity(config: dict) -> dict:
+    """What makes two runs the same run: the resolved config without where it is written (``out``), how it is
+    scheduled (``max_concurrent``, ``batch_seeds``) and its provenance; maps enter by content (see :func:`map_hashes`). Both sides
+    go through the config classes, so fields added with defaults after a run started do not change its identity."""
+    exp = from_dict(ExperimentConfig, {**config, "levels": [
+        from_dict(LevelConfig, level, f"levels.{level['name']}") for level in config["levels"]]}, "")
+    identity = to_dict(exp)
+    for key in ("out", "max_concurrent", "batch_seeds", "provenance"):
+        identity.pop(key, None)
+    for level in identity["levels"]:
+        level["env"]["map"] = _map_digest(level["env"]["map"])
+    return identity
+
+
+def read_run_record(path: Path) -> dict:
+    """A run's ``run.yaml``, parsed and checked to be a run config (a truncated one is named, not half-read)."""
+    remedy = f"restore it, or {run_remedy(Path(path).parent)}"
+    try:
+        record = read_yaml(path)
+        check(isinstance(record, dict) and isinstance(record.get("levels"), list), str(path), "not a run record")
+        for level in record["levels"]:
+            check(isinstance(level, dict) and isinstance(level.get("name"), str), str(path), "a level has no name")
+        run_identity(record)
+    except ConfigError as err:
+        what = err.what if err.where == str(path) else str(err)
+        raise ConfigError(str(path), f"damaged ({what}); {remedy}") from None
+    return record
+
+
+def load_run(record: str | Path):
+    """The experiment of one run from its ``run.yaml``, checked by :func:`read_run_record` first (so that a damaged
+    record is named as such, not read as a config with a field missing)."""
+    read_run_record(Path(record))
+    return load_experiment(str(record))
 
 
 def load_run_level(path: str, where: str) -> TrainedLevel:
@@ -267,9 +320,6 @@ def load_run_level(path: str, where: str) -> TrainedLevel:
 
 def check_levels(exp: ExperimentConfig) -> None:
     """Build every level's env and mapping once, so a bad map, start, goal or mapping fails before any output."""
-    from multinav.envs.maps import read_map_text
-    from multinav.envs.factory import make_env
-    from multinav.mappings import make_mapping
 
     envs = {}
     for level in exp.levels:
@@ -295,8 +345,6 @@ def level_kind(exp: ExperimentConfig, name: str) -> str:
 
 def run_hierarchy(exp: ExperimentConfig, seed: int, report: Callable[[dict], None] = lambda row: None) -> dict:
     """Train every level of one run top down; returns a summary per level."""
-    from multinav.envs.factory import make_env
-    from multinav.mappings import make_mapping, make_potential
 
     run_dir = exp.run_dir(seed)
     level_seeds = np.random.SeedSequence(seed).spawn(len(exp.levels))

@@ -1,7 +1,7 @@
 """What a run reads is what was written for it: its identity on resume, and every file it reads checked before use.
 
-A run is identified by its resolved config (:func:`multinav.runs.run_identity`), the content of the maps it reads,
-the content of the runs it is shaped ``from:`` (:func:`source_digest`) and, for a deep level, the config its
+A run is identified by its resolved config (:func:`multinav.hierarchy.run_identity`), the content of the maps it reads,
+the content of the runs it is shaped ``from:`` (:func:`multinav.run_store.source_digest`) and, for a deep level, the config its
 checkpoints recorded; a resume that differs in any of them is refused naming what changed. Outputs without a
 ``run.yaml`` cannot be vouched for and are refused too.
 
@@ -17,7 +17,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from multinav.config import ConfigError, check, read_yaml, to_dict
+from multinav.config import ConfigError, check
 
 LEVEL_RECORD = "level.json"
 
@@ -89,33 +89,6 @@ def check_finished(run_dir: Path, seed: int) -> None:
           f"damaged (not the record of seed {seed}'s finished run); {remedy}")
 
 
-# ====================================================================================================== identity
-def read_run_record(path: Path) -> dict:
-    """A run's ``run.yaml``, parsed and checked to be a run config (a truncated one is named, not half-read)."""
-    from multinav.runs import run_identity
-
-    remedy = f"restore it, or {run_remedy(Path(path).parent)}"
-    try:
-        record = read_yaml(path)
-        check(isinstance(record, dict) and isinstance(record.get("levels"), list), str(path), "not a run record")
-        for level in record["levels"]:
-            check(isinstance(level, dict) and isinstance(level.get("name"), str), str(path), "a level has no name")
-        run_identity(record)
-    except ConfigError as err:
-        what = err.what if err.where == str(path) else str(err)
-        raise ConfigError(str(path), f"damaged ({what}); {remedy}") from None
-    return record
-
-
-def load_run(record: str | Path):
-    """The experiment of one run from its ``run.yaml``, checked by :func:`read_run_record` first (so that a damaged
-    record is named as such, not read as a config with a field missing)."""
-    from multinav.hierarchy import load_experiment
-
-    read_run_record(Path(record))
-    return load_experiment(str(record))
-
-
 def difference(old: Any, new: Any, where: str = "", then: str = "in the run") -> str | None:
     """The first dotted key at which ``old`` and ``new`` differ, with both values (levels matched by name): ``<key>:
     <old> <then>, <new> now``."""
@@ -144,75 +117,3 @@ def difference(old: Any, new: Any, where: str = "", then: str = "in the run") ->
 def _text(value: Any) -> str:
     text = json.dumps(value, default=str)
     return text if len(text) <= 80 else text[:77] + "..."
-
-
-def source_digest(run_dir: str | Path) -> str:
-    """Content hash of a finished run used as a shaping source: its config's identity and every file under its
-    ``models/`` (the level records without their timing), so a source replaced by another run is another source."""
-    from multinav.runs import run_identity
-
-    run_dir = Path(run_dir)
-    digest = hashlib.sha256()
-    digest.update(json.dumps(run_identity(read_run_record(run_dir / "run.yaml")), sort_keys=True).encode())
-    models = run_dir / "models"
-    for path in sorted(models.rglob("*")) if models.is_dir() else []:
-        if not path.is_file() or any(part.startswith(".") for part in path.relative_to(models).parts):
-            continue
-        digest.update(str(path.relative_to(models)).encode() + b"\0")
-        if path.name == LEVEL_RECORD:
-            info = read_json(path, run_remedy(run_dir))
-            digest.update(json.dumps({k: v for k, v in info.items() if k != "seconds"}, sort_keys=True).encode())
-        else:
-            digest.update(sha256_file(path).encode())
-    return digest.hexdigest()
-
-
-def source_hashes(exp) -> dict[str, str]:
-    """:func:`source_digest` of each level shaped by another run's directory, by level name."""
-    names = {level.name for level in exp.levels}
-    return {level.name: source_digest(level.shaping.source) for level in exp.levels
-            if level.shaping is not None and level.shaping.source not in names}
-
-
-def check_run_files(exp, seed: int, record: dict) -> None:
-    """Before a run is resumed or skipped: its shaping sources unchanged, its deep checkpoints made by this config,
-    its finished levels and ``finished.json`` intact (each error names the file and what changed or what to do)."""
-    run_dir = exp.run_dir(seed)
-    recorded = (record.get("provenance") or {}).get("sources") or {}
-    sources = {level.name: level.shaping.source for level in exp.levels if level.shaping is not None}
-    for level, digest in source_hashes(exp).items():
-        check(recorded.get(level) == digest, str(run_dir / "run.yaml"),
-              f"the run that shapes level {level!r} ({sources[level]}) "
-              + ("changed since this run started (its content hash differs): restore it or use another --out"
-                 if level in recorded else "is not recorded by this run: use another --out"))
-    check_checkpoint_configs(exp, seed)
-    for level in exp.levels:
-        read_level_record(run_dir / "models" / level.name, run_remedy(run_dir))
-    if (run_dir / "finished.json").exists():
-        check_finished(run_dir, seed)
-
-
-def check_checkpoint_configs(exp, seed: int) -> None:
-    """Each deep level's checkpoints were written under this config's algorithm and evaluation sections (their
-    ``meta.json`` records both): a config changed under a run is refused naming the key, whatever run.yaml says."""
-    for level in exp.levels:
-        models = exp.run_dir(seed) / "models" / level.name
-        if level.algorithm.kind != "dqn" or not models.is_dir():
-            continue
-        from multinav.rllib.level import list_checkpoints  # torch: only for deep levels
-
-        now = json.loads(json.dumps({"algorithm": to_dict(level.algorithm), "evaluation": to_dict(level.evaluation)},
-                                    default=str))
-        for ckpt in list_checkpoints(models):
-            try:
-                meta = json.loads((ckpt / "meta.json").read_text())
-            except (OSError, UnicodeDecodeError, ValueError):
-                continue  # a damaged checkpoint: passed over on resume, with a notice (newest_intact)
-            if not isinstance(meta, dict):
-                continue
-            old = {section: {k: v for k, v in (meta.get(section) or {}).items() if k in now[section]}
-                   for section in now}
-            new = {section: {k: v for k, v in now[section].items() if k in old[section]} for section in now}
-            change = difference(old, new, f"levels.{level.name}", "in this checkpoint")
-            check(change is None, str(ckpt / "meta.json"), f"written under another config ({change}): use the "
-                  "config that made the run, or another --out")

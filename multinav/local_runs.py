@@ -5,7 +5,7 @@ to start (REPRODUCTION.md, "Cost"). So a command runs them itself: one after the
 worker would do (one run, or ``max_concurrent: 1``), else in worker processes, one per core, each taking the next
 run as it ends one. Workers are forked, so that they start with this process's imports in milliseconds, unless
 this process runs other threads (a Ray instance, say), with which a fork can deadlock: then they are spawned. A run
-is the same :func:`multinav.runs.train_run` a trial calls, so its outputs are the same.
+is the same :func:`multinav.run_store.train_run` a trial calls, so its outputs are the same.
 
 Ctrl-C reaches a terminal's whole process group: workers ignore it (they start with SIGINT blocked and then ignore
 it), this process ends them (SIGTERM) and the command exits with 130; the runs they were in resume when the same
@@ -24,8 +24,9 @@ from multiprocessing import connection
 
 from multinav.hierarchy import ExperimentConfig
 from multinav.interrupts import deferred, raise_if_interrupted
+from multinav.progress import PROGRESS_INTERVAL, Progress
 from multinav.ray_session import TERMINATE_GRACE, local_cpus
-from multinav.runs import PROGRESS_INTERVAL, Progress, run_label, train_run
+from multinav.run_store import run_label, train_run
 
 
 def run_local(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int | None, origin: dict,

@@ -39,7 +39,7 @@ import numpy as np
 
 from multinav.config import ConfigError, check, read_yaml
 from multinav.figures import experiments_dir, figure_experiments
-from multinav.runs import is_finished
+from multinav.run_store import is_finished
 
 #: Figures with the bottom panel of training returns (paper Fig. 3).
 RETURN_PANEL = ("fig3",)

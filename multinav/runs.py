@@ -13,160 +13,20 @@ A run with ``finished.json`` is skipped; an unfinished one resumes (finished lev
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
-import platform
-import subprocess
 import time
-from importlib import metadata
 from pathlib import Path
 
-import yaml
-
-from multinav.config import ConfigError, from_dict, to_dict
-from multinav.evaluation import atomic_write_text, read_csv
-from multinav.hierarchy import ExperimentConfig, run_hierarchy
-from multinav.integrity import check_run_files, difference, read_run_record, run_remedy, source_hashes
-from multinav.levels import LevelConfig
-
-
-def provenance(deep: bool = False) -> dict:
-    """Commit, uncommitted diff and package versions of the code that runs; with ``deep``, the Q-nets' kernel build."""
-    repo = Path(__file__).resolve().parent.parent
-    info: dict = {"python": platform.python_version()}
-
-    def git(*args: str) -> str | None:
-        try:
-            out = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=10)
-        except (OSError, subprocess.TimeoutExpired):
-            return None
-        return out.stdout if out.returncode == 0 else None
-
-    commit = git("rev-parse", "HEAD")
-    info["git_commit"] = commit.strip() if commit else None
-    info["git_diff"] = git("diff", "HEAD") if commit else None
-    info["packages"] = {}
-    for package in ("multinav", "ray", "torch", "gymnasium", "numpy", "numba"):
-        try:
-            info["packages"][package] = metadata.version(package)
-        except metadata.PackageNotFoundError:
-            info["packages"][package] = None
-    if deep:
-        from multinav.rllib.per_state import kernel_build  # torch: only for experiments with a deep level
-
-        info["kernels"] = kernel_build()
-    return info
-
-
-def map_hashes(exp: ExperimentConfig) -> dict[str, str]:
-    """sha256 of each level's map *text* (a map is data: the same name or path with edited content is another
-    map)."""
-    return {level.name: _map_digest(level.env.map) for level in exp.levels}
-
-
-def _map_digest(spec: str) -> str:
-    from multinav.envs.maps import MapError, RoomsMap
-
-    try:
-        return hashlib.sha256("\n".join(RoomsMap.load(spec).rows).encode()).hexdigest()
-    except MapError:  # a map that no longer loads: its spec is all that identifies it
-        return f"missing:{spec}"
-
-
-def run_identity(config: dict) -> dict:
-    """What makes two runs the same run: the resolved config without where it is written (``out``), how it is
-    scheduled (``max_concurrent``, ``batch_seeds``) and its provenance; maps enter by content (see :func:`map_hashes`). Both sides
-    go through the config classes, so fields added with defaults after a run started do not change its identity."""
-    exp = from_dict(ExperimentConfig, {**config, "levels": [
-        from_dict(LevelConfig, level, f"levels.{level['name']}") for level in config["levels"]]}, "")
-    identity = to_dict(exp)
-    for key in ("out", "max_concurrent", "batch_seeds", "provenance"):
-        identity.pop(key, None)
-    for level in identity["levels"]:
-        level["env"]["map"] = _map_digest(level["env"]["map"])
-    return identity
-
-
-def write_run_record(exp: ExperimentConfig, seed: int, origin: dict) -> Path:
-    run_dir = exp.run_dir(seed)
-    record = to_dict(exp.for_seed(seed))
-    sources = source_hashes(exp)
-    record["provenance"] = {**origin, "maps": map_hashes(exp), **({"sources": sources} if sources else {})}
-    _write_record(run_dir / "run.yaml", record)
-    return run_dir
-
-
-def _write_record(path: Path, record: dict) -> None:
-    atomic_write_text(path, yaml.safe_dump(record, sort_keys=False, width=120))
-
-
-def note_resume(exp: ExperimentConfig, seed: int, origin: dict) -> None:
-    """Append to the run record's ``provenance.resumes`` the time and the code (commit, diff, versions) of an attempt
-    that continues the run: a run resumed under newer code says so, its first commit stays where it was."""
-    path = exp.run_dir(seed) / "run.yaml"
-    record = yaml.safe_load(path.read_text())
-    attempt = {"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-               **{k: origin.get(k) for k in ("git_commit", "git_diff", "python", "packages")}}
-    record.setdefault("provenance", {}).setdefault("resumes", []).append(attempt)
-    _write_record(path, record)
-
-
-def run_one(exp: ExperimentConfig, seed: int, report=lambda row: None) -> dict:
-    """One run in this process: every level, then ``finished.json``."""
-    start = time.time()
-    summary = run_hierarchy(exp, seed, report)
-    result = {"seed": seed, "seconds": round(time.time() - start, 3), "levels": summary}
-    atomic_write_text(exp.run_dir(seed) / "finished.json", json.dumps(result, indent=1))
-    return result
-
-
-def train_run(exp: ExperimentConfig, seed: int, origin: dict, report=lambda row: None) -> dict:
-    """One run as a command runs it: its run record (written as it starts, so the records of many seeds cost
-    nothing up front; a resumed run keeps its own and notes the attempt, ``origin``'s code), then :func:`run_one`."""
-    if (exp.run_dir(seed) / "run.yaml").exists():
-        note_resume(exp, seed, origin)
-    else:
-        write_run_record(exp, seed, origin)
-    return run_one(exp, seed, report=report)
-
-
-def run_label(exp: ExperimentConfig, seed: int) -> str:
-    return f"{exp.name}/seed{seed}"
-
-
-def _check_same_run(exp: ExperimentConfig, seed: int) -> None:
-    """An existing run directory may only be resumed (or skipped as finished) by the config that made it, on the
-    same maps and shaping sources, with its files intact (:func:`multinav.integrity.check_run_files`)."""
-    run_dir = exp.run_dir(seed)
-    record = run_dir / "run.yaml"
-    if not record.exists():
-        made = [name for name in ("models", "logs", "finished.json") if (run_dir / name).exists()]
-        if made:  # a record deleted after a kill: which config made these outputs is unknown
-            raise ConfigError(str(record), f"missing, but {run_dir} holds a run's {made[0]}: restore its run.yaml "
-                              f"or {run_remedy(run_dir)}")
-        return
-    old = read_run_record(record)
-    old_maps = (old.get("provenance") or {}).get("maps") or {}
-    for level, digest in map_hashes(exp).items():
-        if level in old_maps and old_maps[level] != digest:
-            raise ConfigError(str(record), f"the map of level {level!r} changed since this run started "
-                              "(its content hash differs): restore the map or use another --out")
-    new = to_dict(exp.for_seed(seed))
-    specs = {level["name"]: level["env"]["map"] for level in new["levels"]}
-    for level in old["levels"]:  # same content (checked above), however the map was named when it started
-        if level["name"] in old_maps and level["name"] in specs:
-            level["env"]["map"] = specs[level["name"]]
-    change = difference(run_identity(old), run_identity(new))
-    if change is not None:
-        raise ConfigError(str(record), f"this run directory was made by a different config ({change}): "
-                          "use another --out or experiment name")
-    check_run_files(exp, seed, old)
-
-
-def is_finished(exp: ExperimentConfig, seed: int) -> bool:
-    return (exp.run_dir(seed) / "finished.json").exists()
+from multinav import local_runs
+from multinav.config import from_dict, to_dict
+from multinav.evaluation import read_csv
+from multinav.hierarchy import ExperimentConfig
+from multinav.interrupts import raise_if_interrupted
+from multinav.progress import Progress
+from multinav.ray_session import ray_session
+from multinav.run_store import check_same_run, is_finished, provenance, run_label, train_run
 
 
 #: Seconds between two Tune reports of one run's tabular evaluations. A report waits for a round trip through Tune's
@@ -276,11 +136,10 @@ def run_experiments(exps: list[ExperimentConfig], address: str | None = None, lo
     of its own (a grid search: the point's swept keys and the seed); ``session`` names Tune's directory
     (``<out>/.tune/<session>``). Returns, per experiment name, the summaries of its finished runs (a failed run has
     none)."""
-    from multinav import local_runs
 
     for exp in exps:
         for seed in exp.run_seeds:
-            _check_same_run(exp, seed)
+            check_same_run(exp, seed)
     pending = []
     for exp in exps:
         for seed in exp.run_seeds:
@@ -342,7 +201,6 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
     from ray import tune
     from ray.tune.search import BasicVariantGenerator
 
-    from multinav.ray_session import ray_session
 
     with ray_session(address):
         cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
@@ -392,7 +250,6 @@ def _interrupt_callback():
     a recorded Ctrl-C ends ``fit()`` between two steps, as a KeyboardInterrupt, before anything is ranked."""
     from ray.tune import Callback
 
-    from multinav.interrupts import raise_if_interrupted
 
     class Interrupt(Callback):
         def on_step_begin(self, iteration, trials, **info):
@@ -443,46 +300,6 @@ def _trial_name(group: list[tuple[ExperimentConfig, int]]) -> str:
     """Short trial names: Tune's default spells out the config (past the file-name limit)."""
     first = f"{group[0][0].name}-seed{group[0][1]}"
     return f"{first}+{len(group) - 1}" if len(group) > 1 else first
-
-
-#: Seconds between two progress lines of one run while it trains.
-PROGRESS_INTERVAL = 2.0
-
-
-class Progress:
-    """The progress lines of a command's runs: each run's first evaluation and then at most one line per
-    :data:`PROGRESS_INTERVAL`, its notices, its end, and the count of runs ended."""
-
-    def __init__(self, total: int, log):
-        self.total, self.log, self.done, self.last = total, log, 0, {}
-        self.os_errors: list[list] = []  # (errno, strerror, filename) of runs that failed on the file system
-
-    def evaluation(self, run: str, row: dict) -> None:
-        now = time.monotonic()
-        if now - self.last.get(run, -math.inf) < PROGRESS_INTERVAL:
-            return
-        self.last[run] = now
-        line = (f"{run} [{self.done}/{self.total} runs done] level {row.get('level')} step {row.get('step')} "
-                f"length {row.get('length_mean', float('nan')):.1f} "
-                f"success {row.get('success_rate', float('nan')):.2f}")
-        if "env_steps_per_s" in row:  # deep levels: the active member, training successes, speed, time left
-            eta = row.get("eta_s")
-            if row.get("members") == 2:  # with one member (plain DQN) the acting one is the output
-                line += f" (active {row['active_success_rate']:.2f})"
-            line += (f"; training episodes reaching the goal {row['train_successes']}/"
-                     f"{row['train_episodes']}; {row['env_steps_per_s']:.0f} env steps/s, ETA "
-                     f"{'?' if eta is None or eta != eta else time.strftime('%H:%M:%S', time.gmtime(eta))}")
-        self.log(line)
-
-    def notice(self, run: str, message: str) -> None:  # e.g. a damaged checkpoint passed over on resume
-        self.log(f"{run}: {message}")
-
-    def ended(self, run: str, error: str | None, os_error: str | None = None) -> None:
-        """The run's end: finished (``error`` None) or failed (``os_error``: an OSError's errno, message, file)."""
-        if os_error is not None:
-            self.os_errors.append(json.loads(os_error))
-        self.done += 1
-        self.log(f"{run}: {'done' if error is None else f'FAILED: {error}'} [{self.done}/{self.total} runs]")
 
 
 def _progress_callback(progress: Progress):

@@ -8,8 +8,10 @@ import numpy as np
 
 from multinav.config import ConfigError, check
 from multinav.envs.factory import make_env
+from multinav.evaluation import episode_footer, episode_header
 from multinav.hierarchy import load_experiment
-from multinav.integrity import LEVEL_RECORD, load_run, read_level_record, run_remedy
+from multinav.hierarchy import load_run
+from multinav.integrity import LEVEL_RECORD, read_level_record, run_remedy
 
 
 def infer_level(load: Path) -> str | None:
@@ -95,13 +97,3 @@ def greedy_episodes(env, policy: np.ndarray, episodes: int, seed: int, render: b
             print(episode_footer(episode, episodes, length, success))
         outcomes.append((length, ret, success))
     return outcomes
-
-
-def episode_header(episode: int, episodes: int) -> str:
-    """The line before a rendered episode's frames (hundreds of frames look alike: where one ends must show)."""
-    return f"===== episode {episode + 1}/{episodes} ====="
-
-
-def episode_footer(episode: int, episodes: int, length: int, success: bool) -> str:
-    return f"===== end of episode {episode + 1}/{episodes}: {length} steps, " \
-           f"{'task done' if success else 'truncated at the time limit'} ====="

@@ -31,6 +31,9 @@ import numpy as np
 from multinav.config import ConfigError, check, check_name, check_seeds, check_writable_dir, from_dict, read_yaml
 from multinav.evaluation import COLUMNS, atomic_write_text, read_csv
 from multinav.hierarchy import ExperimentConfig, check_levels, load_experiment
+from multinav.ray_session import check_address
+from multinav.run_store import is_finished
+from multinav.runs import run_experiments
 
 #: metric → (description, lower is better)
 METRICS = {
@@ -188,14 +191,11 @@ def write_ranking(out: Path, stem: str, rows: list[dict], markdown: str) -> None
 
 
 def _missing_runs(exp: ExperimentConfig) -> list[int]:
-    from multinav.runs import is_finished
 
     return [seed for seed in exp.run_seeds if not is_finished(exp, seed)]
 
 
 def tune_command(path: str, address: str | None = None, out: str | None = None, overrides: list[str] = ()) -> int:
-    from multinav.ray_session import check_address
-    from multinav.runs import run_experiments
 
     name, cfg, points = load_tune(path, out, overrides)
     root = Path(points[0][1].out)

@@ -172,7 +172,8 @@ def test_a_batch_through_the_cli_resumes_after_kill_9_to_the_runs_of_its_seeds_a
 def test_seeds_batch_into_trials_and_batching_is_not_identity(tmp_path):
     from multinav.config import to_dict
     from multinav.hierarchy import load_experiment
-    from multinav.runs import group_runs, run_identity
+    from multinav.hierarchy import run_identity
+    from multinav.runs import group_runs
     from test_deep_runs import write_experiment
 
     deep_exp = load_experiment(str(write_experiment(tmp_path, runs=7, batch_seeds=3)))

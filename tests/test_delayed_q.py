@@ -10,7 +10,7 @@ from multinav.envs.model import TabularModel
 from multinav.evaluation import read_csv
 from multinav.hierarchy import load_experiment
 from multinav.levels import LevelContext
-from multinav.runs import run_one
+from multinav.run_store import run_one
 from multinav.tabular.delayed_q import DelayedQ, DelayedQConfig, pac_m
 from multinav.tabular.runners import run_delayed_q as run_level
 

@@ -152,7 +152,7 @@ def test_value_iteration_level_passes_the_exact_optimum_down(tmp_path):
     disk, and the shaped grid below it reaches the optimum with its curve unshifted."""
     from multinav.evaluation import read_csv
     from multinav.hierarchy import load_experiment
-    from multinav.runs import run_one
+    from multinav.run_store import run_one
 
     exp = load_experiment("experiments/fig2a/rooms4-shaped.yaml", [
         f"out={tmp_path}", "levels.abstract.algorithm={kind: value_iteration, gamma: 0.9}"])
@@ -170,7 +170,7 @@ def test_shaping_from_the_exact_upper_value(tmp_path):
     from multinav.config import ConfigError
     from multinav.evaluation import read_csv
     from multinav.hierarchy import load_experiment
-    from multinav.runs import run_one
+    from multinav.run_store import run_one
 
     exp = load_experiment("experiments/fig2a/rooms4-shaped.yaml", [f"out={tmp_path}", "levels.grid.shaping.value=exact",
                                                                     "levels.grid.algorithm.total_steps=20000"])

@@ -23,7 +23,7 @@ from multinav import runs
 from multinav.__main__ import main
 from multinav.hierarchy import load_experiment
 from multinav.ray_session import CONNECT_TIMEOUT
-from multinav.runs import provenance, run_one, write_run_record
+from multinav.run_store import provenance, run_one, write_run_record
 from test_validation import tmpfs  # noqa: F401 - a fixture: a small tmpfs (root only)
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -15,7 +15,8 @@ import pytest
 import yaml
 
 from multinav.hierarchy import load_experiment
-from multinav.runs import provenance, run_experiments, run_one, write_run_record
+from multinav.run_store import provenance, run_one, write_run_record
+from multinav.runs import run_experiments
 
 ROOT = Path(__file__).resolve().parent.parent
 ROOMS4 = str(ROOT / "experiments/fig2a/rooms4-shaped.yaml")
@@ -162,7 +163,7 @@ def test_a_process_with_other_threads_spawns_its_workers(tmp_path):
     import threading
 
     from multinav import local_runs
-    from multinav.runs import Progress
+    from multinav.progress import Progress
 
     stop = threading.Event()
     thread = threading.Thread(target=stop.wait)

@@ -8,7 +8,7 @@ import pytest
 from multinav.envs.model import TabularModel
 from multinav.hierarchy import load_experiment
 from multinav.evaluation import read_csv
-from multinav.runs import run_one
+from multinav.run_store import run_one
 from multinav.tabular.q_learning import QLearning, QLearningConfig
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -16,7 +16,8 @@ from multinav.config import ConfigError
 from multinav.evaluation import read_csv, save_arrays
 from multinav.integrity import level_checksums
 from multinav.hierarchy import check_levels, load_experiment
-from multinav.runs import run_experiment, run_one, write_run_record, provenance
+from multinav.run_store import provenance, run_one, write_run_record
+from multinav.runs import run_experiment
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["levels.abstract.algorithm.total_steps=2000", "levels.grid.algorithm.total_steps=4000"]
@@ -170,13 +171,13 @@ def test_an_edited_map_refuses_to_resume(tmp_path):
     map_file.write_text((ROOT / "multinav/envs/maps/rooms4.txt").read_text())
     exp = rooms4(tmp_path, f"levels.abstract.env.map={map_file}", f"levels.grid.env.map={map_file}")
     write_run_record(exp, 0, provenance())
-    from multinav.runs import _check_same_run
+    from multinav.run_store import check_same_run
 
-    _check_same_run(exp, 0)  # same content: the same run
+    check_same_run(exp, 0)  # same content: the same run
     map_file.write_text(map_file.read_text() + "\n\n")  # blank lines around a map are not part of it
-    _check_same_run(exp, 0)
+    check_same_run(exp, 0)
     rows = map_file.read_text().strip("\n").split("\n")
     rows[2] = rows[2][:1] + "#" + rows[2][2:]  # wall off a cell: another map
     map_file.write_text("\n".join(rows))
     with pytest.raises(ConfigError, match="map of level 'abstract' changed"):
-        _check_same_run(exp, 0)
+        check_same_run(exp, 0)

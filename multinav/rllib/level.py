@@ -68,7 +68,7 @@ import torch
 from multinav.config import ConfigError, to_dict
 from multinav.envs.factory import make_env
 from multinav.envs.product import TaskProduct
-from multinav.evaluation import COLUMNS, EvaluationLog
+from multinav.evaluation import COLUMNS, EvaluationLog, episode_footer, episode_header
 from multinav.levels import LevelConfig, LevelContext, LevelResult
 from multinav.rllib.config import DQNConfig
 from multinav.rllib.replay import PrioritizedReplay
@@ -741,8 +741,6 @@ class DeepLevelTrainer:
 def run_episodes(env, policy: Callable[[Any], int], seeds: list[int], gamma: float,
                  render: bool = False) -> list[tuple[int, float, bool]]:
     """Episodes of a deterministic policy, episode i reset with ``seeds[i]``: (length, discounted return, success)."""
-    from multinav.testing import episode_footer, episode_header
-
     results = []
     for episode, seed in enumerate(seeds):
         obs, _ = env.reset(seed=seed)

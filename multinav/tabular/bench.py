@@ -26,6 +26,7 @@ from multinav.shaping import ShapedReward, tabulate_potential
 from multinav.tabular.common import evaluated_training, tabular_learner
 from multinav.tabular.q_learning import QLearning, QLearningConfig
 from multinav.tabular.value_iteration import value_iteration
+from multinav.mappings import make_mapping, make_potential
 
 GAMMA = 0.98
 
@@ -74,7 +75,6 @@ def kernel_run(exp: ExperimentConfig, seed: int) -> tuple[float, dict[str, list[
     :func:`~multinav.tabular.common.evaluated_training`, with the learner, potential and step offset the hierarchy
     gives it, timed in CPU seconds. What else a run does (its envs, record, logs, tables, reports) is not timed.
     Returns the seconds and each level's evaluation rows (those of the run's evaluation.csv)."""
-    from multinav.mappings import make_mapping, make_potential
 
     seconds, rows, trained = 0.0, {}, {}
     for level, level_seed in zip(exp.levels, np.random.SeedSequence(seed).spawn(len(exp.levels))):

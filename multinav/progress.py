@@ -1,0 +1,46 @@
+"""The progress lines of a command's runs (a Tune callback or the local workers feed them)."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+#: Seconds between two progress lines of one run while it trains.
+PROGRESS_INTERVAL = 2.0
+
+
+class Progress:
+    """The progress lines of a command's runs: each run's first evaluation and then at most one line per
+    :data:`PROGRESS_INTERVAL`, its notices, its end, and the count of runs ended."""
+
+    def __init__(self, total: int, log):
+        self.total, self.log, self.done, self.last = total, log, 0, {}
+        self.os_errors: list[list] = []  # (errno, strerror, filename) of runs that failed on the file system
+
+    def evaluation(self, run: str, row: dict) -> None:
+        now = time.monotonic()
+        if now - self.last.get(run, -math.inf) < PROGRESS_INTERVAL:
+            return
+        self.last[run] = now
+        line = (f"{run} [{self.done}/{self.total} runs done] level {row.get('level')} step {row.get('step')} "
+                f"length {row.get('length_mean', float('nan')):.1f} "
+                f"success {row.get('success_rate', float('nan')):.2f}")
+        if "env_steps_per_s" in row:  # deep levels: the active member, training successes, speed, time left
+            eta = row.get("eta_s")
+            if row.get("members") == 2:  # with one member (plain DQN) the acting one is the output
+                line += f" (active {row['active_success_rate']:.2f})"
+            line += (f"; training episodes reaching the goal {row['train_successes']}/"
+                     f"{row['train_episodes']}; {row['env_steps_per_s']:.0f} env steps/s, ETA "
+                     f"{'?' if eta is None or eta != eta else time.strftime('%H:%M:%S', time.gmtime(eta))}")
+        self.log(line)
+
+    def notice(self, run: str, message: str) -> None:  # e.g. a damaged checkpoint passed over on resume
+        self.log(f"{run}: {message}")
+
+    def ended(self, run: str, error: str | None, os_error: str | None = None) -> None:
+        """The run's end: finished (``error`` None) or failed (``os_error``: an OSError's errno, message, file)."""
+        if os_error is not None:
+            self.os_errors.append(json.loads(os_error))
+        self.done += 1
+        self.log(f"{run}: {'done' if error is None else f'FAILED: {error}'} [{self.done}/{self.total} runs]")

@@ -1,0 +1,203 @@
+"""One run's directory: its record (``run.yaml``: the resolved config for its seed and where it came from), the checks
+before it is resumed or skipped (the same config, the same maps, the same shaping sources, intact files), and
+training it (:func:`train_run`, what a Tune trial and a local worker both call).
+
+Layout: ``<out>/<experiment>/seed<S>/`` with ``run.yaml``, ``logs/<level>/`` (``evaluation.csv``, ...),
+``models/<level>/`` (checked against the sha256 its ``level.json`` records) and, once every level is done,
+``finished.json``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import platform
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+import yaml
+
+from multinav.config import ConfigError, check, to_dict
+from multinav.evaluation import atomic_write_text
+from multinav.hierarchy import ExperimentConfig, map_hashes, read_run_record, run_hierarchy, run_identity
+from multinav.integrity import (LEVEL_RECORD, check_finished, difference, read_json, read_level_record, run_remedy,
+                                sha256_file)
+
+
+def provenance(deep: bool = False) -> dict:
+    """Commit, uncommitted diff and package versions of the code that runs; with ``deep``, the Q-nets' kernel build."""
+    repo = Path(__file__).resolve().parent.parent
+    info: dict = {"python": platform.python_version()}
+
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+        return out.stdout if out.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    info["git_commit"] = commit.strip() if commit else None
+    info["git_diff"] = git("diff", "HEAD") if commit else None
+    info["packages"] = {}
+    for package in ("multinav", "ray", "torch", "gymnasium", "numpy", "numba"):
+        try:
+            info["packages"][package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            info["packages"][package] = None
+    if deep:
+        from multinav.rllib.per_state import kernel_build  # torch: only for experiments with a deep level
+
+        info["kernels"] = kernel_build()
+    return info
+
+
+def write_run_record(exp: ExperimentConfig, seed: int, origin: dict) -> Path:
+    run_dir = exp.run_dir(seed)
+    record = to_dict(exp.for_seed(seed))
+    sources = source_hashes(exp)
+    record["provenance"] = {**origin, "maps": map_hashes(exp), **({"sources": sources} if sources else {})}
+    _write_record(run_dir / "run.yaml", record)
+    return run_dir
+
+
+def _write_record(path: Path, record: dict) -> None:
+    atomic_write_text(path, yaml.safe_dump(record, sort_keys=False, width=120))
+
+
+def note_resume(exp: ExperimentConfig, seed: int, origin: dict) -> None:
+    """Append to the run record's ``provenance.resumes`` the time and the code (commit, diff, versions) of an attempt
+    that continues the run: a run resumed under newer code says so, its first commit stays where it was."""
+    path = exp.run_dir(seed) / "run.yaml"
+    record = yaml.safe_load(path.read_text())
+    attempt = {"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+               **{k: origin.get(k) for k in ("git_commit", "git_diff", "python", "packages")}}
+    record.setdefault("provenance", {}).setdefault("resumes", []).append(attempt)
+    _write_record(path, record)
+
+
+def run_one(exp: ExperimentConfig, seed: int, report=lambda row: None) -> dict:
+    """One run in this process: every level, then ``finished.json``."""
+    start = time.time()
+    summary = run_hierarchy(exp, seed, report)
+    result = {"seed": seed, "seconds": round(time.time() - start, 3), "levels": summary}
+    atomic_write_text(exp.run_dir(seed) / "finished.json", json.dumps(result, indent=1))
+    return result
+
+
+def train_run(exp: ExperimentConfig, seed: int, origin: dict, report=lambda row: None) -> dict:
+    """One run as a command runs it: its run record (written as it starts, so the records of many seeds cost
+    nothing up front; a resumed run keeps its own and notes the attempt, ``origin``'s code), then :func:`run_one`."""
+    if (exp.run_dir(seed) / "run.yaml").exists():
+        note_resume(exp, seed, origin)
+    else:
+        write_run_record(exp, seed, origin)
+    return run_one(exp, seed, report=report)
+
+
+def run_label(exp: ExperimentConfig, seed: int) -> str:
+    return f"{exp.name}/seed{seed}"
+
+
+def check_same_run(exp: ExperimentConfig, seed: int) -> None:
+    """An existing run directory may only be resumed (or skipped as finished) by the config that made it, on the
+    same maps and shaping sources, with its files intact (:func:`multinav.integrity.check_run_files`)."""
+    run_dir = exp.run_dir(seed)
+    record = run_dir / "run.yaml"
+    if not record.exists():
+        made = [name for name in ("models", "logs", "finished.json") if (run_dir / name).exists()]
+        if made:  # a record deleted after a kill: which config made these outputs is unknown
+            raise ConfigError(str(record), f"missing, but {run_dir} holds a run's {made[0]}: restore its run.yaml "
+                              f"or {run_remedy(run_dir)}")
+        return
+    old = read_run_record(record)
+    old_maps = (old.get("provenance") or {}).get("maps") or {}
+    for level, digest in map_hashes(exp).items():
+        if level in old_maps and old_maps[level] != digest:
+            raise ConfigError(str(record), f"the map of level {level!r} changed since this run started "
+                              "(its content hash differs): restore the map or use another --out")
+    new = to_dict(exp.for_seed(seed))
+    specs = {level["name"]: level["env"]["map"] for level in new["levels"]}
+    for level in old["levels"]:  # same content (checked above), however the map was named when it started
+        if level["name"] in old_maps and level["name"] in specs:
+            level["env"]["map"] = specs[level["name"]]
+    change = difference(run_identity(old), run_identity(new))
+    if change is not None:
+        raise ConfigError(str(record), f"this run directory was made by a different config ({change}): "
+                          "use another --out or experiment name")
+    check_run_files(exp, seed, old)
+
+
+def is_finished(exp: ExperimentConfig, seed: int) -> bool:
+    return (exp.run_dir(seed) / "finished.json").exists()
+
+
+def source_digest(run_dir: str | Path) -> str:
+    """Content hash of a finished run used as a shaping source: its config's identity and every file under its
+    ``models/`` (the level records without their timing), so a source replaced by another run is another source."""
+    run_dir = Path(run_dir)
+    digest = hashlib.sha256()
+    digest.update(json.dumps(run_identity(read_run_record(run_dir / "run.yaml")), sort_keys=True).encode())
+    models = run_dir / "models"
+    for path in sorted(models.rglob("*")) if models.is_dir() else []:
+        if not path.is_file() or any(part.startswith(".") for part in path.relative_to(models).parts):
+            continue
+        digest.update(str(path.relative_to(models)).encode() + b"\0")
+        if path.name == LEVEL_RECORD:
+            info = read_json(path, run_remedy(run_dir))
+            digest.update(json.dumps({k: v for k, v in info.items() if k != "seconds"}, sort_keys=True).encode())
+        else:
+            digest.update(sha256_file(path).encode())
+    return digest.hexdigest()
+
+
+def source_hashes(exp) -> dict[str, str]:
+    """:func:`source_digest` of each level shaped by another run's directory, by level name."""
+    names = {level.name for level in exp.levels}
+    return {level.name: source_digest(level.shaping.source) for level in exp.levels
+            if level.shaping is not None and level.shaping.source not in names}
+
+
+def check_run_files(exp, seed: int, record: dict) -> None:
+    """Before a run is resumed or skipped: its shaping sources unchanged, its deep checkpoints made by this config,
+    its finished levels and ``finished.json`` intact (each error names the file and what changed or what to do)."""
+    run_dir = exp.run_dir(seed)
+    recorded = (record.get("provenance") or {}).get("sources") or {}
+    sources = {level.name: level.shaping.source for level in exp.levels if level.shaping is not None}
+    for level, digest in source_hashes(exp).items():
+        check(recorded.get(level) == digest, str(run_dir / "run.yaml"),
+              f"the run that shapes level {level!r} ({sources[level]}) "
+              + ("changed since this run started (its content hash differs): restore it or use another --out"
+                 if level in recorded else "is not recorded by this run: use another --out"))
+    check_checkpoint_configs(exp, seed)
+    for level in exp.levels:
+        read_level_record(run_dir / "models" / level.name, run_remedy(run_dir))
+    if (run_dir / "finished.json").exists():
+        check_finished(run_dir, seed)
+
+
+def check_checkpoint_configs(exp, seed: int) -> None:
+    """Each deep level's checkpoints were written under this config's algorithm and evaluation sections (their
+    ``meta.json`` records both): a config changed under a run is refused naming the key, whatever run.yaml says."""
+    for level in exp.levels:
+        models = exp.run_dir(seed) / "models" / level.name
+        if level.algorithm.kind != "dqn" or not models.is_dir():
+            continue
+        from multinav.rllib.level import list_checkpoints  # torch: only for deep levels
+
+        now = json.loads(json.dumps({"algorithm": to_dict(level.algorithm), "evaluation": to_dict(level.evaluation)},
+                                    default=str))
+        for ckpt in list_checkpoints(models):
+            try:
+                meta = json.loads((ckpt / "meta.json").read_text())
+            except (OSError, UnicodeDecodeError, ValueError):
+                continue  # a damaged checkpoint: passed over on resume, with a notice (newest_intact)
+            if not isinstance(meta, dict):
+                continue
+            old = {section: {k: v for k, v in (meta.get(section) or {}).items() if k in now[section]}
+                   for section in now}
+            new = {section: {k: v for k, v in now[section].items() if k in old[section]} for section in now}
+            change = difference(old, new, f"levels.{level.name}", "in this checkpoint")
+            check(change is None, str(ckpt / "meta.json"), f"written under another config ({change}): use the "
+                  "config that made the run, or another --out")
