@@ -13,6 +13,7 @@ import hashlib
 import json
 import platform
 import subprocess
+import time
 from importlib import metadata
 from pathlib import Path
 

@@ -8,8 +8,6 @@ import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import gymnasium as gym
-import numpy as np
 import pytest
 
 from multinav.config import ConfigError

@@ -3,8 +3,6 @@
 import copy
 import json
 import os
-import pickle
-import shutil
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 

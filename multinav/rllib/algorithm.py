@@ -58,7 +58,7 @@ from ray.tune import Trainable
 from ray.tune.registry import register_trainable
 
 from multinav.config import EvaluationConfig, ShapingConfig, check, from_dict, to_dict
-from multinav.levels import LevelConfig, LevelContext
+from multinav.levels import LevelConfig, LevelContext, LevelResult
 from multinav.rllib.config import DQNConfig
 from multinav.rllib.level import DeepLevelTrainer
 from multinav.run_potential import EnvShapingConfig, potential_from_run
