@@ -158,7 +158,6 @@ def _serve(conn, parent: int, origin: dict, inherited: list) -> None:
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     for other in inherited:
         other.close()
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
     def send(message: tuple) -> None:
         try:

@@ -160,7 +160,7 @@ def is_finished(exp: ExperimentConfig, seed: int) -> bool:
 
 
 #: Seconds between two Tune reports of one run's tabular evaluations. A report waits for a round trip through Tune's
-#: loop (measured ≈ 25 ms on the loaded 2-core machine) and a tabular level evaluates hundreds of times a second.
+#: loop (measured ≈ 27 ms on the loaded 2-core machine) and a tabular level evaluates hundreds of times a second.
 REPORT_INTERVAL = 1.0
 
 

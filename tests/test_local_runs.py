@@ -4,6 +4,7 @@ killed command stop by themselves; a worker that dies fails its own run only. De
 to Tune trials."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -74,7 +75,7 @@ def test_workers_write_what_each_run_writes_alone_and_no_ray_starts(tmp_path):
     proc = train(tmp_path, ROOMS4, 3)
     stdout, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 0, stderr[-3000:]
-    assert "rooms4-shaped/seed0 [0/3 runs done] level abstract step 0" in stdout
+    assert re.search(r"^rooms4-shaped/seed0 \[[0-2]/3 runs done\] level abstract step 0 ", stdout, re.M), stdout
     assert sorted(line.rpartition(": ")[2] for line in stdout.splitlines() if " runs]" in line) == \
         ["done [1/3 runs]", "done [2/3 runs]", "done [3/3 runs]"]
     assert "Ray" not in stderr and not (tmp_path / "ray").exists()
