@@ -8,6 +8,11 @@ with SIGKILL, which cannot clean up, leaves a directory whose owner is gone: the
 marked processes and removes the directory before starting its own instance. Processes without the mark (even one
 naming the directory, such as a ``tail -f`` of its log), of other users, or of a live driver's instance are never
 touched. A cluster given by ``--address`` is someone else's: we only connect to it.
+
+Ray's private names used, because no public way exists (``tests/test_algorithm.py`` pins both):
+``ray._private.services.canonicalize_bootstrap_address`` finds the cluster of the last ``ray start`` for
+``--address auto``, and :data:`STARTUP_TIMEOUT` is the text of the error ``ray._private.node`` raises when the raylet
+did not register in time (retried once, then one line).
 """
 
 from __future__ import annotations

@@ -172,3 +172,18 @@ def test_the_private_rllib_names_used_are_as_pinned():
     for name in ("_uncompiled_update", "_create_iterator_if_necessary", "_compute_off_policyness",
                  "_log_steps_trained_metrics"):
         assert name in ours.__doc__ and name in vars(ours.ActivePassiveDQNLearner), name
+
+
+def test_the_private_ray_names_of_the_ray_session_are_as_pinned():
+    """multinav.ray_session's docstring lists the private Ray names it relies on: ``--address auto`` is resolved by
+    Ray's own ``canonicalize_bootstrap_address`` (no public function finds the cluster of the last ``ray start``),
+    and a raylet that did not register is recognised by the text of Ray's startup timeout."""
+    import inspect
+
+    from ray._private import node, services
+
+    import multinav.ray_session as ours
+
+    assert list(inspect.signature(services.canonicalize_bootstrap_address).parameters)[:1] == ["addr"]
+    assert ours.STARTUP_TIMEOUT in inspect.getsource(node)
+    assert "canonicalize_bootstrap_address" in ours.__doc__ and "STARTUP_TIMEOUT" in ours.__doc__
