@@ -35,6 +35,7 @@ from multinav.config import ConfigError, check, read_yaml
 from multinav.evaluation import atomic_write_text, read_csv
 from multinav.figures import COMPARED, figure_experiments
 from multinav.hierarchy import load_experiment
+from multinav.levels import DEEP, is_deep
 from multinav.plots import SUCCESS_CRITERION, band, seed_runs, table_csv
 
 #: Members as logged: (name in the table, prefix of the evaluation.csv columns, member of final.csv).
@@ -250,7 +251,7 @@ def plot_deep_figure(figure: str, experiments: list, destination: Path, in_progr
         experiments = figure_experiments(COMPARED[figure], experiments[0].out, seed) + experiments
     name = f"{figure}-progress" if in_progress else figure
     # Only experiments whose bottom level is deep are arms (fig6 also holds its upper levels' tabular experiment).
-    experiments = [exp for exp in experiments if exp.levels[-1].algorithm.kind == "dqn"]
+    experiments = [exp for exp in experiments if is_deep(exp.levels[-1])]
     try:
         arms = [arm for arm in (load_arm(exp, "started" if in_progress else "all") for exp in experiments)
                 if arm is not None]
@@ -280,7 +281,7 @@ def directory_experiment(directory: Path):
         return None
     raw = read_yaml(record)
     levels = (raw.get("levels") if isinstance(raw, dict) else None) or [{}]
-    if ((levels[-1] or {}).get("algorithm") or {}).get("kind") != "dqn":
+    if ((levels[-1] or {}).get("algorithm") or {}).get("kind") not in DEEP:
         return None
     exp = load_experiment(str(record))
     seeds = [int(run.name[4:]) for run in runs]

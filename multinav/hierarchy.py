@@ -23,7 +23,7 @@ from multinav.config import (INT64_LIMIT, MAX_RUNS, ConfigError, check, check_na
 from multinav.evaluation import atomic_write_text, save_arrays
 from multinav.envs.maps import MapError, RoomsMap, read_map_text
 from multinav.integrity import level_checksums, read_level_record, run_remedy
-from multinav.levels import LevelConfig, LevelContext, algorithm_runner
+from multinav.levels import LevelConfig, LevelContext, algorithm_runner, is_deep
 from multinav.envs.factory import make_env
 from multinav.mappings import make_mapping, make_potential
 
@@ -84,7 +84,7 @@ class ExperimentConfig:
         """``batch_seeds``, or its default for this experiment's deep levels (see the field's comment)."""
         if self.batch_seeds is not None:
             return self.batch_seeds
-        on_episodes = any(level.algorithm.kind == "dqn" and level.algorithm.update_on == "episodes"
+        on_episodes = any(is_deep(level) and level.algorithm.update_on == "episodes"
                           for level in self.levels)
         return 1 if on_episodes else 3
 

@@ -27,6 +27,14 @@ ALGORITHMS: dict[str, tuple[str, str]] = {
 }
 
 
+#: Algorithm kinds of a deep level (a network trained on RLlib's new API stack); every other kind is tabular.
+DEEP = frozenset({"dqn"})
+
+
+def is_deep(level: "LevelConfig") -> bool:
+    return level.algorithm.kind in DEEP
+
+
 def _load(target: str) -> Any:
     module, name = target.split(":")
     return getattr(importlib.import_module(module), name)

@@ -24,6 +24,7 @@ from multinav.evaluation import atomic_write_text
 from multinav.hierarchy import ExperimentConfig, map_hashes, read_run_record, run_hierarchy, run_identity
 from multinav.integrity import (LEVEL_RECORD, check_finished, difference, read_json, read_level_record, run_remedy,
                                 sha256_file)
+from multinav.levels import is_deep
 
 
 def provenance(deep: bool = False) -> dict:
@@ -183,7 +184,7 @@ def check_checkpoint_configs(exp, seed: int) -> None:
     ``meta.json`` records both): a config changed under a run is refused naming the key, whatever run.yaml says."""
     for level in exp.levels:
         models = exp.run_dir(seed) / "models" / level.name
-        if level.algorithm.kind != "dqn" or not models.is_dir():
+        if not is_deep(level) or not models.is_dir():
             continue
         from multinav.rllib.level import list_checkpoints  # torch: only for deep levels
 

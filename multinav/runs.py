@@ -24,6 +24,7 @@ from multinav.config import from_dict, to_dict
 from multinav.evaluation import read_csv
 from multinav.hierarchy import ExperimentConfig
 from multinav.interrupts import raise_if_interrupted
+from multinav.levels import is_deep
 from multinav.progress import Progress
 from multinav.ray_session import ray_session
 from multinav.run_store import check_same_run, is_finished, provenance, run_label, train_run
@@ -42,7 +43,7 @@ class _TuneReports:
 
     def __init__(self, run: str, exp: ExperimentConfig):
         self.run = run
-        self.deep_levels = {level.name for level in exp.levels if level.algorithm.kind == "dqn"}
+        self.deep_levels = {level.name for level in exp.levels if is_deep(level)}
         self.rows: list[dict] = []
         self.sent = -math.inf
 
@@ -162,7 +163,7 @@ def run_experiments(exps: list[ExperimentConfig], address: str | None = None, lo
 
 
 def _is_deep(exp: ExperimentConfig) -> bool:
-    return any(level.algorithm.kind == "dqn" for level in exp.levels)
+    return any(is_deep(level) for level in exp.levels)
 
 
 def group_runs(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int) -> list[list[tuple]]:

@@ -12,6 +12,7 @@ from multinav.evaluation import episode_footer, episode_header
 from multinav.hierarchy import load_experiment
 from multinav.hierarchy import load_run
 from multinav.integrity import LEVEL_RECORD, read_level_record, run_remedy
+from multinav.levels import is_deep
 
 
 def infer_level(load: Path) -> str | None:
@@ -50,9 +51,9 @@ def test_level(params: str, load: str, episodes: int | None, render: bool, level
     level = levels[name]
     seed = exp.run_seeds[0]
     if episodes is None:  # a rendered deep episode prints up to time_limit frames: one is what a reader can follow
-        episodes = 1 if render and level.algorithm.kind == "dqn" else 10
+        episodes = 1 if render and is_deep(level) else 10
 
-    if level.algorithm.kind == "dqn":
+    if is_deep(level):
         from multinav.rllib.level import CHECKPOINT_PREFIX, list_checkpoints, test_episodes
 
         check(path.is_dir() and ((path / "meta.json").is_file() or bool(list_checkpoints(path))), "--load",
