@@ -6,6 +6,13 @@ import json
 import math
 import time
 
+
+def print_line(line: str) -> None:
+    """The default sink of progress lines. A function of ours, not ``print`` itself: Tune pickles its callbacks
+    (their ``Progress`` and its sink) into its experiment state, and ``builtins.print`` may have been replaced by
+    then (Ray and test harnesses wrap it), which makes the original unpicklable."""
+    print(line)
+
 #: Seconds between two progress lines of one run while it trains.
 PROGRESS_INTERVAL = 2.0
 

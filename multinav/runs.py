@@ -25,7 +25,7 @@ from multinav.evaluation import read_csv
 from multinav.hierarchy import ExperimentConfig
 from multinav.interrupts import raise_if_interrupted
 from multinav.levels import is_deep
-from multinav.progress import Progress
+from multinav.progress import Progress, print_line
 from multinav.ray_session import ray_session
 from multinav.run_store import check_same_run, is_finished, provenance, run_label, train_run
 
@@ -121,12 +121,12 @@ def trial_key(config: dict) -> str:
     return json.dumps(config, sort_keys=True)
 
 
-def run_experiment(exp: ExperimentConfig, address: str | None = None, log=print) -> list[dict]:
+def run_experiment(exp: ExperimentConfig, address: str | None = None, log=print_line) -> list[dict]:
     """All runs of one experiment; see :func:`run_experiments`."""
     return run_experiments([exp], address, log)[exp.name]
 
 
-def run_experiments(exps: list[ExperimentConfig], address: str | None = None, log=print,
+def run_experiments(exps: list[ExperimentConfig], address: str | None = None, log=print_line,
                     trial_configs: dict[tuple[str, int], dict] | None = None,
                     session: str | None = None) -> dict[str, list[dict]]:
     """Every run of every experiment; finished runs are skipped. Without ``address`` and ``trial_configs`` the

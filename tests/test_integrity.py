@@ -418,8 +418,13 @@ def test_a_stale_ray_directory_is_cleaned_of_its_instances_processes_only(tmp_pa
     other = subprocess.Popen(["sleep", "600"], env={**env, INSTANCE_VARIABLE: f"{stale}@{started + 1}"})
     tail = subprocess.Popen(["tail", "-f", str(stale / "logs/raylet.out")], env=env)
     try:
-        command = [sys.executable, "-m", "multinav", "train", "--params", ROOMS4, "--runs", "1", "--out", "out",
-                   "--set", "levels.grid.algorithm.total_steps=1000"]
+        # A deep run: the command starts a Ray instance of its own, and cleans stale ones first (a tabular run
+        # starts no Ray at all).
+        from test_deep_runs import write_experiment
+
+        params = write_experiment(tmp_path)
+        command = [sys.executable, "-m", "multinav", "train", "--params", str(params), "--out", "out",
+                   "--set", "levels.continuous.algorithm.total_steps=200"]
         done = subprocess.run(command, env={**env, "MULTINAV_RAY_TEMP": str(root)}, capture_output=True, text=True,
                               timeout=600)
         assert done.returncode == 0, done.stderr[-3000:]
