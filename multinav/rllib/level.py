@@ -50,7 +50,6 @@ are intact ones), stray temporary directories of a killed save are removed.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import math
@@ -69,6 +68,7 @@ from multinav.config import ConfigError, to_dict
 from multinav.envs.factory import make_env
 from multinav.envs.product import TaskProduct
 from multinav.evaluation import COLUMNS, EvaluationLog, episode_footer, episode_header
+from multinav.integrity import sha256_file
 from multinav.levels import LevelConfig, LevelContext, LevelResult
 from multinav.rllib.config import DQNConfig
 from multinav.rllib.replay import PrioritizedReplay
@@ -163,17 +163,9 @@ def build_learner(cfg: DQNConfig, observation_space, action_space, members: int,
 
 
 # ====================================================================================================== checkpoints
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def _checksums(folder: Path) -> dict[str, str]:
     """sha256 of every file under ``folder`` but meta.json, by relative path."""
-    return {str(p.relative_to(folder)): _sha256(p) for p in sorted(folder.rglob("*"))
+    return {str(p.relative_to(folder)): sha256_file(p) for p in sorted(folder.rglob("*"))
             if p.is_file() and p != folder / "meta.json"}
 
 
@@ -221,7 +213,7 @@ def checkpoint_problem(path: Path) -> str | None:
         file = Path(path) / name
         if not file.is_file():
             return f"{file}: missing"
-        if _sha256(file) != digest:
+        if sha256_file(file) != digest:
             return f"{file}: does not match its checksum (truncated or changed since it was written)"
     return None
 
