@@ -37,9 +37,11 @@ import numpy as np
 from multinav.config import check
 from multinav.envs.factory import make_env
 from multinav.evaluation import read_csv
-from multinav.hierarchy import load_finished_level
-from multinav.hierarchy import load_run
+from multinav.hierarchy import load_finished_level, load_run
 from multinav.mappings import make_mapping
+from multinav.metrics import run_episodes
+from multinav.rllib.checkpoints import CHECKPOINT_PREFIX, latest_checkpoint, list_checkpoints
+from multinav.rllib.seeds import evaluation_seeds, stored_eval_seed
 from multinav.tabular.value_iteration import greedy_policy, value_iteration
 
 
@@ -175,8 +177,7 @@ def support_of_run(run_dir: str | Path, episodes: int, step: int | None = None) 
     newest; see the module docstring)."""
     import json
 
-    from multinav.rllib.level import (CHECKPOINT_PREFIX, evaluation_seeds, latest_checkpoint, list_checkpoints,
-                                      load_policy, run_episodes, stored_eval_seed)
+    from multinav.rllib.policy import load_policy  # torch and Ray: only for a deep run
 
     run_dir = Path(run_dir)
     check((run_dir / "run.yaml").is_file(), str(run_dir), "not a run directory (no run.yaml)")

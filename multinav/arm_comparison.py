@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from multinav.metrics import first_step, succeeded
+
 #: Final greedy success at or above which a seed counts as having learned the task.
 LEARNED = 0.9
 #: Bootstrap resamples of the effect size's interval.
@@ -41,7 +43,8 @@ def seed_measures(arm, common_step: int) -> dict[str, list[float]]:
     finals, firsts, goals = [], [], []
     for run in arm.runs:
         finals.append(next((r["success_rate"] for r in run.final if r["member"] == member), float("nan")))
-        first = next((row["step"] for row in run.evaluation if row[f"{prefix}success_rate"] >= 0.95), None)
+        first = first_step([row["step"] for row in run.evaluation],
+                           succeeded([row[f"{prefix}success_rate"] for row in run.evaluation]))
         firsts.append(float("inf") if first is None else float(first))
         goals.append(float(sum(int(e["success"]) for e in run.episodes if e["step"] <= common_step)))
     return {"final_success": finals, "first_95": firsts, "goal_episodes": goals}

@@ -36,7 +36,8 @@ from multinav.evaluation import atomic_write_text, read_csv
 from multinav.figures import COMPARED, figure_experiments
 from multinav.hierarchy import load_experiment
 from multinav.levels import DEEP, is_deep
-from multinav.plots import SUCCESS_CRITERION, band, seed_runs, table_csv
+from multinav.metrics import SUCCESS_CRITERION, first_step, succeeded
+from multinav.plots import band, seed_runs, table_csv
 
 #: Members as logged: (name in the table, prefix of the evaluation.csv columns, member of final.csv).
 MEMBERS = {"pair": [("active", "active_", "active"), ("passive", "", "passive")],
@@ -129,8 +130,8 @@ def training_lengths(arm: Arm) -> tuple[np.ndarray, np.ndarray]:
 
 
 def first_reaching(steps: np.ndarray, success: np.ndarray) -> int | None:
-    hit = np.flatnonzero(success >= SUCCESS_CRITERION)
-    return int(steps[hit[0]]) if len(hit) else None
+    step = first_step(steps, succeeded(success))
+    return None if step is None else int(step)
 
 
 def late_success(run: DeepRun, column: str) -> float:

@@ -102,8 +102,8 @@ class LevelContext:
 
 @dataclass
 class LevelResult:
-    """What a trained level hands down: its step count and V̂* (max-Q of the output learner) on its observations."""
+    """What a trained level hands down: its step count and, for a tabular level, V̂* (the potential of the level
+    below; a deep level is the bottom one and hands down none)."""
 
     steps: int
-    value: Callable[[Any], float] | None
     value_table: np.ndarray | None = None  # tabular levels: V̂* by state id of the level's product model

@@ -171,14 +171,15 @@ def _serve(conn, parent: int, origin: dict, inherited: list) -> None:
             exp, seed = conn.recv()
         except EOFError:
             return
-        run, last = run_label(exp, seed), [-math.inf]
+        run, last = run_label(exp, seed), {}
 
         def report(row: dict, run=run, last=last) -> None:
             if os.getppid() != parent:  # the command was killed: nobody to run for
                 raise SystemExit(1)
             now = time.monotonic()
-            if now - last[0] >= PROGRESS_INTERVAL:  # the lines the command prints; the rest is in evaluation.csv
-                last[0] = now
+            # The lines the command prints (each level's first, as Progress does); the rest is in evaluation.csv.
+            if now - last.get(row.get("level"), -math.inf) >= PROGRESS_INTERVAL:
+                last[row.get("level")] = now
                 send(("evaluation", run, row))
 
         try:

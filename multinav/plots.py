@@ -39,6 +39,8 @@ import numpy as np
 
 from multinav.config import ConfigError, check, read_yaml
 from multinav.figures import experiments_dir, figure_experiments
+from multinav.metrics import (SUCCESS_CRITERION, first_step, gap_area, relative_gap, stays_from, succeeded,
+                              within_tolerance)
 from multinav.run_store import is_finished
 
 #: Figures with the bottom panel of training returns (paper Fig. 3).
@@ -46,8 +48,6 @@ RETURN_PANEL = ("fig3",)
 EVALUATION_COLUMNS = ("step", "total_step", "length_mean", "success_rate")
 #: Logged by levels with a known model (tabular): the exact evaluation the convergence table is based on.
 EXACT_COLUMNS = ("exact_length", "optimal_length")
-#: Without a known model (the deep level), a seed has converged once its greedy episodes succeed this often.
-SUCCESS_CRITERION = 0.95
 BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED = 1000, 0
 #: The paper's names of the learners (legends of Figs. 2–4, 6).
 METHODS = {"q_learning": "Q-learning", "delayed_q": "Delayed Q-learning", "dqn": "Dueling DQN"}
@@ -258,22 +258,21 @@ def summarize(curve: Curve, tolerance: float) -> dict:
     Converged: within tolerance of the exact optimum; without a known model (deep level), greedy success ≥ 95%
     (and no gap columns)."""
     if curve.exact is None:
-        within, criterion = curve.success >= SUCCESS_CRITERION, f"success >= {SUCCESS_CRITERION:g}"
+        within, criterion = succeeded(curve.success), f"success >= {SUCCESS_CRITERION:g}"
     else:
-        within, criterion = curve.exact <= (1.0 + tolerance) * curve.optimal[:, None], f"exact <= (1+{tolerance:g})·optimal"
-    first = [curve.steps[row.argmax()] for row in within if row.any()]
-    # Stays: from the evaluation after the last one outside the criterion, for seeds that end inside it.
-    stays = [curve.steps[np.flatnonzero(~row)[-1] + 1] if not row.all() else curve.steps[0]
-             for row in within if row[-1]]
+        within = within_tolerance(curve.exact, curve.optimal[:, None], tolerance)
+        criterion = f"exact <= (1+{tolerance:g})·optimal"
+    first = [step for step in (first_step(curve.steps, row) for row in within) if step is not None]
+    stays = [step for step in (stays_from(curve.steps, row) for row in within) if step is not None]
     row = {"curve": curve.name, "method": curve.method, "seeds": len(curve.length)}
     for key, hits in (("first", first), ("stays", stays)):
         q25, median, q75 = quartiles(hits)
         row.update({f"{key}_seeds": len(hits), f"{key}_median": median, f"{key}_q25": q25, f"{key}_q75": q75})
     row.update({"final_gap_percent": None, "gap_area": None})
     if curve.exact is not None:
-        gap = np.maximum(0.0, curve.exact / curve.optimal[:, None] - 1.0)
-        row["final_gap_percent"] = float(100.0 * np.mean((curve.exact[:, -1] - curve.optimal) / curve.optimal))
-        row["gap_area"] = float(np.trapezoid(gap, curve.steps, axis=1).mean())
+        row["final_gap_percent"] = float(100.0 * np.mean(relative_gap(curve.exact[:, -1], curve.optimal)))
+        row["gap_area"] = float(np.mean([gap_area(curve.steps, exact, optimal)
+                                         for exact, optimal in zip(curve.exact, curve.optimal)]))
     return {**row, "criterion": criterion}
 
 

@@ -18,8 +18,8 @@ PROGRESS_INTERVAL = 2.0
 
 
 class Progress:
-    """The progress lines of a command's runs: each run's first evaluation and then at most one line per
-    :data:`PROGRESS_INTERVAL`, its notices, its end, and the count of runs ended."""
+    """The progress lines of a command's runs: the first evaluation of each of a run's levels and then at most one
+    line per :data:`PROGRESS_INTERVAL`, its notices, its end, and the count of runs ended."""
 
     def __init__(self, total: int, log):
         self.total, self.log, self.done, self.last = total, log, 0, {}
@@ -27,9 +27,11 @@ class Progress:
 
     def evaluation(self, run: str, row: dict) -> None:
         now = time.monotonic()
-        if now - self.last.get(run, -math.inf) < PROGRESS_INTERVAL:
+        # Keyed by level too: a fast upper level must not hide the first line of the (deep) level below it.
+        key = (run, row.get("level"))
+        if now - self.last.get(key, -math.inf) < PROGRESS_INTERVAL:
             return
-        self.last[run] = now
+        self.last[key] = now
         line = (f"{run} [{self.done}/{self.total} runs done] level {row.get('level')} step {row.get('step')} "
                 f"length {row.get('length_mean', float('nan')):.1f} "
                 f"success {row.get('success_rate', float('nan')):.2f}")

@@ -25,6 +25,7 @@ from multinav.hierarchy import ExperimentConfig, map_hashes, read_run_record, ru
 from multinav.integrity import (LEVEL_RECORD, check_finished, difference, read_json, read_level_record, run_remedy,
                                 sha256_file)
 from multinav.levels import is_deep
+from multinav.rllib.checkpoints import list_checkpoints
 
 
 def provenance(deep: bool = False) -> dict:
@@ -186,7 +187,6 @@ def check_checkpoint_configs(exp, seed: int) -> None:
         models = exp.run_dir(seed) / "models" / level.name
         if not is_deep(level) or not models.is_dir():
             continue
-        from multinav.rllib.level import list_checkpoints  # torch: only for deep levels
 
         now = json.loads(json.dumps({"algorithm": to_dict(level.algorithm), "evaluation": to_dict(level.evaluation)},
                                     default=str))

@@ -25,6 +25,7 @@ from multinav.evaluation import read_csv
 from multinav.hierarchy import ExperimentConfig
 from multinav.interrupts import raise_if_interrupted
 from multinav.levels import is_deep
+from multinav.metrics import first_step, relative_gap, within_tolerance
 from multinav.progress import Progress, print_line
 from multinav.ray_session import ray_session
 from multinav.run_store import check_same_run, is_finished, provenance, run_label, train_run
@@ -335,8 +336,9 @@ def summary_table(exp: ExperimentConfig, tolerance: float = 0.05) -> str:
             last = rows[-1]
             exact, optimal = last.get("exact_length"), last.get("optimal_length")
             if exact is not None and optimal:
-                gap = f"{round(100 * (exact - optimal) / optimal, 1) + 0.0:6.1f}%"  # + 0.0: no "-0.0%"
-                hit = next((r["total_step"] for r in rows if r["exact_length"] <= (1 + tolerance) * optimal), None)
+                gap = f"{round(100 * relative_gap(exact, optimal), 1) + 0.0:6.1f}%"  # + 0.0: no "-0.0%"
+                hit = first_step([r["total_step"] for r in rows],
+                                 within_tolerance([r["exact_length"] for r in rows], optimal, tolerance))
                 exact_s, optimal_s, hit_s = f"{exact:7.2f}", f"{optimal:7.2f}", "never" if hit is None else str(hit)
             else:
                 gap = exact_s = optimal_s = hit_s = "-"

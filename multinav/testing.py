@@ -8,11 +8,11 @@ import numpy as np
 
 from multinav.config import ConfigError, check
 from multinav.envs.factory import make_env
-from multinav.evaluation import episode_footer, episode_header
-from multinav.hierarchy import load_experiment
-from multinav.hierarchy import load_run
+from multinav.hierarchy import load_experiment, load_run
 from multinav.integrity import LEVEL_RECORD, read_level_record, run_remedy
 from multinav.levels import is_deep
+from multinav.metrics import run_episodes
+from multinav.rllib.checkpoints import CHECKPOINT_PREFIX, list_checkpoints
 
 
 def infer_level(load: Path) -> str | None:
@@ -54,7 +54,7 @@ def test_level(params: str, load: str, episodes: int | None, render: bool, level
         episodes = 1 if render and is_deep(level) else 10
 
     if is_deep(level):
-        from multinav.rllib.level import CHECKPOINT_PREFIX, list_checkpoints, test_episodes
+        from multinav.rllib.policy import test_episodes  # torch and Ray: only for a deep level
 
         check(path.is_dir() and ((path / "meta.json").is_file() or bool(list_checkpoints(path))), "--load",
               f"level {name!r} is a deep level: --load takes one of its checkpoints ({CHECKPOINT_PREFIX}<step>/) "
@@ -68,33 +68,11 @@ def test_level(params: str, load: str, episodes: int | None, render: bool, level
         check(table.shape == (env.model.n_states, env.model.n_actions), "--load",
               f"table shape {table.shape} does not match level {name!r} "
               f"({env.model.n_states} states × {env.model.n_actions} actions)")
-        outcomes = greedy_episodes(env, table.argmax(axis=1), episodes, seed, render, level.algorithm.gamma)
+        greedy = table.argmax(axis=1)
+        outcomes = run_episodes(env, lambda obs: int(greedy[env.state_id(obs)]), [seed + e for e in range(episodes)],
+                                level.algorithm.gamma, render=render)
     lengths = [o[0] for o in outcomes]
     print(f"{name}: {episodes} greedy episode{'s' if episodes != 1 else ''}: length mean {np.mean(lengths):.2f} "
           f"± {np.std(lengths):.2f}, "
           f"success {np.mean([o[2] for o in outcomes]):.2f}, return mean {np.mean([o[1] for o in outcomes]):.4f}")
     return 0
-
-
-def greedy_episodes(env, policy: np.ndarray, episodes: int, seed: int, render: bool, gamma: float):
-    """(length, discounted return, success) of each greedy episode on the gymnasium env."""
-    outcomes = []
-    for episode in range(episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        ret, discount, length, success = 0.0, 1.0, 0, False
-        if render:
-            print(episode_header(episode, episodes))
-        while True:
-            obs, reward, terminated, truncated, _ = env.step(int(policy[env.state_id(obs)]))
-            ret += discount * reward
-            discount *= gamma
-            length += 1
-            if render:
-                print(f"step {length}:\n{env.render()}", end="\n\n")
-            if terminated or truncated:
-                success = terminated
-                break
-        if render:
-            print(episode_footer(episode, episodes, length, success))
-        outcomes.append((length, ret, success))
-    return outcomes

@@ -31,6 +31,7 @@ import numpy as np
 from multinav.config import ConfigError, check, check_name, check_seeds, check_writable_dir, from_dict, read_yaml
 from multinav.evaluation import COLUMNS, atomic_write_text, read_csv
 from multinav.hierarchy import ExperimentConfig, check_levels, load_experiment
+from multinav.metrics import first_step, gap_area, relative_gap, within_tolerance
 from multinav.ray_session import check_address
 from multinav.run_store import is_finished
 from multinav.runs import run_experiments
@@ -149,10 +150,10 @@ def score(exp: ExperimentConfig, tolerance: float) -> dict[str, float]:
             continue
         exact = np.array([r["exact_length"] for r in rows])
         optimal = rows[-1]["optimal_length"]
-        within = np.flatnonzero(exact <= (1 + tolerance) * optimal)
-        hits.append(steps[within[0]] if len(within) else math.inf)
-        gaps.append((exact[-1] - optimal) / optimal)
-        areas.append(float(np.trapezoid(np.maximum(0.0, exact / optimal - 1.0), steps)))
+        hit = first_step(steps, within_tolerance(exact, optimal, tolerance))
+        hits.append(math.inf if hit is None else hit)
+        gaps.append(relative_gap(exact[-1], optimal))
+        areas.append(gap_area(steps, exact, optimal))
     nan = math.nan
     return {"runs": len(lengths), "steps_to_optimum": float(np.median(hits)) if hits else nan,
             "seeds_within": int(np.sum(np.isfinite(hits))), "final_gap": float(np.mean(gaps)) if gaps else nan,

@@ -134,6 +134,8 @@ def test_tune_runs_a_grid_of_it_by_name(tmp_path):
     import ray
     from ray import tune
 
+    ray.init(num_cpus=1, include_dashboard=False)  # an earlier Ray session: it took the name registered at import
+    ray.shutdown()
     ray.init(num_cpus=2, include_dashboard=False)
     try:
         # Trials unpickle the config in their own processes: a potential importable there (not this test module).

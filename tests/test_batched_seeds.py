@@ -13,6 +13,9 @@ import torch
 
 from multinav.evaluation import read_csv
 from multinav.rllib import level as deep
+from multinav.rllib.checkpoints import latest_checkpoint, list_checkpoints
+from multinav.rllib import policy as deep_policy
+from multinav.rllib.policy import load_module, obs_batch
 from multinav.rllib.algorithm import train_levels
 from test_dqn import context, corridor_level
 
@@ -85,12 +88,15 @@ def test_a_seed_of_a_batch_writes_what_it_writes_alone(tmp_path):
         learner_a, learner_b = ([{k: repr(v) for k, v in row.items() if k not in timing}  # repr: nan == nan
                                  for row in read_csv(d / "logs" / "learner.csv")] for d in (a, b))
         assert learner_b == learner_a
-        for ckpt in deep.list_checkpoints(a / "models"):
+        for ckpt in list_checkpoints(a / "models"):
             meta_a = json.loads((ckpt / "meta.json").read_text())
             meta_b = json.loads((b / "models" / ckpt.name / "meta.json").read_text())
             assert meta_a["eval_seed"] == meta_b["eval_seed"] and meta_a["members"] == meta_b["members"] == 2
-        obs = {"state": np.array([2, 4, 0, 1, 0, 0], np.float32), "automaton": 0}
-        assert batched.value(obs) == pytest.approx(alone.value(obs), rel=1e-6)
+        assert batched.steps == alone.steps == 800
+        obs = obs_batch({"state": np.array([2, 4, 0, 1, 0, 0], np.float32), "automaton": 0})["obs"]
+        with torch.no_grad():  # the saved nets agree too
+            q_a, q_b = (load_module(d / "models").q_values(obs) for d in (a, b))
+        torch.testing.assert_close(q_b, q_a, rtol=1e-6, atol=0)
 
 
 class Interrupt(Exception):
@@ -124,11 +130,11 @@ def test_a_batch_resumes_with_a_damaged_checkpoint_and_a_seed_restores_alone(tmp
             assert read_csv(tmp_path / "killed" / f"seed{s}" / "logs" / name) == whole
     # A seed of a batch restores alone, as the module of that seed: it reproduces that seed's logged evaluation.
     for s in SEEDS[:2]:
-        ckpt = deep.latest_checkpoint(tmp_path / "killed" / f"seed{s}" / "models")
-        module = deep.load_module(ckpt)
+        ckpt = latest_checkpoint(tmp_path / "killed" / f"seed{s}" / "models")
+        module = load_module(ckpt)
         assert module.groups == 1 and module.members == 2
         last = read_csv(tmp_path / "whole" / f"seed{s}" / "logs" / "evaluation.csv")[-1]
-        episodes = deep.test_episodes(level, ckpt)
+        episodes = deep_policy.test_episodes(level, ckpt)
         assert np.mean([e[0] for e in episodes]) == last["length_mean"]
         assert np.mean([e[1] for e in episodes]) == pytest.approx(last["return_mean"], abs=1e-12)
 

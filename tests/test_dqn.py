@@ -16,6 +16,10 @@ from multinav.envs.factory import make_env
 from multinav.evaluation import read_csv
 from multinav.levels import LevelConfig, LevelContext
 from multinav.rllib import level as deep
+from multinav.rllib.checkpoints import MODULE_SUBDIR, checkpoint_checksums, latest_checkpoint, list_checkpoints
+from multinav.rllib import policy as deep_policy
+from multinav.rllib.policy import load_module, load_policy, obs_batch
+from multinav.rllib.seeds import evaluation_seeds
 from multinav.rllib.batch import run_level
 from multinav.rllib.config import DQNConfig
 from multinav.rllib.module import ActivePassiveQModule, StackedDuelingQNet
@@ -256,33 +260,35 @@ def test_tiny_run_learns_optimal_passive_policy(trained_corridor):
     assert final["total_step"] == 3100  # step offset of the levels above
     logged = read_csv(tmp / "logs" / "evaluation.csv")
     assert [r["step"] for r in logged] == [r["step"] for r in rows]
-    meta = json.loads((deep.latest_checkpoint(tmp / "models") / "meta.json").read_text())
+    meta = json.loads((latest_checkpoint(tmp / "models") / "meta.json").read_text())
     assert meta["members"] == 2 and meta["output_member"] == "passive"
-    v = result.value({"state": np.array([2, 4, 0, 1, 0, 0], np.float32), "automaton": 0})
-    assert 0.3 < v < 1.0
+    module = load_module(tmp / "models")  # V̂* of the output member at the start: between 0.9^(length-1) and 1
+    with torch.no_grad():
+        q = module.q_values(obs_batch({"state": np.array([2, 4, 0, 1, 0, 0], np.float32), "automaton": 0})["obs"])
+    assert 0.3 < float(q[module.output_member].max()) < 1.0
 
 
 def test_restore_reproduces_logged_evaluation(trained_corridor):
     level, tmp, rows, _ = trained_corridor
     by_step = {r["step"]: r for r in read_csv(tmp / "logs" / "evaluation.csv")}
-    checkpoints = deep.list_checkpoints(tmp / "models")
+    checkpoints = list_checkpoints(tmp / "models")
     assert [int(p.name.split("_")[1]) for p in checkpoints] == [2000, 3000]  # keeps the last two
     for ckpt in checkpoints:
         step = int(ckpt.name.split("_")[1])
-        episodes = deep.test_episodes(level, ckpt, None, None)
+        episodes = deep_policy.test_episodes(level, ckpt, None, None)
         lengths = [e[0] for e in episodes]
         assert np.mean(lengths) == by_step[step]["length_mean"]
         assert np.mean([e[1] for e in episodes]) == pytest.approx(by_step[step]["return_mean"], abs=1e-12)
         assert np.mean([e[2] for e in episodes]) == by_step[step]["success_rate"]
     # The run seed (what `multinav test` passes) and the level's SeedSequence give the stored stream's episodes;
     # asking for more episodes keeps the logged ones first; another run seed gives other episodes' seeds.
-    logged = deep.test_episodes(level, checkpoints[-1])
-    assert deep.test_episodes(level, checkpoints[-1], 2, 4) == logged
-    assert deep.test_episodes(level, checkpoints[-1], 2, np.random.SeedSequence(4)) == logged
-    assert deep.test_episodes(level, checkpoints[-1], 5, 4)[:2] == logged
+    logged = deep_policy.test_episodes(level, checkpoints[-1])
+    assert deep_policy.test_episodes(level, checkpoints[-1], 2, 4) == logged
+    assert deep_policy.test_episodes(level, checkpoints[-1], 2, np.random.SeedSequence(4)) == logged
+    assert deep_policy.test_episodes(level, checkpoints[-1], 5, 4)[:2] == logged
     ckpt_seed = json.loads((checkpoints[-1] / "meta.json").read_text())["eval_seed"]
-    assert deep.evaluation_seeds(np.random.SeedSequence(5, spawn_key=tuple(ckpt_seed["spawn_key"])), 3000, 2) != \
-        deep.evaluation_seeds(np.random.SeedSequence(4, spawn_key=tuple(ckpt_seed["spawn_key"])), 3000, 2)
+    assert evaluation_seeds(np.random.SeedSequence(5, spawn_key=tuple(ckpt_seed["spawn_key"])), 3000, 2) != \
+        evaluation_seeds(np.random.SeedSequence(4, spawn_key=tuple(ckpt_seed["spawn_key"])), 3000, 2)
 
 
 def test_checkpoint_restore_gives_identical_greedy_actions(tmp_path):
@@ -291,7 +297,7 @@ def test_checkpoint_restore_gives_identical_greedy_actions(tmp_path):
     run, = trainer.runs
     trainer.train_until(400)
     ckpt = trainer.save_checkpoint(run)
-    policy = deep.load_policy(ckpt)
+    policy = load_policy(ckpt)
     assert isinstance(policy.module, ActivePassiveQModule) and policy.module.output_member == 1
     rng = np.random.default_rng(0)
     for _ in range(200):
@@ -299,8 +305,8 @@ def test_checkpoint_restore_gives_identical_greedy_actions(tmp_path):
                "automaton": int(rng.integers(0, 3))}
         assert policy(obs) == trainer.output_action(run, obs)
         with torch.no_grad():
-            torch.testing.assert_close(policy.module.q_values(deep.obs_batch(obs)["obs"]),
-                                       trainer.module.q_values(deep.obs_batch(obs)["obs"]), rtol=0, atol=0)
+            torch.testing.assert_close(policy.module.q_values(obs_batch(obs)["obs"]),
+                                       trainer.module.q_values(obs_batch(obs)["obs"]), rtol=0, atol=0)
 
 
 @pytest.mark.parametrize("tandem", [True, False])
@@ -360,15 +366,15 @@ def test_unloadable_module_class_is_an_error(tmp_path):
     trainer = deep.DeepLevelTrainer(context(level, tmp_path))
     trainer.train_until(120)
     ckpt = trainer.save_checkpoint(trainer.runs[0])
-    ctor = ckpt / deep.MODULE_SUBDIR / "class_and_ctor_args.pkl"
+    ctor = ckpt / MODULE_SUBDIR / "class_and_ctor_args.pkl"
     # A pickle whose class lives in a module that does not exist (as another package version could have written:
     # its checksum recorded, so the checkpoint is intact, not damaged).
     ctor.write_bytes(b"\x80\x04}\x94\x8c\x05class\x94\x8c\x0fno_such_module_\x94\x8c\x03Cls\x94\x93\x94s.")
     meta = json.loads((ckpt / "meta.json").read_text())
-    meta["checksums"] = deep._checksums(ckpt)
+    meta["checksums"] = checkpoint_checksums(ckpt)
     (ckpt / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(RuntimeError, match="cannot load the module class"):
-        deep.load_policy(ckpt)
+        load_policy(ckpt)
 
 
 @pytest.mark.parametrize("change", ["attribute", "class"])
@@ -393,7 +399,7 @@ def test_checkpoint_of_another_version_is_refused_in_one_line(tmp_path, change):
         state["env"], expected = b"\x80\x04\x8c\x0fno_such_module_\x94\x8c\x03Env\x94\x93\x94.", "ModuleNotFoundError"
     (ckpt / "trainer.pkl").write_bytes(pickle.dumps(state))
     meta = json.loads((ckpt / "meta.json").read_text())
-    meta["checksums"] = deep._checksums(ckpt)  # intact, as that version wrote it
+    meta["checksums"] = checkpoint_checksums(ckpt)  # intact, as that version wrote it
     (ckpt / "meta.json").write_text(json.dumps(meta))
     fresh = deep.DeepLevelTrainer(context(level, tmp_path / "other"))
     with pytest.raises(ConfigError, match="written by another version of multinav") as err:
@@ -419,7 +425,7 @@ def test_resume_after_interruption_continues_exactly(tmp_path):
 
     with pytest.raises(Interrupt):
         run_level(context(level, killed, report=die_at_500))
-    assert [p.name for p in deep.list_checkpoints(killed / "models")][-1] == "checkpoint_000000400"
+    assert [p.name for p in list_checkpoints(killed / "models")][-1] == "checkpoint_000000400"
     stray = killed / "models" / ".tmp_checkpoint_000000600_999"
     stray.mkdir()  # a half-written checkpoint of a killed save: removed on resume
     resumed_rows = []
@@ -428,8 +434,8 @@ def test_resume_after_interruption_continues_exactly(tmp_path):
     assert result.steps == 800 and resumed_rows[0]["step"] == 500  # continued after the checkpoint at 400
     for name in ("evaluation.csv", "episodes.csv"):
         assert read_csv(killed / "logs" / name) == read_csv(whole / "logs" / name)
-    a = deep.load_module(whole / "models").state_dict()
-    b = deep.load_module(killed / "models").state_dict()
+    a = load_module(whole / "models").state_dict()
+    b = load_module(killed / "models").state_dict()
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
     # A finished level called again does not train further.
@@ -438,7 +444,7 @@ def test_resume_after_interruption_continues_exactly(tmp_path):
     # Throughput after a restore counts from the restored step and SGD count (not from 0: a rate of 400 steps done
     # in the first second).
     probe = deep.DeepLevelTrainer(context(level, tmp_path / "probe"))
-    probe.restore_checkpoints({0: deep.list_checkpoints(killed / "models")[0]})
+    probe.restore_checkpoints({0: list_checkpoints(killed / "models")[0]})
     run = probe.runs[0]
     assert run.step > 0 and run.timer[1:] == (run.step, probe.learner.num_sgd_steps[0]) and run.timer[2] > 0
 

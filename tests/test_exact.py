@@ -9,7 +9,7 @@ from multinav.envs.grid_rooms import GridRoomsEnv
 from multinav.envs.fluents import OfficeHidden
 from multinav.envs.product import TaskProduct
 from multinav.envs.tasks import OfficeTask, ReachTask
-from multinav.testing import greedy_episodes
+from multinav.metrics import run_episodes
 from multinav.tabular.value_iteration import (expected_length, greedy_policy, policy_value, success_probability,
                                               value_iteration)
 
@@ -102,7 +102,8 @@ def test_office_deterministic_optimum():
 
 def monte_carlo(product, policy, episodes, seed):
     """Episode lengths and successes of a policy on the real env (hidden variables drawn at every reset)."""
-    outcomes = greedy_episodes(product, policy, episodes, seed, render=False, gamma=1.0)
+    outcomes = run_episodes(product, lambda obs: int(policy[product.state_id(obs)]),
+                            [seed + e for e in range(episodes)], gamma=1.0)
     return np.array([o[0] for o in outcomes]), [o[2] for o in outcomes]
 
 

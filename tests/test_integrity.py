@@ -469,7 +469,7 @@ def test_rendered_episodes_are_separated_and_a_deep_test_prints_no_rllib_warning
                             "--load", str(tabular / "models/grid")], capture_output=True, text=True, timeout=300)
     assert shown.returncode == 0 and shown.stderr == "", shown.stderr
     lines = shown.stdout.splitlines()
-    assert lines[0] == "===== episode 1/2 =====" and lines[1] == "step 1:"
+    assert lines[0] == "===== episode 1/2 =====" and lines[1] == "step 0:"
     ends = [line for line in lines if line.startswith("===== end of episode")]
     assert len(ends) == 2 and "===== episode 2/2 =====" in lines and ends[1].startswith("===== end of episode 2/2: ")
     shown = subprocess.run([*command, "--params", str(deep / "run.yaml"), "--load", str(deep / "models/continuous")],

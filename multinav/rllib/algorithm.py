@@ -117,6 +117,7 @@ class ActivePassiveDQNConfig(AlgorithmConfig):
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class or ActivePassiveDQN)
+        register()  # again: Tune's registry of names lives in the Ray session, and a new session starts it empty
         defaults = DQNConfig()
         self.lr, self.gamma, self.grad_clip = defaults.learning_rate, defaults.gamma, defaults.grad_clip
         self.dqn: dict[str, Any] = {}  # the other DQNConfig fields set through training(), by YAML name
@@ -308,7 +309,15 @@ class ActivePassiveDQN(Algorithm):
         self.restore_from_path(checkpoint_dir)
 
 
-register_trainable(NAME, ActivePassiveDQN)
+def register() -> None:
+    """Register :class:`ActivePassiveDQN` with Tune as ``"ActivePassiveDQN"``. Tune keeps registered names in the
+    running Ray session (a name registered before ``ray.init`` is sent to it then), so a later session would not
+    know the name: every :class:`ActivePassiveDQNConfig` registers it again (RLlib re-registers its own algorithms
+    on every lookup)."""
+    register_trainable(NAME, ActivePassiveDQN)
+
+
+register()
 
 
 def train_levels(ctxs: list[LevelContext]) -> list[LevelResult]:

@@ -43,6 +43,7 @@ from multinav.config import ConfigError, EnvConfig, EvaluationConfig, ShapingCon
 from multinav.envs.factory import make_env
 from multinav.figures import figure_experiments
 from multinav.levels import LevelConfig, LevelContext
+from multinav.rllib.checkpoints import checkpoint_problem, list_checkpoints
 from multinav.rllib.config import DQNConfig
 from multinav.runs import group_runs
 
@@ -84,7 +85,6 @@ def replay_checkpoints(source: Path) -> list[Path]:
     """The newest intact checkpoint of the continuous level of every seed of the run directory ``source``
     (``<out>/<experiment>``: ``seed<S>/models/continuous/checkpoint_*``), in seed order; a :class:`ConfigError`
     naming ``--replay`` if there is none."""
-    from multinav.rllib.level import checkpoint_problem, list_checkpoints
 
     found = []
     seeds = sorted((p for p in Path(source).glob("seed*") if p.name[4:].isdigit()), key=lambda p: int(p.name[4:]))
@@ -328,7 +328,7 @@ def bench_dqn(env_steps: int = 600, rounds: int = 5, verbose: bool = True, repla
     (lockstep steps for a batch), in ``rounds`` interleaved rounds. ``replay``: a deep run directory whose seeds'
     latest replay buffers every configuration trains on (:func:`load_replays`) instead of its first 1000 steps.
     Prints as it goes; returns the figures."""
-    from multinav.rllib.level import torch_setup
+    from multinav.rllib.policy import torch_setup
     from multinav.rllib.per_state import implementation
 
     checkpoints = replay_checkpoints(replay) if replay is not None else None

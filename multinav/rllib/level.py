@@ -1,5 +1,5 @@
-"""The deep level: sampling, training, evaluation and checkpoints of the active/passive DQN (Algorithm 1), for one
-seed or for a batch of seeds trained together.
+"""The deep level's trainer: sampling, training, evaluation and saving/restoring of the active/passive DQN
+(Algorithm 1), for one seed or for a batch of seeds trained together.
 
 The loop owns the envs and the replay buffers and drives an RLlib ``Learner`` directly (no Algorithm, no EnvRunner,
 no Ray cluster): it is a local learner, as in an Algorithm built with ``num_env_runners=0, num_learners=0``, so
@@ -32,20 +32,12 @@ itself, after that step's update), whatever the schedule. Timeouts are truncatio
 Evaluation, at step 0 and every ``evaluation.interval`` steps (and at the end): ``evaluation.episodes`` greedy
 episodes of the output member (passive with shaping, or in a ``tandem``) and, on the same episode seeds, of the
 acting member (the active one, whose greedy policy ρ̂^{b*}_0 is the curve the paper plots for "DQN + our RS"; with
-one member, it is both), on a separate unshaped env. After training, ``evaluation.final_episodes`` greedy episodes per member
-go to ``final.csv``. **Evaluation seeds**: the episodes of the
-evaluation at step s are reset with the seeds ``SeedSequence(E.entropy, spawn_key=E.spawn_key + (s,))
-.generate_state(episodes)``, where E is the level's evaluation stream (child 4 of the level's SeedSequence). They
-depend only on the level seed and s, so a checkpoint taken at step s (which stores E) reproduces its logged
-evaluation exactly (:func:`test_episodes` with ``seed=None``), and evaluating never changes training.
+one member, it is both), on a separate unshaped env, reset with the evaluation seeds of that step
+(:mod:`multinav.rllib.seeds`). After training, ``evaluation.final_episodes`` greedy episodes per member go to
+``final.csv``.
 
-Checkpoints (``models_dir/checkpoint_<step>``, per seed, written to a temporary directory and renamed into place)
-hold the learner of that seed (both members, target nets, Adam state, RLlib's own layout:
-``learner/rl_module/default_policy`` can be loaded with ``RLModule.from_checkpoint``), the replay buffer, the random
-streams, the running training episode (the pickled product env) and the logs so far, and last ``meta.json`` with the
-sha256 of every other file. ``run_level`` on the same directories resumes from the newest checkpoint whose files
-match their checksums; a damaged newer one is reported in one line naming the file (and removed, so the two kept
-are intact ones), stray temporary directories of a killed save are removed.
+A seed's checkpoints (:mod:`multinav.rllib.checkpoints`) are written every ``checkpoint_interval`` steps and at the
+end; ``run_level`` on the same directories resumes from the newest intact one, continuing as if never stopped.
 """
 
 from __future__ import annotations
@@ -65,22 +57,21 @@ import numpy as np
 import torch
 
 from multinav.config import ConfigError, to_dict
-from multinav.envs.factory import make_env
 from multinav.envs.product import TaskProduct
-from multinav.evaluation import COLUMNS, EvaluationLog, episode_footer, episode_header
-from multinav.integrity import sha256_file
-from multinav.levels import LevelConfig, LevelContext, LevelResult
+from multinav.evaluation import COLUMNS, EvaluationLog
+from multinav.levels import LevelContext, LevelResult
+from multinav.metrics import episode_success, run_episodes
+from multinav.rllib.checkpoints import (CHECKPOINT_PREFIX, MODULE_SUBDIR, TMP_PREFIX, checkpoint_checksums,
+                                       env_version_problem, list_checkpoints, newest_intact)
 from multinav.rllib.config import DQNConfig
+from multinav.rllib.policy import obs_batch, torch_setup
 from multinav.rllib.replay import PrioritizedReplay
+from multinav.rllib.seeds import (SEED_ENV, SEED_EVAL, SEED_EXPLORE, SEED_INIT, SEED_REPLAY, child_seed,
+                                  evaluation_seeds, stored_eval_seed)
 from multinav.shaping import shape_level
 
 logger = logging.getLogger(__name__)
 
-#: Children of the level's SeedSequence, one per random stream.
-SEED_INIT, SEED_ENV, SEED_EXPLORE, SEED_REPLAY, SEED_EVAL = range(5)
-CHECKPOINT_PREFIX = "checkpoint_"
-TMP_PREFIX = ".tmp_" + CHECKPOINT_PREFIX
-MODULE_SUBDIR = Path("learner") / "rl_module" / "default_policy"
 #: Training episodes; ``sink``: the automaton entered its failure sink; ``automaton``: its state at the episode's end.
 EPISODE_COLUMNS = ["episode", "step", "length", "return", "shaped_return", "success", "sink", "automaton"]
 #: A deep level's evaluation.csv: the output member's columns, then the acting member's on the same episodes.
@@ -90,40 +81,6 @@ FINAL_COLUMNS = ["member", "step", "total_step", "episodes", "length_mean", "len
                  "return_mean"]
 LEARNER_COLUMNS = ["step", "epsilon", "loss_active", "loss_passive", "td_abs_mean", "sgd_steps", "target_updates",
                    "env_steps_per_s", "updates_per_s"]
-
-
-def child_seed(seed: np.random.SeedSequence, *keys: int) -> np.random.SeedSequence:
-    """The child of ``seed`` at ``keys`` (== ``seed.spawn`` order for a fresh sequence), without mutating ``seed``."""
-    return np.random.SeedSequence(seed.entropy, spawn_key=tuple(seed.spawn_key) + tuple(keys))
-
-
-def evaluation_seeds(eval_seed: np.random.SeedSequence, step: int, episodes: int) -> list[int]:
-    """Reset seeds of the evaluation episodes at training step ``step``."""
-    return [int(s) for s in child_seed(eval_seed, step).generate_state(episodes)]
-
-
-def stored_eval_seed(meta: dict) -> np.random.SeedSequence:
-    """The evaluation stream a checkpoint's ``meta.json`` holds (see the module docstring)."""
-    return np.random.SeedSequence(meta["eval_seed"]["entropy"], spawn_key=tuple(meta["eval_seed"]["spawn_key"]))
-
-
-def obs_batch(obs: dict) -> dict:
-    """A single product observation as an RLlib batch of one row."""
-    return {"obs": {"state": torch.as_tensor(np.asarray(obs["state"], dtype=np.float32)).view(1, -1),
-                    "automaton": torch.tensor([int(obs["automaton"])])}}
-
-
-def torch_setup() -> None:
-    """Torch as the deep level runs it, in the thread that trains: one thread (the nets are tiny; threads cost more
-    than they give) and denormal floats flushed to zero. Adam's moments of a unit whose gradient stays 0 (a dead
-    ReLU, an automaton block no longer replayed) decay geometrically through the denormal range (below 1.2e-38),
-    where x86 arithmetic is some 30x slower: in the Adam state of finished 700k-step office runs 17-22% of the
-    floats were denormal, and one Adam step over it took 0.82 ms against 0.08 ms flushed (2 members, measured
-    here); the benchmark's short runs never get there. A value that small is 0 for what the nets compute."""
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    if torch.get_num_threads() != 1:
-        torch.set_num_threads(1)
-    torch.set_flush_denormal(True)
 
 
 def automaton_sink(env) -> int | None:
@@ -160,112 +117,6 @@ def build_learner(cfg: DQNConfig, observation_space, action_space, members: int,
     learner = ActivePassiveDQNLearner(config=algo_config, module_spec=spec)
     learner.build()
     return learner
-
-
-# ====================================================================================================== checkpoints
-def _checksums(folder: Path) -> dict[str, str]:
-    """sha256 of every file under ``folder`` but meta.json, by relative path."""
-    return {str(p.relative_to(folder)): sha256_file(p) for p in sorted(folder.rglob("*"))
-            if p.is_file() and p != folder / "meta.json"}
-
-
-def _structure(obj: Any, path: str, out: dict[str, tuple[str, frozenset]]) -> dict[str, tuple[str, frozenset]]:
-    """Class and attribute names of ``obj`` and of every multinav object or gymnasium wrapper reachable through its
-    attributes, by attribute path: what a pickled env must agree on with this version's code to run."""
-    cls = type(obj)
-    if not (cls.__module__.startswith(("multinav", "gymnasium")) and hasattr(obj, "__dict__")):
-        return out
-    out[path] = (f"{cls.__module__}.{cls.__qualname__}", frozenset(vars(obj)))
-    for name, value in vars(obj).items():
-        if path.count(".") < 8 and not name.startswith("__"):
-            _structure(value, f"{path}.{name}", out)
-    return out
-
-
-def env_version_problem(loaded: Any, fresh: Any) -> str | None:
-    """How the env unpickled from a checkpoint differs from one this version makes (a class or attributes of it
-    that this code reads and the pickle lacks), or None. A checkpoint written by another version of multinav
-    unpickles into this version's classes with the old attributes, and would fail at its first step."""
-    old, new = _structure(loaded, "env", {}), _structure(fresh, "env", {})
-    for path, (cls, names) in new.items():
-        if path not in old:
-            continue
-        old_cls, old_names = old[path]
-        if old_cls != cls:
-            return f"{path} is a {old_cls} in the checkpoint, a {cls} in this version"
-        if names - old_names:
-            return f"{path} ({cls}) lacks {', '.join(sorted(names - old_names))} in the checkpoint"
-    return None
-
-
-def checkpoint_problem(path: Path) -> str | None:
-    """What is wrong with checkpoint ``path`` (a file missing, or changed since it was written: truncated, overwritten),
-    naming the file; None if every file matches the checksum its meta.json recorded. A meta.json without checksums
-    vouches for nothing (damaged, or written before they were recorded): a problem."""
-    meta = Path(path) / "meta.json"
-    try:
-        recorded = json.loads(meta.read_text()).get("checksums")
-    except (OSError, UnicodeDecodeError, ValueError, AttributeError) as err:
-        return f"{meta}: unreadable ({type(err).__name__})"
-    if not isinstance(recorded, dict) or not recorded:
-        return f"{meta}: records no checksums to verify the checkpoint's files against"
-    for name, digest in recorded.items():
-        file = Path(path) / name
-        if not file.is_file():
-            return f"{file}: missing"
-        if sha256_file(file) != digest:
-            return f"{file}: does not match its checksum (truncated or changed since it was written)"
-    return None
-
-
-def list_checkpoints(models_dir: Path) -> list[Path]:
-    """Complete checkpoints of a level (meta.json written), oldest first; not verified (see :func:`newest_intact`)."""
-    models_dir = Path(models_dir)
-    if not models_dir.is_dir():
-        return []
-    return sorted(p for p in models_dir.iterdir() if p.is_dir() and p.name.startswith(CHECKPOINT_PREFIX)
-                  and (p / "meta.json").exists())
-
-
-def newest_intact(models_dir: Path, notice: Callable[[str], None]) -> Path | None:
-    """For a resume: the newest checkpoint whose files match their checksums. Stray temporary directories of a save
-    that was killed are removed; each damaged newer checkpoint is reported (``notice``, one line naming the file)
-    and removed, so the two checkpoints kept from now on are intact ones."""
-    models_dir = Path(models_dir)
-    for stray in models_dir.glob(TMP_PREFIX + "*") if models_dir.is_dir() else []:
-        shutil.rmtree(stray, ignore_errors=True)
-    damaged = []
-    found = None
-    for path in reversed(list_checkpoints(models_dir)):
-        problem = checkpoint_problem(path)
-        if problem is None:
-            found = path
-            break
-        damaged.append((path, problem))
-    for path, problem in damaged:
-        target = f"resuming from {found.name}" if found is not None else "no intact checkpoint: training from step 0"
-        notice(f"damaged checkpoint {problem}; {target}")
-        shutil.rmtree(path, ignore_errors=True)
-    return found
-
-
-def latest_checkpoint(path: str | Path) -> Path:
-    """``path`` itself if it is a checkpoint, else the latest checkpoint under it (a models dir); absolute (RLlib's
-    pyarrow filesystem refuses relative paths). A damaged one is an error (``--load``) naming the file."""
-    path = Path(path).resolve()
-    if (path / "meta.json").exists():
-        ckpt = path
-    else:
-        found = list_checkpoints(path)
-        if not found:
-            raise FileNotFoundError(f"no deep-level checkpoint ({CHECKPOINT_PREFIX}*/meta.json) at {path}")
-        ckpt = found[-1]
-    problem = checkpoint_problem(ckpt)
-    if problem is not None:
-        intact = [p.name for p in list_checkpoints(ckpt.parent) if p != ckpt and checkpoint_problem(p) is None]
-        hint = f"; intact: {', '.join(intact)}" if intact else ""
-        raise ConfigError("--load", f"damaged checkpoint {problem}{hint}")
-    return ckpt
 
 
 # ====================================================================================================== one seed
@@ -604,7 +455,7 @@ class DeepLevelTrainer:
                 log = EvaluationLog(run.ctx.logs_dir / "final.csv", FINAL_COLUMNS)
                 log.rows = self.final_evaluation(run, evaluation.final_episodes)
                 log.write()
-            results.append(LevelResult(steps=run.step, value=_output_value(self.module, run.group)))
+            results.append(LevelResult(steps=run.step))
         return results
 
     # ------------------------------------------------------------------------------------------------ checkpoints
@@ -656,7 +507,7 @@ class DeepLevelTrainer:
         meta = {"step": run.step, "total_step": run.step + run.ctx.step_offset, "level": self.level.name,
                 "members": self.members, "output_member": "passive" if self.members == 2 else "single",
                 "algorithm": to_dict(self.cfg), "evaluation": to_dict(self.level.evaluation),
-                "eval_seed": state["eval_seed"], "module": str(MODULE_SUBDIR), "checksums": _checksums(tmp)}
+                "eval_seed": state["eval_seed"], "module": str(MODULE_SUBDIR), "checksums": checkpoint_checksums(tmp)}
         with open(tmp / "meta.json", "w") as f:
             f.write(json.dumps(meta, indent=1, default=str))
             f.flush()
@@ -728,120 +579,3 @@ class DeepLevelTrainer:
         run.last_td = None if state["last_td"] is None else torch.from_numpy(state["last_td"])
         run.last_losses = None if state.get("last_losses") is None else torch.from_numpy(state["last_losses"])
         torch.set_rng_state(state["torch_rng"])
-
-
-def run_episodes(env, policy: Callable[[Any], int], seeds: list[int], gamma: float,
-                 render: bool = False) -> list[tuple[int, float, bool]]:
-    """Episodes of a deterministic policy, episode i reset with ``seeds[i]``: (length, discounted return, success)."""
-    results = []
-    for episode, seed in enumerate(seeds):
-        obs, _ = env.reset(seed=seed)
-        length, ret, discount = 0, 0.0, 1.0
-        if render:
-            print(f"{episode_header(episode, len(seeds))}\nstep 0:\n{env.render()}")
-        while True:
-            obs, reward, terminated, truncated, info = env.step(policy(obs))
-            length += 1
-            ret += discount * reward
-            discount *= gamma
-            if render:
-                print(f"step {length}:\n{env.render()}")
-            if terminated or truncated:
-                success = bool(episode_success(terminated, info))
-                results.append((length, ret, success))
-                if render:
-                    print(episode_footer(episode, len(seeds), length, success))
-                break
-    return results
-
-
-def episode_success(terminated: bool, info: dict) -> int:
-    """1 if an episode that just ended succeeded: the env's own ``info["is_success"]`` if it reports one (the
-    gymnasium convention), else termination (on our levels the automaton accepting: the goal; an env whose
-    termination is a failure, as CartPole's, should report ``is_success``)."""
-    return int(bool(info["is_success"] if "is_success" in info else terminated))
-
-
-# ====================================================================================================== entry points
-def _output_value(module, group: int) -> Callable[[Any], float]:
-    def value(obs: Any) -> float:
-        with torch.no_grad():
-            return float(module.q_values(obs_batch(obs)["obs"], group=group)[module.output_member].max())
-
-    return value
-
-
-def load_module(checkpoint_dir: str | Path):
-    """The stacked Q-module of a checkpoint, restored without Ray; a class that does not load is an error."""
-    from ray.rllib.core.rl_module.rl_module import RLModule
-
-    from multinav.rllib.module import ActivePassiveQModule
-
-    path = latest_checkpoint(checkpoint_dir) / MODULE_SUBDIR
-    ctor_file = path / RLModule.CLASS_AND_CTOR_ARGS_FILE_NAME
-    if not ctor_file.exists():
-        raise FileNotFoundError(f"{path} is not an RLModule checkpoint (no {ctor_file.name})")
-    try:
-        with open(ctor_file, "rb") as f:
-            cls = pickle.load(f)["class"]
-    except (ImportError, AttributeError, pickle.UnpicklingError) as err:
-        raise RuntimeError(f"cannot load the module class stored in {ctor_file}: {err!r}. The checkpoint needs "
-                           "multinav's ActivePassiveQModule importable (same package version); refusing RLlib's "
-                           "silent fallback to a bare RLModule.") from err
-    if not (isinstance(cls, type) and issubclass(cls, ActivePassiveQModule)):
-        raise RuntimeError(f"{path} holds a {cls!r}, not a multinav ActivePassiveQModule")
-    module = cls.from_checkpoint(path)
-    if not isinstance(module, ActivePassiveQModule):
-        raise RuntimeError(f"restoring {path} gave a {type(module).__name__}, not an ActivePassiveQModule")
-    module.eval()
-    return module
-
-
-def load_policy(checkpoint_dir: str | Path, member: str = "output") -> Callable[[Any], int]:
-    """Greedy policy of a checkpoint's member (``output``: passive with shaping, the single one without;
-    ``active``: the shaped learner that acted): ``policy(obs) -> action`` (no Ray)."""
-    torch_setup()
-    module = load_module(checkpoint_dir)
-    if member == "passive" and module.members == 1:
-        raise ConfigError("--member", "this checkpoint has one member (no shaping): there is no passive learner")
-    forward = module.forward_exploration if member == "active" else module.forward_inference
-
-    def policy(obs: Any) -> int:
-        with torch.no_grad():
-            return int(forward(obs_batch(obs))["actions"][0])
-
-    policy.module = module
-    return policy
-
-
-def test_episodes(run_level_cfg: LevelConfig, checkpoint: str | Path, episodes: int | None = None,
-                  seed: int | np.random.SeedSequence | None = None,
-                  render: bool = False, member: str = "output") -> list[tuple[int, float, bool]]:
-    """Greedy episodes of a checkpoint's ``member`` (see :func:`load_policy`) on the level's unshaped env:
-    (length, return, success).
-
-    The episodes are those of the evaluation stream at the checkpoint's step (see the module docstring), so they
-    reproduce the evaluation logged at that step: ``seed=None`` takes the stream stored in the checkpoint; an
-    ``int`` is a *run seed*, placed at the same position of the run's seed tree as the stored stream (the
-    hierarchy's ``SeedSequence(run_seed).spawn(levels)[i]`` then child 4), so the run's own seed reproduces the log
-    and another seed gives that run's episodes; a ``SeedSequence`` is taken as the level's seed
-    (``LevelContext.seed``). With more episodes than ``evaluation.episodes`` the logged ones come first (a
-    SeedSequence's state words are a stream); ``episodes=None`` means ``evaluation.episodes``.
-    """
-
-    ckpt = latest_checkpoint(checkpoint)
-    meta = json.loads((ckpt / "meta.json").read_text())
-    step = int(meta["step"])
-    if episodes is None:
-        episodes = int(meta["evaluation"]["episodes"])
-    if seed is None:
-        eval_seed = stored_eval_seed(meta)
-    elif isinstance(seed, np.random.SeedSequence):
-        eval_seed = child_seed(seed, SEED_EVAL)
-    else:
-        eval_seed = np.random.SeedSequence(int(seed), spawn_key=tuple(meta["eval_seed"]["spawn_key"]))
-    env = make_env(run_level_cfg.env, run_level_cfg.task, f"levels.{run_level_cfg.name}",
-                   render_mode="ansi" if render else None)
-    policy = load_policy(ckpt, member)
-    gamma = float(meta["algorithm"]["gamma"])
-    return run_episodes(env, policy, evaluation_seeds(eval_seed, step, episodes), gamma, render=render)

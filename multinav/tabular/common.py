@@ -99,7 +99,7 @@ def run_tabular_level(ctx: LevelContext, learner_class) -> LevelResult:
     _write_episodes(ctx.logs_dir / "episodes.csv", learner.episodes())
     log.write()
     value_table = learner.output_q().max(axis=1)
-    return LevelResult(steps=level.algorithm.total_steps, value=None, value_table=value_table)
+    return LevelResult(steps=level.algorithm.total_steps, value_table=value_table)
 
 
 def _write_episodes(path, episodes: dict[str, np.ndarray]) -> None:
