@@ -97,6 +97,44 @@ def test_a_level_env_takes_a_finished_runs_level_as_potential(rooms8_run):
         config.build_algo()
 
 
+def test_a_finished_runs_grid_level_shapes_the_continuous_office(tmp_path_factory):
+    """Φ on the continuous office is V̂*_grid of the finished run at the rounded cell and the automaton state, F uses
+    the run's γ, and the algorithm trains on it."""
+    import gymnasium as gym
+    import numpy as np
+
+    from conftest import finished_run
+    from multinav.envs.factory import make_env
+    from multinav.envs.registration import register_envs
+    from multinav.hierarchy import load_run
+
+    run_dir = finished_run(tmp_path_factory.mktemp("outputs"), "fig6/office-grid-shaped.yaml")  # ≈ 4 s
+    grid_level = load_run(run_dir / "run.yaml").levels[-1]
+    grid, value = make_env(grid_level.env, grid_level.task, "grid"), np.load(run_dir / "models/grid/value.npy")
+    register_envs()
+    algo = (ActivePassiveDQNConfig().environment("multinav/OfficeContinuous-v0")
+            .training(potential={"from": str(run_dir), "level": "grid"}, **SMALL).build_algo())
+    try:
+        run = algo.trainer.runs[0]
+        assert run.env.gamma == grid_level.algorithm.gamma
+        env, rng, seen = gym.make("multinav/OfficeContinuous-v0"), np.random.default_rng(0), set()
+        obs, _ = env.reset(seed=3)
+        for _ in range(300):  # random walk through the first room: every Φ read against the table by hand
+            x, y = (int(np.rint(v)) for v in obs["state"][:2])
+            expected = value[grid.state_id(np.array([x, y, int(obs["automaton"])]))]
+            assert run.env.potential(obs) == expected
+            seen.add(float(expected))
+            obs, _, terminated, truncated, _ = env.step(int(rng.integers(env.action_space.n)))
+            if terminated or truncated:
+                obs, _ = env.reset()
+        assert len(seen) > 3  # the walk crossed cells of different value
+        result = algo.train()
+        assert result["env_runners"]["num_env_steps_sampled_lifetime"] == SMALL["iteration_steps"]
+        assert math.isfinite(result["learners"]["loss_active"]) and math.isfinite(result["learners"]["loss_passive"])
+    finally:
+        algo.stop()
+
+
 @pytest.mark.parametrize("setting, field", [
     (lambda c: c.env_runners(num_env_runners=2), r"env_runners\.num_env_runners: must be 0, got 2: .* scales over "
                                                   r"seeds, one Tune trial each"),
