@@ -70,7 +70,7 @@ def _check_seed(seed: int | None) -> None:
 
 
 def _experiment_from_args(args):
-    from multinav.hierarchy import load_experiment
+    from multinav.experiment import load_experiment
 
     overrides = list(args.overrides)
     if args.runs is not None:

@@ -37,7 +37,8 @@ import numpy as np
 from multinav.config import check
 from multinav.envs.factory import make_env
 from multinav.evaluation import read_csv
-from multinav.hierarchy import load_finished_level, load_run
+from multinav.hierarchy import load_finished_level
+from multinav.run_record import load_run
 from multinav.mappings import make_mapping
 from multinav.metrics import run_episodes
 from multinav.rllib.checkpoints import CHECKPOINT_PREFIX, latest_checkpoint, list_checkpoints

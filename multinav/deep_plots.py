@@ -34,7 +34,7 @@ from multinav.arm_comparison import BASELINES, comparison_markdown, comparison_r
 from multinav.config import ConfigError, check, read_yaml
 from multinav.evaluation import atomic_write_text, read_csv
 from multinav.figures import COMPARED, figure_experiments
-from multinav.hierarchy import load_experiment
+from multinav.experiment import load_experiment
 from multinav.levels import DEEP, is_deep
 from multinav.metrics import SUCCESS_CRITERION, first_step, succeeded
 from multinav.plots import band, seed_runs, table_csv

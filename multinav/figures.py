@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from multinav.hierarchy import load_experiment
+from multinav.experiment import load_experiment
 
 #: The tabular figures: Figs. 2a, 2b, 3 and 4 of the paper.
 FIGURES = ("fig2a", "fig2b", "fig3", "fig4")

@@ -1,6 +1,6 @@
 """What a run reads is what was written for it: its identity on resume, and every file it reads checked before use.
 
-A run is identified by its resolved config (:func:`multinav.hierarchy.run_identity`), the content of the maps it reads,
+A run is identified by its resolved config (:func:`multinav.run_record.run_identity`), the content of the maps it reads,
 the content of the runs it is shaped ``from:`` (:func:`multinav.run_store.source_digest`) and, for a deep level, the config its
 checkpoints recorded; a resume that differs in any of them is refused naming what changed. Outputs without a
 ``run.yaml`` cannot be vouched for and are refused too.

@@ -22,7 +22,7 @@ import time
 from collections import deque
 from multiprocessing import connection
 
-from multinav.hierarchy import ExperimentConfig
+from multinav.experiment import ExperimentConfig
 from multinav.interrupts import deferred, raise_if_interrupted
 from multinav.progress import PROGRESS_INTERVAL, Progress
 from multinav.ray_session import TERMINATE_GRACE, local_cpus

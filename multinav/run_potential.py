@@ -17,7 +17,7 @@ import numpy as np
 from multinav.config import ConfigError, check, from_dict
 from multinav.envs.factory import describe, env_kind
 from multinav.hierarchy import load_finished_level
-from multinav.hierarchy import load_run
+from multinav.run_record import load_run
 from multinav.mappings import make_mapping, make_potential
 from multinav.shaping import ShapedReward, product_of, shape_level
 

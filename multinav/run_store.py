@@ -21,7 +21,9 @@ import yaml
 
 from multinav.config import ConfigError, check, to_dict
 from multinav.evaluation import atomic_write_text
-from multinav.hierarchy import ExperimentConfig, map_hashes, read_run_record, run_hierarchy, run_identity
+from multinav.experiment import ExperimentConfig
+from multinav.hierarchy import run_hierarchy
+from multinav.run_record import map_hashes, read_run_record, run_identity
 from multinav.integrity import (LEVEL_RECORD, check_finished, difference, read_json, read_level_record, run_remedy,
                                 sha256_file)
 from multinav.levels import is_deep

@@ -22,7 +22,7 @@ from pathlib import Path
 from multinav import local_runs
 from multinav.config import from_dict, to_dict
 from multinav.evaluation import read_csv
-from multinav.hierarchy import ExperimentConfig
+from multinav.experiment import ExperimentConfig
 from multinav.interrupts import raise_if_interrupted
 from multinav.levels import is_deep
 from multinav.metrics import first_step, relative_gap, within_tolerance

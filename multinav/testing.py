@@ -8,7 +8,8 @@ import numpy as np
 
 from multinav.config import ConfigError, check
 from multinav.envs.factory import make_env
-from multinav.hierarchy import load_experiment, load_run
+from multinav.experiment import load_experiment
+from multinav.run_record import load_run
 from multinav.integrity import LEVEL_RECORD, read_level_record, run_remedy
 from multinav.levels import is_deep
 from multinav.metrics import run_episodes

@@ -30,7 +30,8 @@ import numpy as np
 
 from multinav.config import ConfigError, check, check_name, check_seeds, check_writable_dir, from_dict, read_yaml
 from multinav.evaluation import COLUMNS, atomic_write_text, read_csv
-from multinav.hierarchy import ExperimentConfig, check_levels, load_experiment
+from multinav.experiment import ExperimentConfig, load_experiment
+from multinav.hierarchy import check_levels
 from multinav.metrics import first_step, gap_area, relative_gap, within_tolerance
 from multinav.ray_session import check_address
 from multinav.run_store import is_finished

@@ -28,7 +28,7 @@ def experiment_dir(out, name: str) -> Path:
 
 def finished_run(out, experiment: str, *overrides: str) -> Path:
     """The run directory of seed 0 of ``experiments/<experiment>``, trained in this process (no Ray)."""
-    from multinav.hierarchy import load_experiment
+    from multinav.experiment import load_experiment
     from multinav.run_store import provenance, run_one, write_run_record
 
     exp = load_experiment(str(Path(__file__).resolve().parent.parent / "experiments" / experiment),

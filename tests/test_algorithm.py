@@ -106,7 +106,7 @@ def test_a_finished_runs_grid_level_shapes_the_continuous_office(tmp_path_factor
     from conftest import finished_run
     from multinav.envs.factory import make_env
     from multinav.envs.registration import register_envs
-    from multinav.hierarchy import load_run
+    from multinav.run_record import load_run
 
     run_dir = finished_run(tmp_path_factory.mktemp("outputs"), "fig6/office-grid-shaped.yaml")  # ≈ 4 s
     grid_level = load_run(run_dir / "run.yaml").levels[-1]

@@ -177,8 +177,8 @@ def test_a_batch_through_the_cli_resumes_after_kill_9_to_the_runs_of_its_seeds_a
 
 def test_seeds_batch_into_trials_and_batching_is_not_identity(tmp_path):
     from multinav.config import to_dict
-    from multinav.hierarchy import load_experiment
-    from multinav.hierarchy import run_identity
+    from multinav.experiment import load_experiment
+    from multinav.run_record import run_identity
     from multinav.runs import group_runs
     from test_deep_runs import write_experiment
 
@@ -199,7 +199,7 @@ def test_batch_seeds_default_is_3_on_steps_and_1_on_episodes(tmp_path):
     when it updates on episodes (where batching was measured slower: hierarchy.py's comment)."""
     import yaml
 
-    from multinav.hierarchy import load_experiment
+    from multinav.experiment import load_experiment
     from multinav.runs import group_runs
     from test_deep_runs import write_experiment
 

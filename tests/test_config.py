@@ -6,7 +6,7 @@ import pytest
 import yaml
 
 from multinav.config import ConfigError, to_dict
-from multinav.hierarchy import load_experiment
+from multinav.experiment import load_experiment
 
 ROOT = Path(__file__).resolve().parent.parent
 EXPERIMENTS = sorted((ROOT / "experiments").rglob("*.yaml"))
@@ -23,7 +23,7 @@ def test_every_bundled_experiment_loads_and_round_trips(path):
 def test_bundled_experiments_sharing_a_name_are_the_same_experiment():
     """Outputs go to <out>/<name>: two files may share a name (Fig. 3's "ours" is Fig. 2b's) only if they are the
     same experiment, or their runs would be refused as "made by a different config"."""
-    from multinav.hierarchy import run_identity
+    from multinav.run_record import run_identity
 
     by_name = {}
     for path in EXPERIMENTS:

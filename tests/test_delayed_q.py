@@ -8,7 +8,7 @@ import pytest
 from multinav.config import ConfigError
 from multinav.envs.model import TabularModel
 from multinav.evaluation import read_csv
-from multinav.hierarchy import load_experiment
+from multinav.experiment import load_experiment
 from multinav.levels import LevelContext
 from multinav.run_store import run_one
 from multinav.tabular.delayed_q import DelayedQ, DelayedQConfig, pac_m

@@ -152,7 +152,7 @@ def test_value_iteration_level_passes_the_exact_optimum_down(tmp_path):
     """An abstract level solved by value iteration: zero steps, V* per room of docs/reference.md §Exact figures on
     disk, and the shaped grid below it reaches the optimum with its curve unshifted."""
     from multinav.evaluation import read_csv
-    from multinav.hierarchy import load_experiment
+    from multinav.experiment import load_experiment
     from multinav.run_store import run_one
 
     exp = load_experiment("experiments/fig2a/rooms4-shaped.yaml", [
@@ -170,7 +170,7 @@ def test_shaping_from_the_exact_upper_value(tmp_path):
     and asking for it from a run directory is refused before anything runs."""
     from multinav.config import ConfigError
     from multinav.evaluation import read_csv
-    from multinav.hierarchy import load_experiment
+    from multinav.experiment import load_experiment
     from multinav.run_store import run_one
 
     exp = load_experiment("experiments/fig2a/rooms4-shaped.yaml", [f"out={tmp_path}", "levels.grid.shaping.value=exact",
@@ -181,4 +181,24 @@ def test_shaping_from_the_exact_upper_value(tmp_path):
     with pytest.raises(ConfigError) as err:
         load_experiment("experiments/fig2a/rooms4-shaped.yaml", ["levels.grid.shaping.value=exact",
                                                                  f"levels.grid.shaping.from={tmp_path}"])
+    assert err.value.where == "levels.grid.shaping.value"
+
+
+def test_exact_shaping_from_a_deep_upper_level_is_refused(tmp_path):
+    """A deep level has no known model to take V* from (before: any algorithm section with a γ passed)."""
+    import yaml
+
+    from multinav.config import ConfigError
+    from multinav.experiment import load_experiment
+
+    corridor = "#####\n#bbb#\n#aaa#\n#####"
+    continuous = {"name": "continuous", "env": {"kind": "continuous_rooms", "map": corridor, "start": [2, 2]},
+                  "task": {"kind": "reach", "goal": "b"}, "algorithm": {"kind": "dqn", "total_steps": 1000, "gamma": 0.9}}
+    grid = {"name": "grid", "env": {"kind": "grid_rooms", "map": corridor, "start": [2, 2]},
+            "task": {"kind": "reach", "goal": "b"}, "algorithm": {"kind": "q_learning", "total_steps": 1000, "gamma": 0.9},
+            "shaping": {"from": "continuous", "value": "exact"}}
+    path = tmp_path / "deep-above.yaml"
+    path.write_text(yaml.safe_dump({"name": "deep-above", "levels": [continuous, grid]}))
+    with pytest.raises(ConfigError, match="exact needs a tabular upper level") as err:
+        load_experiment(str(path))
     assert err.value.where == "levels.grid.shaping.value"

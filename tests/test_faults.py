@@ -20,7 +20,7 @@ import yaml
 from multinav import evaluation, ray_session
 from multinav.__main__ import main
 from multinav.evaluation import TABULAR_COLUMNS, EvaluationLog
-from multinav.hierarchy import load_experiment
+from multinav.experiment import load_experiment
 from multinav.run_store import provenance, write_run_record
 from multinav.tuning import load_tune
 

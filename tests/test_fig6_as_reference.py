@@ -17,7 +17,7 @@ import yaml
 from multinav.arm_comparison import _show
 from multinav.deep_plots import read_final
 from multinav.evaluation import read_csv
-from multinav.hierarchy import load_experiment
+from multinav.experiment import load_experiment
 from multinav.rllib import level as deep
 from test_dqn import context, corridor_level
 from test_fig6 import CONTINUOUS, CORRIDOR, GRID, reproduce_here

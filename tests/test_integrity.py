@@ -21,7 +21,7 @@ import yaml
 
 from multinav import runs
 from multinav.__main__ import main
-from multinav.hierarchy import load_experiment
+from multinav.experiment import load_experiment
 from multinav.ray_session import CONNECT_TIMEOUT
 from multinav.run_store import provenance, run_one, write_run_record
 from test_validation import tmpfs  # noqa: F401 - a fixture: a small tmpfs (root only)

@@ -15,7 +15,7 @@ import psutil
 import pytest
 import yaml
 
-from multinav.hierarchy import load_experiment
+from multinav.experiment import load_experiment
 from multinav.run_store import provenance, run_one, write_run_record
 from multinav.runs import run_experiments
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from multinav.envs.model import TabularModel
-from multinav.hierarchy import load_experiment
+from multinav.experiment import load_experiment
 from multinav.evaluation import read_csv
 from multinav.run_store import run_one
 from multinav.tabular.q_learning import QLearning, QLearningConfig

@@ -15,7 +15,8 @@ import yaml
 from multinav.config import ConfigError
 from multinav.evaluation import read_csv, save_arrays
 from multinav.integrity import level_checksums
-from multinav.hierarchy import check_levels, load_experiment
+from multinav.experiment import load_experiment
+from multinav.hierarchy import check_levels
 from multinav.run_store import provenance, run_one, write_run_record
 from multinav.runs import run_experiment
 

@@ -284,7 +284,7 @@ def test_bundled_experiments_same_runs_as_with_aliases():
     """Every bundled experiment that names a paper task by formula has the run identity of its alias version."""
     import yaml
 
-    from multinav.hierarchy import run_identity
+    from multinav.run_record import run_identity
 
     root = Path(__file__).resolve().parent.parent
     aliases = {OFFICE_FORMULA: {"kind": "office"}, reach_formula("G"): {"kind": "reach", "goal": "G"},
@@ -366,7 +366,7 @@ def test_hidden_variable_read_twice_is_caught():
 def test_rooms8_sequence_reaches_its_optimum_through_the_hierarchy(tmp_path):
     """The bundled LTLf task of three stages: the shaped grid's passive policy ends within 5% of the exact optimum."""
     from multinav.evaluation import read_csv
-    from multinav.hierarchy import load_experiment
+    from multinav.experiment import load_experiment
     from multinav.run_store import run_one
 
     exp = load_experiment("experiments/tasks/rooms8-sequence.yaml", [f"out={tmp_path}"])

@@ -52,7 +52,7 @@ def run_yaml_with(**changes):
     """A run.yaml as `train` writes it (seed 5), with some of its fields edited."""
     def make(tmp):
         from multinav.config import to_dict
-        from multinav.hierarchy import load_experiment
+        from multinav.experiment import load_experiment
 
         record = to_dict(load_experiment(ROOMS4).for_seed(5))
         record.update(changes)

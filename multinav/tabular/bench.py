@@ -21,7 +21,7 @@ import numpy as np
 import multinav
 from multinav.config import EnvConfig, TaskConfig
 from multinav.envs.factory import make_env
-from multinav.hierarchy import ExperimentConfig, load_experiment
+from multinav.experiment import ExperimentConfig, load_experiment
 from multinav.shaping import ShapedReward, tabulate_potential
 from multinav.tabular.common import evaluated_training, tabular_learner
 from multinav.tabular.q_learning import QLearning, QLearningConfig
