@@ -25,10 +25,9 @@ from multinav.envs.product import TaskProduct
 REWARDS = ("shaped", "true")
 
 
-def shaping_term(phi_s: float, phi_next: float, gamma: float, done: bool, return_invariant: bool) -> float:
-    """F = γΦ(s') − Φ(s), with Φ(s') = 0 at episode end only for return-invariant shaping."""
-    if return_invariant and done:
-        phi_next = 0.0
+def shaping_term(phi_s: float, phi_next: float, gamma: float) -> float:
+    """F = γΦ(s') − Φ(s), the one definition of the shaping term (the shaping wrapper here, compiled into tabular
+    Q-learning). ``phi_next`` is Φ of the state reached, 0 at an episode's end for return-invariant shaping only."""
     return gamma * phi_next - phi_s
 
 
@@ -71,7 +70,7 @@ class ShapedReward(gym.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(action)
         done = terminated or truncated
         phi_next = 0.0 if self.return_invariant and done else float(self.potential(obs))
-        f = shaping_term(self._phi, phi_next, self.gamma, done, self.return_invariant)
+        f = shaping_term(self._phi, phi_next, self.gamma)
         shaped = reward + f
         info = {**info, "potential": phi_next, "shaping": f, "true_reward": reward, "shaped_reward": shaped}
         self._phi = phi_next

@@ -25,6 +25,9 @@ import numpy as np
 
 from multinav.config import check
 from multinav.envs.model import TabularModel
+from multinav.shaping import shaping_term
+
+_shaping_term = numba.njit(cache=True)(shaping_term)  # the wrapper's F, compiled into the training loop
 
 
 @dataclass
@@ -105,7 +108,7 @@ def _train(next_state, cdf, reward, terminal, start_cdf, time_limit,
         k += 1
         truncated = (not done) and k >= time_limit
         phi2 = 0.0 if return_invariant and (done or truncated) else potential[s2]
-        r_shaped = r + shaping_gamma * phi2 - potential[s]
+        r_shaped = r + _shaping_term(potential[s], phi2, shaping_gamma)
 
         target = r_shaped if done else r_shaped + gamma * np.max(q_act[s2])
         q_act[s, a] += lr * (target - q_act[s, a])
