@@ -517,3 +517,24 @@ def test_timeouts_can_be_terminal_as_in_rllib_1_13(tmp_path):
         timeouts = [e["step"] - 1 for e in run.episodes if not e["success"]]  # replay row of the last step
         assert timeouts
         assert all(run.replay.data["terminated"][i] == float(terminal) for i in timeouts)
+
+
+def test_a_checkpoint_in_the_layout_before_batched_seeds_is_refused_in_one_line():
+    """Before: module and optimiser converted the old layout on load (code kept for no committed result)."""
+    from multinav.rllib.learner import MemberAdam
+    from multinav.rllib.module import OLD_LAYOUT
+
+    net = StackedDuelingQNet(members=2, state_dim=6, n_automaton=4, n_actions=6, hiddens=[8, 8], block_units=4,
+                             seed=0)
+    state = net.state_dict()
+    members, states, fan_in, units = state["block_w"].shape
+    old = {**state, "block_w": state["block_w"].permute(0, 2, 1, 3).reshape(members, fan_in, states * units)}
+    with pytest.raises(ValueError) as err:
+        net.load_state_dict(old)
+    assert str(err.value) == OLD_LAYOUT and "\n" not in OLD_LAYOUT
+    optimizer = MemberAdam(list(net.parameters()), 2, lr=1e-3, eps=1e-8, fused=True)
+    saved = optimizer.state_dict()
+    saved["state"] = {0: {"step": torch.tensor(3.0), "exp_avg": torch.zeros_like(net.weights[0]),
+                          "exp_avg_sq": torch.zeros_like(net.weights[0])}}  # torch's Adam: one step count
+    with pytest.raises(ValueError, match="^the checkpoint was written by an older multinav"):
+        optimizer.load_state_dict(saved)

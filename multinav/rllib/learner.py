@@ -57,7 +57,7 @@ from ray.rllib.utils.metrics import (
     NUM_MODULE_STEPS_TRAINED_LIFETIME,
 )
 
-from multinav.rllib.module import NEXT_OBS, StackedDuelingQNet, _groups_first, _split_obs, legacy_block_layout
+from multinav.rllib.module import NEXT_OBS, OLD_LAYOUT, StackedDuelingQNet, _groups_first, _split_obs
 from multinav.rllib.per_state import WholeSGDStep
 
 logger = logging.getLogger(__name__)
@@ -109,8 +109,7 @@ class MemberAdam(torch.optim.Optimizer):
     whole vectors either way: with one thread, every member stepped and one step count for all, it is stepped as one
     tensor, bitwise the same, with less bookkeeping (10 stacked members of the paper's net: 0.48 against 0.54 ms per
     step). State per parameter: ``step`` [members] and Adam's ``exp_avg``/``exp_avg_sq``, so a member's slice is the
-    state torch's Adam has for that member trained alone (a scalar ``step``, as torch's Adam saves it, loads as every
-    member's).
+    state torch's Adam has for that member trained alone.
     """
 
     def __init__(self, params, members: int, lr: float, eps: float, fused: bool, betas=(0.9, 0.999)):
@@ -137,11 +136,9 @@ class MemberAdam(torch.optim.Optimizer):
         super().load_state_dict(state_dict)
         self._views = {}
         for p, state in self.state.items():
-            if "step" in state and state["step"].dim() == 0:  # torch's Adam: one count for the whole tensor
-                state["step"] = state["step"].reshape(1).expand(self.members).clone()
-            for key in ("exp_avg", "exp_avg_sq"):
-                if key in state and state[key].shape != p.shape:
-                    state[key] = legacy_block_layout(state[key], p.shape)
+            if ("step" in state and state["step"].dim() == 0) or any(
+                    key in state and state[key].shape != p.shape for key in ("exp_avg", "exp_avg_sq")):
+                raise ValueError(OLD_LAYOUT)
         steps = [state["step"] for state in self.state.values() if "step" in state]
         self._same_step = not steps or bool((torch.cat(steps) == steps[0][0]).all())
 
@@ -478,9 +475,10 @@ class ActivePassiveDQNLearner(TorchLearner):
                 for k, v in tree.items():
                     if isinstance(v, dict):
                         paste(into[k], v)
+                    elif np.shape(v) != into[k][part].shape:
+                        raise ValueError(OLD_LAYOUT)
                     else:
-                        into[k][part] = legacy_block_layout(torch.as_tensor(v), into[k][part].shape).numpy() \
-                            if np.shape(v) != into[k][part].shape else v
+                        into[k][part] = v
 
             for mid, module in state["rl_module"].items():
                 paste(full["rl_module"][mid], module)
@@ -488,8 +486,8 @@ class ActivePassiveDQNLearner(TorchLearner):
                 into = full["optimizer"][name]["state"]["state"]
                 for i, s in optimizer["state"]["state"].items():
                     s = dict(s)
-                    if np.ndim(s["step"]) == 0:  # torch's Adam of a checkpoint before batches
-                        s["step"] = np.full(members, float(s["step"]), dtype=np.float32)
+                    if np.ndim(s["step"]) == 0:
+                        raise ValueError(OLD_LAYOUT)
                     paste(into.setdefault(i, {k: np.zeros((self.qmodule.qnet.members,) + np.shape(v)[1:],
                                                           dtype=np.asarray(v).dtype) for k, v in s.items()}), s)
             counters = state.get("multinav_counters") or {}

@@ -64,6 +64,7 @@ from multinav.metrics import episode_success, run_episodes
 from multinav.rllib.checkpoints import (CHECKPOINT_PREFIX, MODULE_SUBDIR, TMP_PREFIX, checkpoint_checksums,
                                        env_version_problem, list_checkpoints, newest_intact)
 from multinav.rllib.config import DQNConfig
+from multinav.rllib.module import OLD_LAYOUT
 from multinav.rllib.policy import obs_batch, torch_setup
 from multinav.rllib.replay import PrioritizedReplay
 from multinav.rllib.seeds import (SEED_ENV, SEED_EVAL, SEED_EXPLORE, SEED_INIT, SEED_REPLAY, child_seed,
@@ -523,12 +524,17 @@ class DeepLevelTrainer:
             if state["members"] != self.members:
                 raise ValueError(f"checkpoint {path} has {state['members']} learner(s), this level has "
                                  f"{self.members}: was it trained with a different shaping setting?")
-            if len(self.runs) == 1:
-                self.learner.restore_from_path(path.resolve() / "learner")
-            else:
-                solo = self._solo_learner(run)
-                solo.restore_from_path(path.resolve() / "learner")
-                states[group] = solo.get_state(not_components="metrics_logger")
+            try:
+                if len(self.runs) == 1:
+                    self.learner.restore_from_path(path.resolve() / "learner")
+                else:
+                    solo = self._solo_learner(run)
+                    solo.restore_from_path(path.resolve() / "learner")
+                    states[group] = solo.get_state(not_components="metrics_logger")
+            except ValueError as err:
+                if str(err) != OLD_LAYOUT:
+                    raise
+                raise ValueError(f"{path}: {OLD_LAYOUT}") from None
             with np.load(path / "replay.npz") as data:
                 run.replay.set_state(dict(data))
             self.load_seed_state(run, state, str(path))

@@ -79,11 +79,10 @@ def _stack_groups(seeds: list[int], draw) -> list[nn.Parameter]:
     return [nn.Parameter(torch.cat(tensors)) for tensors in zip(*parts)]
 
 
-def legacy_block_layout(tensor: torch.Tensor, shape: torch.Size) -> torch.Tensor:
-    """A per-state kernel saved before the grouped layout ([members, in, |D|·units], blocks side by side) in today's
-    [members, |D|, in, units]."""
-    members, states, fan_in, units = shape
-    return tensor.reshape(members, fan_in, states, units).permute(0, 2, 1, 3).contiguous()
+#: Why a checkpoint in the layout before batched seeds is refused (per-state kernels as [members, in, |D|·units],
+#: one Adam step count per tensor): no committed result needs it, and reading it was code kept for nothing else.
+OLD_LAYOUT = ("the checkpoint was written by an older multinav (its layout before batched seeds), which this version "
+              "no longer reads: retrain the level")
 
 
 class Routing:
@@ -204,8 +203,8 @@ class _StackedNet(nn.Module):
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         key = prefix + "block_w"
-        if key in state_dict and len(state_dict[key].shape) == 3:  # saved before the grouped layout
-            state_dict[key] = legacy_block_layout(torch.as_tensor(state_dict[key]), self.block_w.shape)
+        if key in state_dict and len(state_dict[key].shape) == 3:
+            raise ValueError(OLD_LAYOUT)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
 
