@@ -38,7 +38,7 @@ import numpy as np
 
 from multinav.config import check
 from multinav.envs.model import TabularModel
-from multinav.tabular.q_learning import argmax_random_ties, episode_log, grown, sample_outcome
+from multinav.tabular.q_learning import ChunkedTraining, argmax_random_ties, episode_log, sample_outcome
 
 
 @dataclass
@@ -129,7 +129,7 @@ def _train(next_state, cdf, reward, terminal, start_cdf, time_limit,
     return n_steps
 
 
-class DelayedQ:
+class DelayedQ(ChunkedTraining):
     """The learner state of one level: Q, U, l, t(s,a), LEARN, t*, the running episode and the episode log."""
 
     def __init__(self, cfg: DelayedQConfig, model: TabularModel, potential: np.ndarray | None,
@@ -152,16 +152,12 @@ class DelayedQ:
         self.log = episode_log(("length", "return"))
         self.n_logged = np.zeros(1, dtype=np.int64)
 
-    def train(self, n_steps: int) -> None:
+    def train_chunk(self, n_steps: int) -> int:
         cfg, model = self.cfg, self.model
-        while n_steps:
-            done = _train(model.next_state, model.cdf, model.reward, model.terminal, model.start_cdf,
-                          model.time_limit, self.q, self.u, self.l, self.attempt_time, self.learn, self.t_star,
-                          cfg.gamma, self.m, cfg.epsilon1, self.t, n_steps, self.episode, self.returns,
-                          self.log["length"], self.log["return"], self.n_logged, self.rng)
-            self.t, n_steps = self.t + done, n_steps - done
-            if n_steps:
-                self.log = grown(self.log)
+        return _train(model.next_state, model.cdf, model.reward, model.terminal, model.start_cdf,
+                      model.time_limit, self.q, self.u, self.l, self.attempt_time, self.learn, self.t_star,
+                      cfg.gamma, self.m, cfg.epsilon1, self.t, n_steps, self.episode, self.returns,
+                      self.log["length"], self.log["return"], self.n_logged, self.rng)
 
     def output_q(self) -> np.ndarray:
         return self.q

@@ -145,7 +145,23 @@ def grown(log: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {name: np.concatenate([values, np.zeros(len(values))]) for name, values in log.items()}
 
 
-class QLearning:
+class ChunkedTraining:
+    """``train(n)`` of a compiled learner: its loop (:meth:`train_chunk`) stops early when the training-episode log
+    is full; the log then doubles and training goes on, so a level's memory grows with its episodes only."""
+
+    def train(self, n_steps: int) -> None:
+        while n_steps:
+            done = self.train_chunk(n_steps)
+            self.t, n_steps = self.t + done, n_steps - done
+            if n_steps:
+                self.log = grown(self.log)
+
+    def train_chunk(self, n_steps: int) -> int:
+        """Up to ``n_steps`` steps of the compiled loop; the steps it ran."""
+        raise NotImplementedError
+
+
+class QLearning(ChunkedTraining):
     """The learner state of one level: tables, schedules, the running episode and the training-episode log."""
 
     def __init__(self, cfg: QLearningConfig, model: TabularModel, potential: np.ndarray | None,
@@ -164,20 +180,16 @@ class QLearning:
         self.log = episode_log(("length", "return_active", "return_passive"))
         self.n_logged = np.zeros(1, dtype=np.int64)
 
-    def train(self, n_steps: int) -> None:
+    def train_chunk(self, n_steps: int) -> int:
         cfg, m = self.cfg, self.model
         lr1 = cfg.learning_rate if cfg.learning_rate_end is None else cfg.learning_rate_end
-        while n_steps:
-            done = _train(m.next_state, m.cdf, m.reward, m.terminal, m.start_cdf, m.time_limit,
-                          self.potential, self.shaping_gamma, self.return_invariant,
-                          self.q_active, self.q_passive, self.two_learners, cfg.gamma,
-                          cfg.learning_rate, lr1, cfg.epsilon, cfg.epsilon_end,
-                          cfg.epsilon_decay_steps or cfg.total_steps, cfg.total_steps, self.t, n_steps, self.episode,
-                          self.returns, self.log["length"], self.log["return_active"], self.log["return_passive"],
-                          self.n_logged, self.rng)
-            self.t, n_steps = self.t + done, n_steps - done
-            if n_steps:
-                self.log = grown(self.log)
+        return _train(m.next_state, m.cdf, m.reward, m.terminal, m.start_cdf, m.time_limit,
+                      self.potential, self.shaping_gamma, self.return_invariant,
+                      self.q_active, self.q_passive, self.two_learners, cfg.gamma,
+                      cfg.learning_rate, lr1, cfg.epsilon, cfg.epsilon_end,
+                      cfg.epsilon_decay_steps or cfg.total_steps, cfg.total_steps, self.t, n_steps, self.episode,
+                      self.returns, self.log["length"], self.log["return_active"], self.log["return_passive"],
+                      self.n_logged, self.rng)
 
     def output_q(self) -> np.ndarray:
         """Q of the level's output learner: the passive one when there is one."""
