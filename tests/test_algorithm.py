@@ -214,6 +214,40 @@ def test_the_private_rllib_names_used_are_as_pinned():
         assert name in ours.__doc__ and name in vars(ours.ActivePassiveDQNLearner), name
 
 
+def test_the_private_torch_names_used_are_as_pinned(tmp_path):
+    """MemberAdam calls the functions torch wraps in ``torch._disable_dynamo`` (multinav.rllib.learner's docstring):
+    they still exist as ``__wrapped__``, and a learner built, trained, saved and restored never imports torch._dynamo
+    (before: ≈ 3 s of every deep trial's start)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import torch
+
+    for name in ("add_param_group", "state_dict", "load_state_dict"):
+        assert callable(getattr(torch.optim.Optimizer, name).__wrapped__), name
+    code = f"""
+import sys
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+from pathlib import Path
+from multinav.rllib.level import DeepLevelTrainer
+from test_dqn import context, corridor_level
+level = corridor_level(400, shaped=True, checkpoint_interval=400)
+trainer = DeepLevelTrainer([context(level, Path({str(tmp_path)!r}))])
+trainer.start()
+trainer.train_until(400)
+trainer.save_checkpoint(trainer.runs[0])
+again = DeepLevelTrainer([context(level, Path({str(tmp_path)!r}))])
+again.start()
+assert again.runs[0].step == 400, again.runs[0].step
+print("torch._dynamo" in sys.modules)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.split()[-1] == "False"
+
+
 def test_the_private_ray_names_of_the_ray_session_are_as_pinned():
     """multinav.ray_session's docstring lists the private Ray names it relies on: ``--address auto`` is resolved by
     Ray's own ``canonicalize_bootstrap_address`` (no public function finds the cluster of the last ``ray start``),

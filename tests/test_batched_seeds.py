@@ -139,42 +139,6 @@ def test_a_batch_resumes_with_a_damaged_checkpoint_and_a_seed_restores_alone(tmp
         assert np.mean([e[1] for e in episodes]) == pytest.approx(last["return_mean"], abs=1e-12)
 
 
-def test_a_batch_through_the_cli_resumes_after_kill_9_to_the_runs_of_its_seeds_alone(tmp_path):
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    from test_deep_runs import train, write_experiment
-
-    params = write_experiment(tmp_path, runs=2, batch_seeds=2)
-    alone = train(params, tmp_path / "alone", "--set", "batch_seeds=1")  # scheduling: the same runs, same dirs
-    killed = train(params, tmp_path / "killed", start_new_session=True)
-    models = tmp_path / "killed/corridor-dqn/seed1/models/continuous"
-    deadline = time.time() + 300
-    while time.time() < deadline and not (models / "checkpoint_000000400").exists():
-        time.sleep(0.1)
-    os.killpg(killed.pid, signal.SIGKILL)
-    killed.wait()
-    assert alone.wait(timeout=400) == 0, alone.stdout.read().decode()[-3000:]
-    assert not any((tmp_path / f"killed/corridor-dqn/seed{s}/finished.json").exists() for s in (0, 1))
-    assert list((tmp_path / "killed/.tune/corridor-dqn").glob("corridor-dqn-seed0+1-*"))  # one trial for both
-    resumed = train(params, tmp_path / "killed")
-    assert resumed.wait(timeout=400) == 0, resumed.stdout.read().decode()[-3000:]
-    for s in (0, 1):
-        for name in ("evaluation.csv", "episodes.csv"):
-            logs = f"corridor-dqn/seed{s}/logs/continuous/{name}"
-            assert (tmp_path / "killed" / logs).read_text() == (tmp_path / "alone" / logs).read_text(), logs
-    # test --load on seed 1's checkpoint of the batch: seed 1's members, seed 1's logged evaluation.
-    run = tmp_path / "killed/corridor-dqn/seed1"
-    last = read_csv(run / "logs/continuous/evaluation.csv")[-1]
-    result = subprocess.run([sys.executable, "-m", "multinav", "test", "--params", str(run / "run.yaml"), "--load",
-                             str(models / "checkpoint_000001000"), "--episodes", "3"],
-                            capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
-    assert f"length mean {last['length_mean']:.2f}" in result.stdout
-
-
 def test_seeds_batch_into_trials_and_batching_is_not_identity(tmp_path):
     from multinav.config import to_dict
     from multinav.experiment import load_experiment

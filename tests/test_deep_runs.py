@@ -1,7 +1,7 @@
-"""The deep level through the command line: kill -9 mid-run and resume from the last intact checkpoint (a truncated
-newest one reported and passed over, stray temporary ones removed) to the same result as an uninterrupted run, and
-`multinav test --load CHECKPOINT` reproducing the logged evaluation without Ray (a damaged checkpoint: one line,
-exit 2)."""
+"""The deep level through the command line: a batch of seeds killed with -9 mid-run and resumed from the last intact
+checkpoints (a truncated newest one reported and passed over, stray temporary ones removed) to the runs of its seeds
+trained alone, and `multinav test --load CHECKPOINT` reproducing the logged evaluation without Ray (a damaged
+checkpoint: one line, exit 2)."""
 
 import os
 import signal
@@ -42,37 +42,46 @@ def train(params, out, *extra, **popen):
 
 
 def test_kill_9_resume_and_test_command(tmp_path):
-    params = write_experiment(tmp_path)
-    whole = train(params, tmp_path / "whole")
+    """A batch of two seeds (one trial) killed with -9 after its checkpoints at step 400; then seed 0's newest
+    checkpoint truncated and a killed save's temporary directory left. The same command passes over the damaged
+    checkpoint (one line naming it), resumes both seeds (seed 0 from an older checkpoint, trained alone until it
+    catches up) and writes, for each seed, the logs of that seed trained alone without interruption."""
+    params = write_experiment(tmp_path, runs=2, batch_seeds=2)
+    alone = train(params, tmp_path / "alone", "--set", "batch_seeds=1")  # scheduling: the same runs, same dirs
     killed = train(params, tmp_path / "killed", start_new_session=True)
-    models = tmp_path / "killed/corridor-dqn/seed0/models/continuous"
-    deadline = time.time() + 240
-    while time.time() < deadline and not (models / "checkpoint_000000400").exists():
+    models = [tmp_path / f"killed/corridor-dqn/seed{s}/models/continuous" for s in (0, 1)]
+    deadline = time.time() + 300
+    while time.time() < deadline and not all((m / "checkpoint_000000400").exists() for m in models):
         time.sleep(0.1)
     os.killpg(killed.pid, signal.SIGKILL)  # the driver, its trial and the Ray processes it started
     killed.wait()
-    assert whole.wait(timeout=300) == 0, whole.stdout.read().decode()[-3000:]
-    assert (models / "checkpoint_000000400").exists()
-    assert not (tmp_path / "killed/corridor-dqn/seed0/finished.json").exists()
-    # The newest checkpoint truncated (a disk that filled up, a copy cut short) and a save that was killed.
-    newest = sorted(models.glob("checkpoint_*"))[-1]
+    assert alone.wait(timeout=400) == 0, alone.stdout.read().decode()[-3000:]
+    assert all((m / "checkpoint_000000400").exists() for m in models)
+    assert not any((tmp_path / f"killed/corridor-dqn/seed{s}/finished.json").exists() for s in (0, 1))
+    assert list((tmp_path / "killed/.tune/corridor-dqn").glob("corridor-dqn-seed0+1-*"))  # one trial for both
+    # Seed 0's newest checkpoint truncated (a disk that filled up, a copy cut short), and a save that was killed.
+    newest = sorted(models[0].glob("checkpoint_*"))[-1]
     truncated = newest / "trainer.pkl"
     truncated.write_bytes(truncated.read_bytes()[:100])
-    stray = models / ".tmp_checkpoint_000000999_12345"
+    stray = models[0] / ".tmp_checkpoint_000000999_12345"
     stray.mkdir()
 
     resumed = train(params, tmp_path / "killed")
-    assert resumed.wait(timeout=300) == 0, resumed.stdout.read().decode()[-3000:]
+    assert resumed.wait(timeout=400) == 0, resumed.stdout.read().decode()[-3000:]
     output = resumed.stdout.read().decode()
     notice, = [line for line in output.splitlines() if "damaged checkpoint" in line]
     assert str(truncated) in notice and "resuming from checkpoint_" in notice
     assert not stray.exists()
-    logs = "corridor-dqn/seed0/logs/continuous/evaluation.csv"
-    rows = read_csv(tmp_path / "killed" / logs)
-    assert rows == read_csv(tmp_path / "whole" / logs)
+    for s in (0, 1):
+        for name in ("evaluation.csv", "episodes.csv"):
+            logs = f"corridor-dqn/seed{s}/logs/continuous/{name}"
+            assert (tmp_path / "killed" / logs).read_text() == (tmp_path / "alone" / logs).read_text(), logs
+    run = tmp_path / "killed/corridor-dqn/seed1"
+    rows = read_csv(run / "logs/continuous/evaluation.csv")
     assert rows[-1]["step"] == 1000
 
-    run = tmp_path / "killed/corridor-dqn/seed0"
+    # test --load on seed 1's checkpoint of the batch: seed 1's members, seed 1's logged evaluation, no Ray.
+    models = models[1]
     command = [sys.executable, "-m", "multinav", "test", "--params", str(run / "run.yaml"), "--episodes", "3"]
     result = subprocess.run([*command, "--load", str(models / "checkpoint_000001000")], capture_output=True,
                             text=True, timeout=120)

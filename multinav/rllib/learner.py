@@ -36,6 +36,12 @@ fails if a Ray upgrade changes one), each because no public hook exists in RLlib
   bookkeeping with no switch to turn off; here skipped (no ``weights_seq_no``) or summed once per call.
 * ``update(..., _no_metrics_reduce=True)`` (from :meth:`multinav.rllib.level.DeepLevelTrainer.update`): the only
   way to skip the metrics reduce after every call; the trainer reduces once per evaluation instead.
+
+**A torch name of the same kind** (pinned by ``tests/test_algorithm.py::test_the_private_torch_names_used_are_as_pinned``):
+torch wraps ``Optimizer.add_param_group`` / ``state_dict`` / ``load_state_dict`` in ``torch._disable_dynamo``, whose
+first call imports ``torch._dynamo``: 2–4 s in every process that builds a learner (each deep trial, each ``test``),
+for a compiler nothing here uses. :class:`MemberAdam` calls the functions it wraps (their ``__wrapped__``, which
+``functools.wraps`` sets), the same code without the import.
 """
 
 from __future__ import annotations
@@ -120,6 +126,10 @@ class MemberAdam(torch.optim.Optimizer):
         self._views: dict[int, tuple] = {}  # per parameter: its members' views of (param, exp_avg, exp_avg_sq, step)
         self._same_step = True  # every member of every parameter has the same step count
 
+    # Without torch._disable_dynamo's import of torch._dynamo (see the module docstring).
+    add_param_group = torch.optim.Optimizer.add_param_group.__wrapped__
+    state_dict = torch.optim.Optimizer.state_dict.__wrapped__
+
     def _member_views(self, p: torch.Tensor) -> tuple:
         views = self._views.get(id(p))
         if views is None:
@@ -133,7 +143,7 @@ class MemberAdam(torch.optim.Optimizer):
         return views
 
     def load_state_dict(self, state_dict: dict) -> None:
-        super().load_state_dict(state_dict)
+        torch.optim.Optimizer.load_state_dict.__wrapped__(self, state_dict)
         self._views = {}
         for p, state in self.state.items():
             if ("step" in state and state["step"].dim() == 0) or any(
