@@ -28,8 +28,9 @@ GRID = {"name": "grid", "env": {"kind": "grid_rooms", "map": CORRIDOR, "start": 
 def write_figure(root):
     folder = root / "experiments" / "fig6-reference"
     folder.mkdir(parents=True)
-    plain = {"name": "tiny-dqn", "runs": 2, "levels": [CONTINUOUS]}
-    shaped = {"name": "tiny-dqn-shaped", "runs": 2,
+    # batch_seeds 2: a seed pair per trial (the same runs as alone), so fewer trials start.
+    plain = {"name": "tiny-dqn", "runs": 2, "batch_seeds": 2, "levels": [CONTINUOUS]}
+    shaped = {"name": "tiny-dqn-shaped", "runs": 2, "batch_seeds": 2,
               "levels": [GRID, {**CONTINUOUS, "shaping": {"from": "grid"}}]}
     upper = {"name": "tiny-grid", "runs": 2, "levels": [GRID]}  # as fig6's upper levels: trained, not an arm
     tandem = {"name": "tiny-dqn-tandem", "runs": 1,  # a passive DQN beside plain DQN's acting one

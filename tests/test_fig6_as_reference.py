@@ -98,8 +98,10 @@ def _tiny_figure(root: Path) -> None:
                 "task": {"kind": "reach", "goal": "b"},
                 "algorithm": {"kind": "q_learning", "total_steps": 500, "gamma": 0.9},
                 "evaluation": {"interval": 250, "episodes": 2}}
-    arms = {"r0-plain": {"name": "as-reference-plain", "runs": 2, "levels": [{**CONTINUOUS, "algorithm": terminal}]},
-            "r1-shaped": {"name": "as-reference-shaped", "runs": 2,
+    # batch_seeds 2: a seed pair per trial (the same runs as alone), so fewer trials start.
+    arms = {"r0-plain": {"name": "as-reference-plain", "runs": 2, "batch_seeds": 2,
+                         "levels": [{**CONTINUOUS, "algorithm": terminal}]},
+            "r1-shaped": {"name": "as-reference-shaped", "runs": 2, "batch_seeds": 2,
                           "levels": [GRID, {**CONTINUOUS, "algorithm": one, "shaping": {"from": "grid"}}]},
             "r2-shaped-abstract": {"name": "as-reference-shaped-abstract", "runs": 1,
                                    "levels": [abstract, {**CONTINUOUS, "algorithm": one,
