@@ -63,7 +63,7 @@ from ray.rllib.utils.metrics import (
     NUM_MODULE_STEPS_TRAINED_LIFETIME,
 )
 
-from multinav.rllib.module import NEXT_OBS, OLD_LAYOUT, StackedDuelingQNet, _groups_first, _split_obs
+from multinav.rllib.module import NEXT_OBS, OldCheckpointLayout, StackedDuelingQNet, _groups_first, _split_obs
 from multinav.rllib.per_state import WholeSGDStep
 
 logger = logging.getLogger(__name__)
@@ -148,7 +148,7 @@ class MemberAdam(torch.optim.Optimizer):
         for p, state in self.state.items():
             if ("step" in state and state["step"].dim() == 0) or any(
                     key in state and state[key].shape != p.shape for key in ("exp_avg", "exp_avg_sq")):
-                raise ValueError(OLD_LAYOUT)
+                raise OldCheckpointLayout
         steps = [state["step"] for state in self.state.values() if "step" in state]
         self._same_step = not steps or bool((torch.cat(steps) == steps[0][0]).all())
 
@@ -486,7 +486,7 @@ class ActivePassiveDQNLearner(TorchLearner):
                     if isinstance(v, dict):
                         paste(into[k], v)
                     elif np.shape(v) != into[k][part].shape:
-                        raise ValueError(OLD_LAYOUT)
+                        raise OldCheckpointLayout
                     else:
                         into[k][part] = v
 
@@ -497,7 +497,7 @@ class ActivePassiveDQNLearner(TorchLearner):
                 for i, s in optimizer["state"]["state"].items():
                     s = dict(s)
                     if np.ndim(s["step"]) == 0:
-                        raise ValueError(OLD_LAYOUT)
+                        raise OldCheckpointLayout
                     paste(into.setdefault(i, {k: np.zeros((self.qmodule.qnet.members,) + np.shape(v)[1:],
                                                           dtype=np.asarray(v).dtype) for k, v in s.items()}), s)
             counters = state.get("multinav_counters") or {}

@@ -64,7 +64,7 @@ from multinav.metrics import episode_success, run_episodes
 from multinav.rllib.checkpoints import (CHECKPOINT_PREFIX, MODULE_SUBDIR, TMP_PREFIX, checkpoint_checksums,
                                        env_version_problem, list_checkpoints, newest_intact)
 from multinav.rllib.config import DQNConfig
-from multinav.rllib.module import OLD_LAYOUT
+from multinav.rllib.module import OLD_LAYOUT, OldCheckpointLayout
 from multinav.rllib.policy import obs_batch, torch_setup
 from multinav.rllib.replay import PrioritizedReplay
 from multinav.rllib.seeds import (SEED_ENV, SEED_EVAL, SEED_EXPLORE, SEED_INIT, SEED_REPLAY, child_seed,
@@ -531,9 +531,7 @@ class DeepLevelTrainer:
                     solo = self._solo_learner(run)
                     solo.restore_from_path(path.resolve() / "learner")
                     states[group] = solo.get_state(not_components="metrics_logger")
-            except ValueError as err:
-                if str(err) != OLD_LAYOUT:
-                    raise
+            except OldCheckpointLayout:
                 raise ValueError(f"{path}: {OLD_LAYOUT}") from None
             with np.load(path / "replay.npz") as data:
                 run.replay.set_state(dict(data))

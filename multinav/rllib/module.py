@@ -85,6 +85,13 @@ OLD_LAYOUT = ("the checkpoint was written by an older multinav (its layout befor
               "no longer reads: retrain the level")
 
 
+class OldCheckpointLayout(ValueError):
+    """A checkpoint in the layout before batched seeds (:data:`OLD_LAYOUT`), which this version refuses."""
+
+    def __init__(self):
+        super().__init__(OLD_LAYOUT)
+
+
 class Routing:
     """The rows of every member in runs of one automaton state, so a layer with one kernel per automaton state is one
     call over the runs (:func:`~multinav.rllib.per_state.per_state_relu`), computing only the kernel each row
@@ -204,7 +211,7 @@ class _StackedNet(nn.Module):
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         key = prefix + "block_w"
         if key in state_dict and len(state_dict[key].shape) == 3:
-            raise ValueError(OLD_LAYOUT)
+            raise OldCheckpointLayout
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
 

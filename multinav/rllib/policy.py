@@ -18,7 +18,7 @@ from multinav.envs.factory import make_env
 from multinav.levels import LevelConfig
 from multinav.metrics import run_episodes
 from multinav.rllib.checkpoints import MODULE_SUBDIR, latest_checkpoint
-from multinav.rllib.module import OLD_LAYOUT, ActivePassiveQModule
+from multinav.rllib.module import OLD_LAYOUT, ActivePassiveQModule, OldCheckpointLayout
 from multinav.rllib.seeds import SEED_EVAL, child_seed, evaluation_seeds, stored_eval_seed
 
 
@@ -60,9 +60,7 @@ def load_module(checkpoint_dir: str | Path):
         raise RuntimeError(f"{path} holds a {cls!r}, not a multinav ActivePassiveQModule")
     try:
         module = cls.from_checkpoint(path)
-    except ValueError as err:
-        if str(err) != OLD_LAYOUT:
-            raise
+    except OldCheckpointLayout:
         raise ConfigError("--load", f"{path}: {OLD_LAYOUT}") from None
     if not isinstance(module, ActivePassiveQModule):
         raise RuntimeError(f"restoring {path} gave a {type(module).__name__}, not an ActivePassiveQModule")
