@@ -66,6 +66,8 @@ class Node:
 
 @dataclass(frozen=True)
 class Atom(Node):
+    """A proposition: a fluent's name (a colour, ``door``, ``person``, ...)."""
+
     name: str
 
 
@@ -90,11 +92,17 @@ class End(Node):
 
 @dataclass(frozen=True)
 class Unary(Node):
+    """An operator of one argument; the subclass says which (``Not``, ``Next``, ``Eventually``, ``Star``, ...) and
+    the functions of this module dispatch on it."""
+
     arg: Node
 
 
 @dataclass(frozen=True)
 class Binary(Node):
+    """An operator of two arguments; the subclass says which (``And``, ``Until``, ``Sequence``, ...) and the
+    functions of this module dispatch on it."""
+
     left: Node
     right: Node
 

@@ -36,9 +36,11 @@ from __future__ import annotations
 
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
 from multinav.config import ConfigError, EnvConfig, EvaluationConfig, ShapingConfig, TaskConfig
 from multinav.envs.factory import make_env
 from multinav.figures import figure_experiments
@@ -297,9 +299,6 @@ def fig6_trials(batch_seeds: int | None = None) -> list[tuple[bool, int, int]]:
     """The deep trials of ``reproduce fig6`` in the order Tune starts them: (shaped, seeds trained together, env
     steps per seed), from ``experiments/fig6/*.yaml`` as they are (their ``batch_seeds``) or with ``batch_seeds``.
     Its tabular runs (seconds) are left out."""
-    from dataclasses import replace
-
-
     experiments = [exp if batch_seeds is None else replace(exp, batch_seeds=batch_seeds)
                    for exp in figure_experiments("fig6", "outputs")]
     trials = []

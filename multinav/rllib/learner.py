@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.optim.adam import adam
 
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.learner.torch.torch_learner import TorchLearner
@@ -195,8 +196,6 @@ class MemberAdam(torch.optim.Optimizer):
                                    weight_decay=0.0, eps=group["eps"], amsgrad=False, maximize=False,
                                    grad_scale=None, found_inf=None)
             else:
-                from torch.optim.adam import adam
-
                 adam(*slices[:4], [], slices[4], foreach=False, fused=False, amsgrad=False, beta1=beta1,
                      beta2=beta2, lr=group["lr"], weight_decay=0.0, eps=group["eps"], maximize=False)
 

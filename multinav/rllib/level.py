@@ -55,6 +55,12 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 import torch
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+from ray.rllib.core import DEFAULT_MODULE_ID
+from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
+from ray.rllib.utils.metrics import NUM_ENV_STEPS_SAMPLED_LIFETIME
 
 from multinav.config import ConfigError, to_dict
 from multinav.envs.product import TaskProduct
@@ -64,7 +70,8 @@ from multinav.metrics import episode_success, run_episodes
 from multinav.rllib.checkpoints import (CHECKPOINT_PREFIX, MODULE_SUBDIR, TMP_PREFIX, checkpoint_checksums,
                                        env_version_problem, list_checkpoints, newest_intact)
 from multinav.rllib.config import DQNConfig
-from multinav.rllib.module import OLD_LAYOUT, OldCheckpointLayout
+from multinav.rllib.learner import ActivePassiveDQNLearner
+from multinav.rllib.module import OLD_LAYOUT, ActivePassiveQModule, OldCheckpointLayout
 from multinav.rllib.policy import obs_batch, torch_setup
 from multinav.rllib.replay import PrioritizedReplay
 from multinav.rllib.seeds import (SEED_ENV, SEED_EVAL, SEED_EXPLORE, SEED_INIT, SEED_REPLAY, child_seed,
@@ -98,14 +105,6 @@ def build_learner(cfg: DQNConfig, observation_space, action_space, members: int,
                   init_seed: int | list[int]):
     """The RLlib learner (local, torch) holding the stacked module; ``members`` per seed (2 = active + passive);
     ``init_seed``: the seed's initialisation seed, or a list (a batch of seeds, one group of members each)."""
-    from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
-    from ray.rllib.core import DEFAULT_MODULE_ID
-    from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
-    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
-
-    from multinav.rllib.learner import ActivePassiveDQNLearner
-    from multinav.rllib.module import ActivePassiveQModule
-
     algo_config = AlgorithmConfig().framework("torch").learners(num_learners=0, num_gpus_per_learner=0)
     algo_config.learner_config_dict = {
         "gamma": cfg.gamma, "lr": cfg.learning_rate, "adam_eps": cfg.adam_eps, "grad_clip": cfg.grad_clip,
@@ -185,7 +184,6 @@ class DeepLevelTrainer:
         seeds = [run.init_seed for run in self.runs]
         self.learner = build_learner(cfg, *self.spaces, self.members, self.reward_columns,
                                      seeds if len(seeds) > 1 else seeds[0])
-        from ray.rllib.core import DEFAULT_MODULE_ID
         self.module_id = DEFAULT_MODULE_ID
         self.module = self.learner.module[DEFAULT_MODULE_ID].unwrapped()
         self._solo_learners: dict[int, Any] = {}  # per seed of a batch: a learner of that seed alone, for its files
@@ -277,9 +275,6 @@ class DeepLevelTrainer:
 
     def update(self, due: list[SeedRun], n_minibatches: int) -> None:
         """``n_minibatches`` SGD steps of the members of ``due``, each seed on minibatches of its own replay."""
-        from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
-        from ray.rllib.utils.metrics import NUM_ENV_STEPS_SAMPLED_LIFETIME
-
         cfg = self.cfg
         samples = [self._by_automaton_state(run.replay, *run.replay.sample(n_minibatches, cfg.batch_size,
                                                                            run.replay_rng)) for run in due]

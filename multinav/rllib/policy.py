@@ -12,6 +12,7 @@ from typing import Any, Callable
 
 import numpy as np
 import torch
+from ray.rllib.core.rl_module.rl_module import RLModule
 
 from multinav.config import ConfigError
 from multinav.envs.factory import make_env
@@ -43,8 +44,6 @@ def torch_setup() -> None:
 
 def load_module(checkpoint_dir: str | Path):
     """The stacked Q-module of a checkpoint, restored without Ray; a class that does not load is an error."""
-    from ray.rllib.core.rl_module.rl_module import RLModule
-
     path = latest_checkpoint(checkpoint_dir) / MODULE_SUBDIR
     ctor_file = path / RLModule.CLASS_AND_CTOR_ARGS_FILE_NAME
     if not ctor_file.exists():
