@@ -1,6 +1,8 @@
 """Command line: ``python -m multinav {train,test,plot,reproduce,tune,bench,automaton} ...`` (``--help`` on each).
 
 Bad input (config, map, path, flag) prints one line ``error: <where>: <what>`` and exits with 2, writing nothing.
+Each command imports what it runs inside its function, so that ``--help`` and a one-line error load no Ray, torch
+or numba.
 """
 
 from __future__ import annotations

@@ -134,7 +134,7 @@ def run_hierarchy(exp: ExperimentConfig, seed: int, report: Callable[[dict], Non
 
 def _exact_upper(upper: TrainedLevel, exp: ExperimentConfig, source: str) -> TrainedLevel:
     """Replace an upper level's learned V̂* by the exact V* of its known model (for analysis)."""
-    from multinav.tabular.value_iteration import value_iteration
+    from multinav.tabular.value_iteration import value_iteration  # numba: only for an exact potential
 
     gamma = next(level.algorithm.gamma for level in exp.levels if level.name == source)
     v_star, _ = value_iteration(upper.env.model, gamma)

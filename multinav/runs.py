@@ -9,6 +9,8 @@ Layout of a run: ``<out>/<experiment>/seed<S>/`` with ``run.yaml`` (the resolved
 provenance: git commit, diff of uncommitted changes, package versions; ``train --params run.yaml`` re-runs exactly
 that run), ``logs/<level>/evaluation.csv``, ``models/<level>/`` and, once every level is done, ``finished.json``.
 A run with ``finished.json`` is skipped; an unfinished one resumes (finished levels are loaded, the rest retrained).
+
+Ray and Tune are imported inside the functions that use them: a command whose runs are all tabular never loads them.
 """
 
 from __future__ import annotations

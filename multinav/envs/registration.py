@@ -116,7 +116,7 @@ def register_envs(with_ray: bool = True) -> list[str]:
         else:
             gym.register(entry.id, entry_point="multinav.envs.registration:make_from_sections", kwargs=entry.sections)
     if with_ray:
-        from ray.tune.registry import register_env
+        from ray.tune.registry import register_env  # Ray: only when asked for (gymnasium users need none)
 
         for entry in entries:
             register_env(entry.id, ray_env_creator(entry))

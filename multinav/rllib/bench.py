@@ -1,6 +1,7 @@
 """Throughput of the deep level (``python -m multinav bench dqn``): ours alone, ours with 5 seeds batched, and a
 floor for the same maths (a plain loop without RLlib, env or replay), measured in one run, and the projected wall
-time of Fig. 6.
+time of Fig. 6. torch and the trainer are imported inside the functions that use them, so that a bad ``--replay``
+is refused before they load.
 
 **Ours**: the real training loop of :mod:`multinav.rllib.level` on the office task (10 automaton states) at level 0
 at the paper's replay ratio (16 SGD steps of 64 every 4 env steps) with prioritised replay: env stepping, ε-greedy

@@ -70,7 +70,7 @@ class DQNConfig:
         # A row: the columns of the 6-d continuous state, plus ≤ 4 float64 nodes per row in each of the 2 priority trees.
         import numpy as np
 
-        from multinav.rllib.replay import COLUMNS
+        from multinav.rllib.replay import COLUMNS  # numba: only once a deep level is read
 
         row = sum(np.dtype(dtype).itemsize * (6 if shape == "d" else 1) for dtype, shape in COLUMNS.values()) + 64
         need, have = self.buffer_size * row, physical_memory()
