@@ -6,7 +6,8 @@ TorchLearner that trains both members on one replayed batch), ``replay`` (flat n
 ``policy`` (a checkpoint's greedy policy, ``test``'s episodes), ``level`` (the trainer: sampling, updates,
 evaluation, saving and restoring), ``algorithm`` (Algorithm 1 as an RLlib ``Algorithm``:
 :class:`ActivePassiveDQNConfig`, :class:`ActivePassiveDQN`, registered with Tune by name), ``batch`` (``run_level``:
-seeds trained together) and ``bench``. The two algorithm classes are imported on first use, so ``import multinav.rllib.config`` stays Ray-free.
+seeds trained together) and ``bench``. The two algorithm classes are imported on first use, so
+``import multinav.rllib.config`` stays Ray-free.
 """
 
 _ALGORITHM_NAMES = ("ActivePassiveDQN", "ActivePassiveDQNConfig")

@@ -37,10 +37,11 @@ fails if a Ray upgrade changes one), each because no public hook exists in RLlib
 * ``update(..., _no_metrics_reduce=True)`` (from :meth:`multinav.rllib.level.DeepLevelTrainer.update`): the only
   way to skip the metrics reduce after every call; the trainer reduces once per evaluation instead.
 
-**A torch name of the same kind** (pinned by ``tests/test_algorithm.py::test_the_private_torch_names_used_are_as_pinned``):
-torch wraps ``Optimizer.add_param_group`` / ``state_dict`` / ``load_state_dict`` in ``torch._disable_dynamo``, whose
-first call imports ``torch._dynamo``: 2–4 s in every process that builds a learner (each deep trial, each ``test``),
-for a compiler nothing here uses. :class:`MemberAdam` calls the functions it wraps (their ``__wrapped__``, which
+**A torch name of the same kind** (pinned by
+``tests/test_algorithm.py::test_the_private_torch_names_used_are_as_pinned``): torch wraps
+``Optimizer.add_param_group`` / ``state_dict`` / ``load_state_dict`` in ``torch._disable_dynamo``, whose first call
+imports ``torch._dynamo``: 2–4 s in every process that builds a learner (each deep trial, each ``test``), for a
+compiler nothing here uses. :class:`MemberAdam` calls the functions it wraps (their ``__wrapped__``, which
 ``functools.wraps`` sets), the same code without the import.
 """
 
