@@ -207,8 +207,10 @@ def build_parser() -> argparse.ArgumentParser:
     test = sub.add_parser("test", help="greedy episodes of a saved level (table or checkpoint)")
     test.add_argument("--params", required=True, metavar="RUN_YAML", help="the run.yaml of the run")
     test.add_argument("--load", required=True, metavar="MODEL", help="a saved table (models/<level>/passive.npy), "
-                      "a level's models directory, or a deep level's checkpoint directory")
-    test.add_argument("--level", help="level name (default: inferred from the --load path)")
+                      "a level's models directory, a deep level's checkpoint directory, or a run directory (its "
+                      "bottom level); a run's level is checked to be --params' level")
+    test.add_argument("--level", help="level name (default: inferred from the --load path; a run directory's bottom "
+                      "level)")
     test.add_argument("--episodes", type=int, default=None, metavar="N",
                       help="greedy episodes (default 10; 1 with --render on a deep level, whose episodes are long)")
     test.add_argument("--render", action="store_true", help="print the map with the agent at every step")

@@ -89,15 +89,16 @@ def check_finished(run_dir: Path, seed: int) -> None:
           f"damaged (not the record of seed {seed}'s finished run); {remedy}")
 
 
-def difference(old: Any, new: Any, where: str = "", then: str = "in the run") -> str | None:
+def difference(old: Any, new: Any, where: str = "", then: str = "in the run",
+               now: str = "now") -> str | None:
     """The first dotted key at which ``old`` and ``new`` differ, with both values (levels matched by name): ``<key>:
-    <old> <then>, <new> now``."""
+    <old> <then>, <new> <now>``."""
     if isinstance(old, dict) and isinstance(new, dict):
         for key in [*old, *(k for k in new if k not in old)]:
             sub = f"{where}.{key}" if where else str(key)
             if key not in old or key not in new:
-                return f"{sub}: {_text(old.get(key, '(absent)'))} {then}, {_text(new.get(key, '(absent)'))} now"
-            found = difference(old[key], new[key], sub, then)
+                return f"{sub}: {_text(old.get(key, '(absent)'))} {then}, {_text(new.get(key, '(absent)'))} {now}"
+            found = difference(old[key], new[key], sub, then, now)
             if found:
                 return found
         return None
@@ -105,13 +106,13 @@ def difference(old: Any, new: Any, where: str = "", then: str = "in the run") ->
             and all(isinstance(x, dict) and "name" in x for x in old + new):
         old_names, new_names = [x["name"] for x in old], [x["name"] for x in new]
         if old_names != new_names:
-            return f"{where}: {old_names} {then}, {new_names} now"
+            return f"{where}: {old_names} {then}, {new_names} {now}"
         for a, b in zip(old, new):
-            found = difference(a, b, f"{where}.{a['name']}", then)
+            found = difference(a, b, f"{where}.{a['name']}", then, now)
             if found:
                 return found
         return None
-    return None if old == new else f"{where}: {_text(old)} {then}, {_text(new)} now"
+    return None if old == new else f"{where}: {_text(old)} {then}, {_text(new)} {now}"
 
 
 def _text(value: Any) -> str:

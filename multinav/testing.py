@@ -6,11 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
-from multinav.config import ConfigError, check
+from multinav.config import ConfigError, check, to_dict
 from multinav.envs.factory import make_env
 from multinav.experiment import load_experiment
-from multinav.run_record import load_run
-from multinav.integrity import LEVEL_RECORD, read_level_record, run_remedy
+from multinav.integrity import LEVEL_RECORD, difference, read_level_record, run_remedy
+from multinav.run_record import load_run, read_run_record, run_identity
 from multinav.levels import is_deep
 from multinav.metrics import run_episodes
 from multinav.rllib.checkpoints import CHECKPOINT_PREFIX, list_checkpoints
@@ -20,6 +20,34 @@ def infer_level(load: Path) -> str | None:
     """The level name in ``.../models/<level>/...``."""
     parts = load.resolve().parts
     return parts[parts.index("models") + 1] if "models" in parts[:-1] else None
+
+
+def is_run_dir(path: Path) -> bool:
+    """A run's directory (``<out>/<experiment>/seed<S>``): its record and its models."""
+    return (path / "run.yaml").is_file() and (path / "models").is_dir()
+
+
+def run_dir_of(load: Path) -> Path | None:
+    """The run directory a ``--load`` path is in (``<run>/models/<level>/...``, or the run directory itself)."""
+    if is_run_dir(load):
+        return load
+    parts = load.resolve().parts
+    if "models" not in parts[:-1]:
+        return None
+    run = Path(*parts[:parts.index("models")])
+    return run if (run / "run.yaml").is_file() else None
+
+
+def check_trained_by(exp, name: str, run: Path, params: str) -> None:
+    """The tested level was trained by ``params``' config of it (its env, task, algorithm; maps by content): a
+    table or network of another config would be evaluated on an MDP it was not trained for, without a word."""
+    record = read_run_record(run / "run.yaml")
+    trained = {level["name"]: level for level in run_identity(record)["levels"]}
+    check(name in trained, "--load", f"{run} has no level named {name!r} (levels: {', '.join(trained)})")
+    given = {level["name"]: level for level in run_identity(to_dict(exp))["levels"]}[name]
+    change = difference(trained[name], given, f"levels.{name}", then="in the run", now=f"in {params}")
+    check(change is None, "--load", f"level {name!r} of {run} was trained by another config ({change}): give "
+          f"the run's own {run / 'run.yaml'} as --params")
 
 
 def load_table(load: Path) -> np.ndarray:
@@ -45,11 +73,18 @@ def test_level(params: str, load: str, episodes: int | None, render: bool, level
     exp = load_run(params) if Path(params).name == "run.yaml" else load_experiment(params)
     path = Path(load)
     check(path.exists(), "--load", f"no such file or directory: {load}")
-    name = level_name or infer_level(path)
     levels = {level.name: level for level in exp.levels}
+    # A run directory stands for its output, the bottom level (levels are listed most abstract first).
+    name = level_name or (exp.levels[-1].name if is_run_dir(path) else infer_level(path))
     check(name is not None, "--level", "cannot infer the level from the --load path: give --level")
     check(name in levels, "--level", f"no level named {name!r} in {params} (levels: {', '.join(levels)})")
     level = levels[name]
+    if is_run_dir(path):
+        path = path / "models" / name
+        check(path.exists(), "--load", f"{load} holds no models of level {name!r}")
+    run = run_dir_of(path)
+    if run is not None:
+        check_trained_by(exp, name, run, params)
     seed = exp.run_seeds[0]
     if episodes is None:  # a rendered deep episode prints up to time_limit frames: one is what a reader can follow
         episodes = 1 if render and is_deep(level) else 10

@@ -221,8 +221,11 @@ def test_a_damaged_evaluation_csv_of_a_finished_run_is_an_error_naming_it(tmp_pa
     assert err.startswith(f"error: {path.resolve()}: ") and what in err and err.count("\n") == 1, err
 
 
-def test_a_full_disk_while_writing_is_one_line_and_leaves_no_file(tmp_path, monkeypatch, capsys):
-    """Every run of the grid finished earlier, so `tune` goes straight to writing its ranking: the disk is full."""
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EIO])
+def test_a_full_disk_while_writing_is_one_line_and_leaves_no_file(tmp_path, monkeypatch, capsys, code):
+    """Every run of the grid finished earlier, so `tune` goes straight to writing its ranking: the disk is full (or
+    over quota, remounted read-only, the file's permission taken away, a failing device; root passes permission
+    checks, so these are raised where the bytes are flushed)."""
     monkeypatch.chdir(tmp_path)
     write_tune(tmp_path / "grid.yaml", seeds=[0, 1])
     _, _, points = load_tune("grid.yaml", "out")
@@ -231,12 +234,12 @@ def test_a_full_disk_while_writing_is_one_line_and_leaves_no_file(tmp_path, monk
             _finished_run(exp, seed)
 
     def full(fd):
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        raise OSError(code, os.strerror(code))
 
     monkeypatch.setattr(evaluation.os, "fsync", full)
     assert main(["tune", "--params", "grid.yaml", "--out", "out"]) == 2
     err = capsys.readouterr().err
-    assert err == f"error: {tmp_path / 'out' / 'grid-ranking.csv'}: No space left on device\n"
+    assert err == f"error: {tmp_path / 'out' / 'grid-ranking.csv'}: {os.strerror(code)}\n"
     assert [p.name for p in (tmp_path / "out").iterdir() if p.is_file()] == []
 
 

@@ -80,6 +80,36 @@ def corridor(path: str = "corridor.yaml", **algorithm) -> str:
 
 
 # ====================================================================================================== identity
+def test_test_refuses_a_level_trained_by_another_config(tmp_path, monkeypatch, capsys):
+    """Before: `test --params rooms4-delayedq.yaml --load <a Q-learning run>` evaluated that run's table as if it
+    were Delayed Q-learning's, exit 0. The loaded level's own run.yaml is compared with --params' level."""
+    monkeypatch.chdir(tmp_path)
+    run = trained(ROOMS4, "levels.grid.algorithm.total_steps=2000").relative_to(tmp_path)
+    delayed = str(ROOT / "experiments/fig2a/rooms4-delayedq.yaml")
+    before = snapshot(tmp_path)
+    for load in (run, run / "models/grid", run / "models/grid/q.npy"):
+        err = error_of(capsys, ["test", "--params", delayed, "--load", str(load)])
+        assert err.startswith("error: --load: level 'grid'") and "levels.grid.algorithm.kind" in err, err
+        assert '"q_learning" in the run, "delayed_q" in' in err and f"{run}/run.yaml" in err, err
+    err = error_of(capsys, ["test", "--params", ROOMS4, "--load", str(run)])  # the budget is the level's too
+    assert "levels.grid.algorithm.total_steps: 2000 in the run, 60000 in" in err, err
+    err = error_of(capsys, ["test", "--params", str(run / "run.yaml"), "--load", str(run), "--level", "abstract"])
+    assert "no level named 'abstract'" in err, err
+    assert snapshot(tmp_path) == before
+
+
+def test_test_of_a_run_directory_is_its_bottom_level(tmp_path, monkeypatch, capsys):
+    """`--load <run>` is the run's output level; the same episodes as `--load <run>/models/grid`."""
+    monkeypatch.chdir(tmp_path)
+    run = trained(ROOMS4, "levels.grid.algorithm.total_steps=2000").relative_to(tmp_path)
+    printed = []
+    for load in (run, run / "models/grid"):
+        capsys.readouterr()
+        assert main(["test", "--params", str(run / "run.yaml"), "--load", str(load)]) == 0
+        printed.append(capsys.readouterr().out)
+    assert printed[0] == printed[1] and printed[0].startswith("grid: 10 greedy episodes"), printed
+
+
 def test_a_deep_run_without_its_run_yaml_is_not_taken_over_by_another_config(tmp_path, monkeypatch, capsys):
     """The probe's case: a deep run killed, its run.yaml deleted, then `train` with the learning rate 0.0005 -> 0.01.
     Before: exit 0, a new run.yaml saying 0.01 over an optimiser and learner.csv of 0.0005."""

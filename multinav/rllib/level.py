@@ -146,7 +146,8 @@ class SeedRun:
         self.learner_rows: list[dict] = []
         self.last_td: torch.Tensor | None = None
         self.last_losses: torch.Tensor | None = None
-        self.timer = (time.perf_counter(), 0, 0)
+        self.timer = (time.perf_counter(), 0, 0)  # training throughput since the last evaluation (learner.csv)
+        self.wall = (time.perf_counter(), 0)  # since the level started or resumed: the progress line's rate and ETA
 
     def new_episode_stats(self) -> None:
         self.ep_len, self.ep_return, self.ep_shaped, self.ep_discount, self.ep_sink = 0, 0.0, 0.0, 1.0, False
@@ -357,9 +358,12 @@ class DeepLevelTrainer:
                 for name, policy in self._policies(run)]
 
     def progress(self, run: SeedRun) -> dict:
-        """What a progress line shows besides the evaluation: training successes, throughput, time left, and how
-        many members were evaluated (the acting member's success is shown when it is not the output)."""
-        rate = run.learner_rows[-1]["env_steps_per_s"] if run.learner_rows and run.step else 0.0
+        """What a progress line shows besides the evaluation: training successes, env steps per second of wall
+        clock since the level started or resumed (evaluations, checkpoints and the other seeds of a batch included:
+        learner.csv's training-only rate made the time left 3-5x short), the time left at that rate, and how many
+        members were evaluated (the acting member's success is shown when it is not the output)."""
+        start, step0 = run.wall
+        rate = (run.step - step0) / max(time.perf_counter() - start, 1e-9) if run.step > step0 else 0.0
         left = (self.cfg.total_steps - run.step) / rate if rate > 0 else math.nan
         return {"members": self.members, "train_successes": run.successes, "train_episodes": len(run.episodes),
                 "env_steps_per_s": round(rate, 1), "eta_s": left}
@@ -536,6 +540,7 @@ class DeepLevelTrainer:
         for group in checkpoints:  # throughput (learner.csv, progress lines) is counted from here, not from step 0
             run = self.runs[group]
             run.timer = (time.perf_counter(), run.step, self.learner.num_sgd_steps[group])
+            run.wall = (time.perf_counter(), run.step)
 
     def seed_state(self, run: SeedRun) -> dict:
         """What a seed's checkpoint holds besides its learner and its replay buffer (``trainer.pkl``)."""
