@@ -153,6 +153,8 @@ def load_experiment(path: str | None, overrides: list[str] = (), out: str | None
     else:
         raw, where = read_yaml(path), str(path)
     check(isinstance(raw, dict), where, "must be a mapping")
+    check(not ("grid" in raw and "experiment" in raw and "levels" not in raw), where,
+          "is a tune config (an experiment and a grid), not an experiment: run it with `tune --params`")
     if "base" in raw:
         raw = _derived(raw, Path(where).parent, where)
     _parse_levels(raw)

@@ -73,6 +73,9 @@ def load_tune(path: str, out: str | None = None, overrides: list[str] = ()) -> t
     """The tune config and one experiment per grid point, all validated before anything runs. ``out`` and
     ``overrides`` (``--out``, ``--set``) take precedence over the config's ``out`` and ``set``."""
     raw = read_yaml(path)
+    check(not (isinstance(raw, dict) and ("levels" in raw or "base" in raw)), path, "is an experiment config "
+          "(it has levels), not a tune config: train it with `train --params`, or name it as a tune config's "
+          "`experiment` (tune_configs/ has examples)")
     cfg = from_dict(TuneConfig, raw, "")
     name = Path(path).stem
     check_name(name, f"{path}: the tune name (its file name)")
