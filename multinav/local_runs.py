@@ -24,7 +24,7 @@ from multiprocessing import connection
 
 from multinav.experiment import ExperimentConfig
 from multinav.interrupts import deferred, raise_if_interrupted
-from multinav.progress import PROGRESS_INTERVAL, Progress
+from multinav.progress import PROGRESS_INTERVAL, Progress, failure
 from multinav.ray_session import TERMINATE_GRACE, local_cpus
 from multinav.run_store import run_label, train_run
 
@@ -51,7 +51,7 @@ def _run_here(exp: ExperimentConfig, seed: int, origin: dict, progress: Progress
     try:
         train_run(exp, seed, origin, report)
     except Exception as err:  # noqa: BLE001 - reported as the run's failure; the other runs go on
-        progress.ended(run, f"{type(err).__name__}: {err}")
+        progress.ended(run, *failure(err))
     else:
         progress.ended(run, None)
 
@@ -144,7 +144,7 @@ def _receive(worker: _Worker, queue: deque, progress: Progress) -> bool:
             if kind == "evaluation":
                 progress.evaluation(run, payload)
             else:
-                progress.ended(run, payload)
+                progress.ended(run, *(payload or (None,)))  # None, or a failure's (message, OS error)
                 worker.run = None
                 _next_run(worker, queue)
     except (EOFError, OSError):
@@ -185,6 +185,6 @@ def _serve(conn, parent: int, origin: dict, inherited: list) -> None:
         try:
             train_run(exp, seed, origin, report)
         except Exception as err:  # noqa: BLE001 - reported as the run's failure; the worker takes the next run
-            send(("ended", run, f"{type(err).__name__}: {err}"))
+            send(("ended", run, failure(err)))
         else:
             send(("ended", run, None))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 
 
@@ -12,6 +13,16 @@ def print_line(line: str) -> None:
     (their ``Progress`` and its sink) into its experiment state, and ``builtins.print`` may have been replaced by
     then (Ray and test harnesses wrap it), which makes the original unpicklable."""
     print(line)
+
+def failure(err: BaseException) -> tuple[str, str | None]:
+    """What a failed run reports: its message, and for an error of the operating system (a full disk, a permission,
+    a name too long) its (errno, message, file) as JSON, which ends the command with one line naming the file
+    instead of a failure of the code."""
+    message = f"{type(err).__name__}: {err}"
+    if isinstance(err, OSError) and err.errno is not None:
+        return message, json.dumps([err.errno, os.strerror(err.errno), err.filename])
+    return message, None
+
 
 #: Seconds between two progress lines of one run while it trains.
 PROGRESS_INTERVAL = 2.0

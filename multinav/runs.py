@@ -28,7 +28,7 @@ from multinav.experiment import ExperimentConfig
 from multinav.interrupts import raise_if_interrupted
 from multinav.levels import is_deep
 from multinav.metrics import first_step, relative_gap, within_tolerance
-from multinav.progress import Progress, print_line
+from multinav.progress import Progress, failure, print_line
 from multinav.ray_session import ray_session
 from multinav.run_store import check_same_run, is_finished, provenance, run_label, train_run
 
@@ -94,12 +94,12 @@ def _trial(config: dict, plan: dict) -> None:
         if err is None:
             tune.report({"event": "finished", "run": run})
         else:
-            failed = {"event": "failed", "run": run, "error": f"{type(err).__name__}: {err}"}
-            if isinstance(err, OSError) and err.errno is not None:
-                # The disk or the OS, not the code: the driver ends with one line naming the file (no traceback).
-                failed["os_error"] = json.dumps([err.errno, os.strerror(err.errno), err.filename])
+            message, os_error = failure(err)
+            failed = {"event": "failed", "run": run, "error": message}
+            if os_error is not None:  # the disk or the OS, not the code: the driver ends with one line naming it
+                failed["os_error"] = os_error
             else:
-                failures.append(f"{run}: {type(err).__name__}: {err}")
+                failures.append(f"{run}: {message}")
             tune.report(failed)
 
     if batched:
@@ -161,6 +161,8 @@ def run_experiments(exps: list[ExperimentConfig], address: str | None = None, lo
             local_runs.run_local(here, min(limits, default=None), provenance(), progress)
         if trials:
             _run_trials(trials, min(limits, default=None), address, progress, trial_configs, session)
+        if progress.os_errors:  # e.g. a disk that filled up: what finished is kept, the same command resumes the rest
+            raise OSError(*progress.os_errors[0])
     return {exp.name: [json.loads((exp.run_dir(s) / "finished.json").read_text())
                        for s in exp.run_seeds if is_finished(exp, s)] for exp in exps}
 
@@ -245,8 +247,6 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
                                       failure_config=tune.FailureConfig(max_failures=0)),
         )
         tuner.fit()
-    if progress.os_errors:  # e.g. a disk that filled up: what finished is kept, the same command resumes the rest
-        raise OSError(*progress.os_errors[0])
 
 
 def _interrupt_callback():

@@ -370,6 +370,38 @@ def test_a_disk_filling_up_during_a_deep_run_is_one_line_and_the_resume_is_the_s
             (whole / f"logs/continuous/{log}").read_bytes(), log
 
 
+def test_a_disk_filling_up_during_tabular_runs_is_one_line_and_the_resume_is_the_same_runs(tmp_path, monkeypatch,
+                                                                                            tmpfs):
+    """Before: exit 1, "9 run(s) failed" and a FAILED line per run (the runs of the command's own workers reported
+    an OSError as a failure of the code). Now: one line naming the file, exit 2; with space again, the same command
+    ends every run as an uninterrupted command does."""
+    monkeypatch.chdir(tmp_path)
+    budget = ["--set", "levels.grid.algorithm.total_steps=4000"]
+    whole = subprocess.run([sys.executable, "-m", "multinav", "train", "--params", ROOMS4, "--out", "whole",
+                            *budget], capture_output=True, text=True, timeout=600)
+    assert whole.returncode == 0, whole.stderr[-3000:]
+    disk = tmpfs("size=150k")  # a run's files are about 40 kB: some fit, not all 10
+    out = str(disk.relative_to(tmp_path) / "out")
+    command = [sys.executable, "-m", "multinav", "train", "--params", ROOMS4, "--out", out, *budget]
+    full = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert full.returncode == 2, full.stderr[-3000:]
+    assert full.stderr.count("\n") == 1 and full.stderr.startswith(f"error: {tmp_path / out}/"), full.stderr
+    assert full.stderr.endswith(": No space left on device\n"), full.stderr
+    finished = len(list((tmp_path / out).rglob("finished.json")))
+    assert 0 < finished < 10
+
+    subprocess.run(["mount", "-o", "remount,size=8m", str(disk)], check=True)
+    resumed = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert resumed.stdout.count("finished earlier, skipped") == finished
+    runs = sorted((tmp_path / "whole").rglob("evaluation.csv"))
+    assert len(runs) == 10
+    for log in runs:
+        for name in ("evaluation.csv", "episodes.csv"):
+            again = tmp_path / out / log.parent.relative_to(tmp_path / "whole") / name
+            assert again.read_bytes() == (log.parent / name).read_bytes(), again
+
+
 @pytest.mark.parametrize("formula, what", [
     ("(" * 5000 + "yellow" + ")" * 5000, "nested more than 200 levels deep"),
     ("!" * 5000 + "yellow", "nested more than 200 levels deep"),
