@@ -53,8 +53,8 @@ def plot_command(targets: list[str], out: str | None, ci: str = "bootstrap", tol
             figures.append((target, [load_curve(source, target, with_returns) for source in sources]))
         else:
             path = Path(target)
-            check(path.is_dir(), target, f"neither a figure ({', '.join(FIGURES)}) nor an experiment output "
-                  "directory")
+            check(path.is_dir(), target, f"neither a figure ({', '.join(FIGURES + DEEP_FIGURES)}) nor an "
+                  "experiment output directory")
             overlaid.append(load_curve(Source(path.resolve().name, path), target))
     if overlaid:
         figures.append(("_vs_".join(c.name for c in overlaid), overlaid))

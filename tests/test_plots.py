@@ -248,7 +248,7 @@ def bad_inputs(tmp_path, monkeypatch):
     write_run(nolimit, 0, drop_at(2000), np.full(len(STEPS), 11.0), levels=({"name": "grid", "env": {}},))
     figure(tmp_path, monkeypatch, "fig4", ["good", "untrained"])
     return {
-        "fig9": "neither a figure",
+        "fig9": "neither a figure (fig2a, fig2b, fig3, fig4, fig6, fig6-reference,",  # the deep ones too
         "outputs/missing": "neither a figure",
         "outputs/empty": "has no runs",
         "outputs/nocol": "lacks the column(s) exact_length",
