@@ -27,7 +27,7 @@ from multinav.run_record import map_hashes, read_run_record, run_identity
 from multinav.integrity import (LEVEL_RECORD, check_finished, difference, read_json, read_level_record, run_remedy,
                                 sha256_file)
 from multinav.levels import is_deep
-from multinav.rllib.checkpoints import list_checkpoints
+from multinav.rllib.checkpoints import list_checkpoints, recorded_config_change
 
 
 def provenance(deep: bool = False) -> dict:
@@ -189,9 +189,6 @@ def check_checkpoint_configs(exp, seed: int) -> None:
         models = exp.run_dir(seed) / "models" / level.name
         if not is_deep(level) or not models.is_dir():
             continue
-
-        now = json.loads(json.dumps({"algorithm": to_dict(level.algorithm), "evaluation": to_dict(level.evaluation)},
-                                    default=str))
         for ckpt in list_checkpoints(models):
             try:
                 meta = json.loads((ckpt / "meta.json").read_text())
@@ -199,9 +196,6 @@ def check_checkpoint_configs(exp, seed: int) -> None:
                 continue  # a damaged checkpoint: passed over on resume, with a notice (newest_intact)
             if not isinstance(meta, dict):
                 continue
-            old = {section: {k: v for k, v in (meta.get(section) or {}).items() if k in now[section]}
-                   for section in now}
-            new = {section: {k: v for k, v in now[section].items() if k in old[section]} for section in now}
-            change = difference(old, new, f"levels.{level.name}", "in this checkpoint")
+            change = recorded_config_change(level, meta)
             check(change is None, str(ckpt / "meta.json"), f"written under another config ({change}): use the "
                   "config that made the run, or another --out")

@@ -9,11 +9,11 @@ import numpy as np
 from multinav.config import ConfigError, check, to_dict
 from multinav.envs.factory import make_env
 from multinav.experiment import load_experiment
-from multinav.integrity import LEVEL_RECORD, difference, read_level_record, run_remedy
+from multinav.integrity import LEVEL_RECORD, difference, read_json, read_level_record, run_remedy
 from multinav.run_record import load_run, read_run_record, run_identity
 from multinav.levels import is_deep
 from multinav.metrics import run_episodes
-from multinav.rllib.checkpoints import CHECKPOINT_PREFIX, list_checkpoints
+from multinav.rllib.checkpoints import CHECKPOINT_PREFIX, latest_checkpoint, list_checkpoints, recorded_config_change
 
 
 def infer_level(load: Path) -> str | None:
@@ -95,6 +95,11 @@ def test_level(params: str, load: str, episodes: int | None, render: bool, level
         check(path.is_dir() and ((path / "meta.json").is_file() or bool(list_checkpoints(path))), "--load",
               f"level {name!r} is a deep level: --load takes one of its checkpoints ({CHECKPOINT_PREFIX}<step>/) "
               f"or its models directory, got {load}")
+        if run is None:  # a checkpoint outside its run: its own record of the config it was trained by
+            meta = read_json(latest_checkpoint(path) / "meta.json", "use another checkpoint")
+            change = recorded_config_change(level, meta, then="in the checkpoint", now=f"in {params}")
+            check(change is None, "--load", f"{load} was trained by another config ({change}): give the config "
+                  "of the run that made it as --params")
         outcomes = test_episodes(level, path, episodes, seed, render, member)
     else:
         check(member == "output", "--member", "only a deep level has members to choose from; for a table, "

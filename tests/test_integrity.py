@@ -98,6 +98,21 @@ def test_test_refuses_a_level_trained_by_another_config(tmp_path, monkeypatch, c
     assert snapshot(tmp_path) == before
 
 
+def test_test_refuses_a_checkpoint_outside_its_run_trained_by_another_config(tmp_path, monkeypatch, capsys):
+    """Before: a deep checkpoint copied out of its run was tested under any --params, the network and budget of the
+    checkpoint silently winning. Its meta.json's record of the config is compared now."""
+    monkeypatch.chdir(tmp_path)
+    corridor(total_steps=400)
+    run = trained("corridor.yaml").relative_to(tmp_path)
+    shutil.copytree(run / "models/continuous/checkpoint_000000400", "alone")
+    corridor("other.yaml", total_steps=400, learning_rate=0.01)
+    err = error_of(capsys, ["test", "--params", "other.yaml", "--load", "alone", "--level", "continuous"])
+    assert err == ("error: --load: alone was trained by another config (levels.continuous.algorithm.learning_rate: "
+                   "0.0005 in the checkpoint, 0.01 in other.yaml): give the config of the run that made it as "
+                   "--params\n"), err
+    assert main(["test", "--params", "corridor.yaml", "--load", "alone", "--level", "continuous"]) == 0
+
+
 def test_test_of_a_run_directory_is_its_bottom_level(tmp_path, monkeypatch, capsys):
     """`--load <run>` is the run's output level; the same episodes as `--load <run>/models/grid`."""
     monkeypatch.chdir(tmp_path)

@@ -16,8 +16,8 @@ import shutil
 from pathlib import Path
 from typing import Any, Callable
 
-from multinav.config import ConfigError
-from multinav.integrity import sha256_file
+from multinav.config import ConfigError, to_dict
+from multinav.integrity import difference, sha256_file
 
 CHECKPOINT_PREFIX = "checkpoint_"
 TMP_PREFIX = ".tmp_" + CHECKPOINT_PREFIX
@@ -127,3 +127,14 @@ def latest_checkpoint(path: str | Path) -> Path:
         hint = f"; intact: {', '.join(intact)}" if intact else ""
         raise ConfigError("--load", f"damaged checkpoint {problem}{hint}")
     return ckpt
+
+
+def recorded_config_change(level, meta: dict, then: str = "in this checkpoint", now: str = "now") -> str | None:
+    """The first key of ``level``'s algorithm and evaluation sections whose value differs from what the checkpoint's
+    ``meta.json`` recorded (only keys both know: a field added since keeps its default), or None."""
+    current = json.loads(json.dumps({"algorithm": to_dict(level.algorithm), "evaluation": to_dict(level.evaluation)},
+                                    default=str))
+    old = {section: {k: v for k, v in (meta.get(section) or {}).items() if k in current[section]}
+           for section in current}
+    new = {section: {k: v for k, v in current[section].items() if k in old[section]} for section in current}
+    return difference(old, new, f"levels.{level.name}", then, now)
