@@ -20,7 +20,7 @@ def failure(err: BaseException) -> tuple[str, str | None]:
     instead of a failure of the code."""
     message = f"{type(err).__name__}: {err}"
     if isinstance(err, OSError) and err.errno is not None:
-        return message, json.dumps([err.errno, os.strerror(err.errno), err.filename])
+        return message, json.dumps([err.errno, err.strerror or os.strerror(err.errno), err.filename])
     return message, None
 
 

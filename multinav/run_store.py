@@ -4,13 +4,18 @@ training it (:func:`train_run`, what a Tune trial and a local worker both call).
 
 Layout: ``<out>/<experiment>/seed<S>/`` with ``run.yaml``, ``logs/<level>/`` (``evaluation.csv``, ...),
 ``models/<level>/`` (checked against the sha256 its ``level.json`` records) and, once every level is done,
-``finished.json``.
+``finished.json``. While a process trains the run it holds an exclusive lock on ``.lock`` there (:func:`run_lock`),
+so a second command on the same outputs cannot train the same run beside it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import fcntl
 import hashlib
 import json
+import os
 import platform
 import subprocess
 import time
@@ -91,14 +96,50 @@ def run_one(exp: ExperimentConfig, seed: int, report=lambda row: None) -> dict:
     return result
 
 
+#: Seconds a run waits for another process's lock on it to go (a killed command's workers end within a few).
+LOCK_WAIT = 15.0
+
+
+@contextlib.contextmanager
+def run_lock(run_dir: Path, wait: float | None = None):
+    """Hold the exclusive lock of ``run_dir`` (``flock`` on its ``.lock``, released by the kernel when the process
+    ends, however it ends). Held by another process for ``wait`` seconds: an OSError naming the lock file and the
+    holder's pid, which ends the command with one line (two commands writing one run's checkpoints and logs would
+    interleave them). ``wait``: default :data:`LOCK_WAIT`."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / ".lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:
+        deadline = time.monotonic() + (LOCK_WAIT if wait is None else wait)
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+                    raise OSError(errno.EBUSY, f"this run is being trained by another command (pid {holder}): "
+                                  "let it finish or stop it, then run this command again", str(path)) from None
+                time.sleep(0.2)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
 def train_run(exp: ExperimentConfig, seed: int, origin: dict, report=lambda row: None) -> dict:
-    """One run as a command runs it: its run record (written as it starts, so the records of many seeds cost
-    nothing up front; a resumed run keeps its own and notes the attempt, ``origin``'s code), then :func:`run_one`."""
-    if (exp.run_dir(seed) / "run.yaml").exists():
-        note_resume(exp, seed, origin)
-    else:
-        write_run_record(exp, seed, origin)
-    return run_one(exp, seed, report=report)
+    """One run as a command runs it, under its lock (:func:`run_lock`): its run record (written as it starts, so the
+    records of many seeds cost nothing up front; a resumed run keeps its own and notes the attempt, ``origin``'s
+    code), then :func:`run_one`."""
+    with run_lock(exp.run_dir(seed)):
+        if is_finished(exp, seed):  # finished by the command whose lock this one waited for
+            return read_json(exp.run_dir(seed) / "finished.json", run_remedy(exp.run_dir(seed)))
+        if (exp.run_dir(seed) / "run.yaml").exists():
+            note_resume(exp, seed, origin)
+        else:
+            write_run_record(exp, seed, origin)
+        return run_one(exp, seed, report=report)
 
 
 def run_label(exp: ExperimentConfig, seed: int) -> str:

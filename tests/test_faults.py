@@ -243,6 +243,25 @@ def test_a_full_disk_while_writing_is_one_line_and_leaves_no_file(tmp_path, monk
     assert [p.name for p in (tmp_path / "out").iterdir() if p.is_file()] == []
 
 
+def test_a_run_another_command_is_training_is_one_line_and_left_alone(tmp_path, monkeypatch, capsys):
+    """Before: a second command on the same outputs trained the same run beside the first, both writing its logs
+    and checkpoints. The run's lock (held here as another command would) is waited for, then refused."""
+    from multinav import run_store
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(run_store, "LOCK_WAIT", 0.5)
+    run_dir = Path("out/rooms4-q/seed0")
+    with run_store.run_lock(run_dir):
+        before = sorted(p.name for p in run_dir.iterdir())
+        assert main(["train", "--params", ROOMS4, "--runs", "1", "--out", "out"]) == 2
+        assert sorted(p.name for p in run_dir.iterdir()) == before == [".lock"]
+    err = capsys.readouterr().err
+    assert err == (f"error: {tmp_path / run_dir / '.lock'}: this run is being trained by another command (pid "
+                   f"{os.getpid()}): let it finish or stop it, then run this command again\n"), err
+    assert main(["train", "--params", ROOMS4, "--runs", "1", "--out", "out"]) == 0  # the lock is gone with its holder
+    assert (run_dir / "finished.json").is_file()
+
+
 def test_starting_many_runs_writes_no_record_before_the_trials(tmp_path, monkeypatch):
     """100000 seeds: the run records are the runs' to write as each starts; the start-up only checks."""
     from multinav import local_runs, runs
