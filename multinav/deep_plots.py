@@ -33,7 +33,7 @@ import numpy as np
 from multinav.arm_comparison import BASELINES, comparison_markdown, comparison_rows
 from multinav.config import ConfigError, check, read_yaml
 from multinav.evaluation import atomic_write_text, read_csv
-from multinav.figures import COMPARED, figure_experiments
+from multinav.figures import COMPARED, check_figure_run, figure_experiments
 from multinav.experiment import load_experiment
 from multinav.levels import DEEP, is_deep
 from multinav.metrics import SUCCESS_CRITERION, first_step, succeeded
@@ -91,6 +91,8 @@ def load_arm(exp, runs: str = "all", directory: Path | None = None) -> Arm | Non
                   "what is missing)" if directory is None else "not finished (--in-progress draws it as it is)")
         elif not (finished or (runs == "started" and (logs / "evaluation.csv").is_file())):
             continue
+        if directory is None:
+            check_figure_run(exp, seed)
         evaluation = read_csv(logs / "evaluation.csv")
         check(bool(evaluation), str(logs / "evaluation.csv"), "has no rows")
         final = read_final(logs / "final.csv") if (logs / "final.csv").exists() else []

@@ -9,6 +9,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from multinav.experiment import load_experiment
+from multinav.run_record import check_made_by
 
 #: The tabular figures: Figs. 2a, 2b, 3 and 4 of the paper.
 FIGURES = ("fig2a", "fig2b", "fig3", "fig4")
@@ -33,3 +34,10 @@ def figure_experiments(figure: str, out: str, seed: int | None = None) -> list:
     if seed is None:
         return experiments
     return [replace(exp, seed=seed, runs=len(exp.run_seeds), seeds=None) for exp in experiments]
+
+
+def check_figure_run(exp, seed: int) -> None:
+    """A run drawn as one of a figure's curves was made by that curve's config as it is now (an edited experiment
+    YAML would otherwise be drawn under its new name with the old runs, without a word)."""
+    check_made_by(exp, seed, "restore the config that made it, or delete the run and let `reproduce` train it "
+                  "with this one")

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from multinav.config import ConfigError, check, read_yaml
-from multinav.figures import experiments_dir, figure_experiments
+from multinav.figures import check_figure_run, experiments_dir, figure_experiments
 from multinav.metrics import (SUCCESS_CRITERION, first_step, gap_area, relative_gap, stays_from, succeeded,
                               within_tolerance)
 from multinav.run_store import is_finished
@@ -96,9 +96,13 @@ def figure_sources(figure: str, outputs_root: str, seed: int | None = None) -> l
     files = sorted(folder.glob("*.yaml"))
     check(bool(files), figure, f"no experiment files experiments/{figure}/*.yaml in the working directory "
           f"or in {folder.parent.parent}")
-    return [Source(exp.name, Path(outputs_root) / exp.name, file, exp.run_seeds,
-                   tuple(s for s in exp.run_seeds if not is_finished(exp, s)))
-            for file, exp in zip(files, figure_experiments(figure, outputs_root, seed))]
+    sources = []
+    for file, exp in zip(files, figure_experiments(figure, outputs_root, seed)):
+        for s in exp.run_seeds:
+            check_figure_run(exp, s)
+        sources.append(Source(exp.name, Path(outputs_root) / exp.name, file, exp.run_seeds,
+                              tuple(s for s in exp.run_seeds if not is_finished(exp, s))))
+    return sources
 
 
 def check_finished(figure: str, sources: list[Source], outputs_root: str, seed: int | None = None) -> None:

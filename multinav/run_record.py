@@ -9,7 +9,7 @@ from pathlib import Path
 from multinav.config import ConfigError, check, from_dict, read_yaml, to_dict
 from multinav.envs.maps import MapError, RoomsMap
 from multinav.experiment import ExperimentConfig, load_experiment
-from multinav.integrity import run_remedy
+from multinav.integrity import difference, run_remedy
 from multinav.levels import LevelConfig
 
 
@@ -61,3 +61,32 @@ def load_run(record: str | Path):
     record is named as such, not read as a config with a field missing)."""
     read_run_record(Path(record))
     return load_experiment(str(record))
+
+
+def check_made_by(exp: ExperimentConfig, seed: int, remedy: str) -> dict | None:
+    """The record of ``exp``'s run of ``seed`` (None if it has not started), checked to have been made by this
+    config on these maps (by content, however a map was named): a difference, or outputs without their record, is
+    one line naming the key or file, ending with ``remedy``."""
+    run_dir = exp.run_dir(seed)
+    record = run_dir / "run.yaml"
+    if not record.exists():
+        made = [name for name in ("models", "logs", "finished.json") if (run_dir / name).exists()]
+        if made:  # a record deleted after a kill: which config made these outputs is unknown
+            raise ConfigError(str(record), f"missing, but {run_dir} holds a run's {made[0]}: restore its run.yaml "
+                              f"or {run_remedy(run_dir)}")
+        return None
+    old = read_run_record(record)
+    old_maps = (old.get("provenance") or {}).get("maps") or {}
+    for level, digest in map_hashes(exp).items():
+        if level in old_maps and old_maps[level] != digest:
+            raise ConfigError(str(record), f"the map of level {level!r} changed since this run started "
+                              f"(its content hash differs): restore the map or {remedy}")
+    new = to_dict(exp.for_seed(seed))
+    specs = {level["name"]: level["env"]["map"] for level in new["levels"]}
+    for level in old["levels"]:  # same content (checked above), however the map was named when it started
+        if level["name"] in old_maps and level["name"] in specs:
+            level["env"]["map"] = specs[level["name"]]
+    change = difference(run_identity(old), run_identity(new))
+    if change is not None:
+        raise ConfigError(str(record), f"this run directory was made by a different config ({change}): {remedy}")
+    return old

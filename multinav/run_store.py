@@ -24,13 +24,12 @@ from pathlib import Path
 
 import yaml
 
-from multinav.config import ConfigError, check, to_dict
+from multinav.config import check, to_dict
 from multinav.evaluation import atomic_write_text
 from multinav.experiment import ExperimentConfig
 from multinav.hierarchy import run_hierarchy
-from multinav.run_record import map_hashes, read_run_record, run_identity
-from multinav.integrity import (LEVEL_RECORD, check_finished, difference, read_json, read_level_record, run_remedy,
-                                sha256_file)
+from multinav.run_record import check_made_by, map_hashes, read_run_record, run_identity
+from multinav.integrity import LEVEL_RECORD, check_finished, read_json, read_level_record, run_remedy, sha256_file
 from multinav.levels import is_deep
 from multinav.rllib.checkpoints import list_checkpoints, recorded_config_change
 
@@ -148,31 +147,11 @@ def run_label(exp: ExperimentConfig, seed: int) -> str:
 
 def check_same_run(exp: ExperimentConfig, seed: int) -> None:
     """An existing run directory may only be resumed (or skipped as finished) by the config that made it, on the
-    same maps and shaping sources, with its files intact (:func:`multinav.integrity.check_run_files`)."""
-    run_dir = exp.run_dir(seed)
-    record = run_dir / "run.yaml"
-    if not record.exists():
-        made = [name for name in ("models", "logs", "finished.json") if (run_dir / name).exists()]
-        if made:  # a record deleted after a kill: which config made these outputs is unknown
-            raise ConfigError(str(record), f"missing, but {run_dir} holds a run's {made[0]}: restore its run.yaml "
-                              f"or {run_remedy(run_dir)}")
-        return
-    old = read_run_record(record)
-    old_maps = (old.get("provenance") or {}).get("maps") or {}
-    for level, digest in map_hashes(exp).items():
-        if level in old_maps and old_maps[level] != digest:
-            raise ConfigError(str(record), f"the map of level {level!r} changed since this run started "
-                              "(its content hash differs): restore the map or use another --out")
-    new = to_dict(exp.for_seed(seed))
-    specs = {level["name"]: level["env"]["map"] for level in new["levels"]}
-    for level in old["levels"]:  # same content (checked above), however the map was named when it started
-        if level["name"] in old_maps and level["name"] in specs:
-            level["env"]["map"] = specs[level["name"]]
-    change = difference(run_identity(old), run_identity(new))
-    if change is not None:
-        raise ConfigError(str(record), f"this run directory was made by a different config ({change}): "
-                          "use another --out or experiment name")
-    check_run_files(exp, seed, old)
+    same maps and shaping sources (:func:`multinav.run_record.check_made_by`), with its files intact
+    (:func:`check_run_files`)."""
+    old = check_made_by(exp, seed, "use another --out or experiment name")
+    if old is not None:
+        check_run_files(exp, seed, old)
 
 
 def is_finished(exp: ExperimentConfig, seed: int) -> bool:

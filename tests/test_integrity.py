@@ -113,6 +113,26 @@ def test_test_refuses_a_checkpoint_outside_its_run_trained_by_another_config(tmp
     assert main(["test", "--params", "corridor.yaml", "--load", "alone", "--level", "continuous"]) == 0
 
 
+def test_plot_refuses_runs_made_by_another_config_of_the_figure(tmp_path, monkeypatch, capsys):
+    """Before: an experiment YAML edited after its runs was plotted under its name with the old runs, exit 0. A
+    figure's runs are checked against its experiments as they are now (as reproduce checks them)."""
+    monkeypatch.chdir(tmp_path)
+    folder = Path("experiments/fig2a")
+    folder.mkdir(parents=True)
+    config = yaml.safe_load(Path(ROOMS4).read_text())
+    config.update(runs=1)
+    config["levels"][0]["algorithm"]["total_steps"] = 2000
+    (folder / "rooms4-q.yaml").write_text(yaml.safe_dump(config))
+    assert main(["reproduce", "fig2a", "--figures", "figs"]) == 0
+    config["levels"][0]["algorithm"]["learning_rate"] = 0.3
+    (folder / "rooms4-q.yaml").write_text(yaml.safe_dump(config))
+    before = snapshot(tmp_path)
+    err = error_of(capsys, ["plot", "fig2a", "--out", "figs"])
+    assert err.startswith(f"error: {tmp_path}/outputs/rooms4-q/seed0/run.yaml: this run directory was made by a "
+                          "different config (levels.grid.algorithm.learning_rate: 0.1 in the run, 0.3 now)"), err
+    assert snapshot(tmp_path) == before
+
+
 def test_test_of_a_run_directory_is_its_bottom_level(tmp_path, monkeypatch, capsys):
     """`--load <run>` is the run's output level; the same episodes as `--load <run>/models/grid`."""
     monkeypatch.chdir(tmp_path)

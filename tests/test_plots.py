@@ -9,8 +9,10 @@ import yaml
 
 from multinav.config import ConfigError
 from multinav.evaluation import TABULAR_COLUMNS
+from multinav.experiment import load_experiment
 from multinav.plot_command import add_plot_arguments, plot_command
 from multinav.plots import Source, band, length_bounds, load_curve, method_name, summarize, y_label
+from multinav.run_store import provenance, write_run_record
 
 STEPS = np.arange(0, 10001, 1000)  # 11 evaluations
 OPTIMAL = 10.0
@@ -171,13 +173,20 @@ def test_two_directories_overlay_in_one_figure(three_seeds, tmp_path):
 
 
 def figure(tmp_path, monkeypatch, name, experiments, runs=1):
-    """experiments/<name>/*.yaml (4-rooms Q-learning under other names) in a working directory of its own."""
+    """experiments/<name>/*.yaml (4-rooms Q-learning under other names) in a working directory of its own; the
+    synthetic runs already under outputs/ get the run records of those experiments (a figure's runs are checked to
+    have been made by its experiments' configs)."""
     monkeypatch.chdir(tmp_path)
     folder = tmp_path / "experiments" / name
     folder.mkdir(parents=True)
     raw = yaml.safe_load((REPO / "experiments/fig2a/rooms4-q.yaml").read_text())
     for experiment in experiments:
-        (folder / f"{experiment}.yaml").write_text(yaml.safe_dump({**raw, "name": experiment, "runs": runs}))
+        path = folder / f"{experiment}.yaml"
+        path.write_text(yaml.safe_dump({**raw, "name": experiment, "runs": runs}))
+        exp = load_experiment(str(path), out="outputs")
+        for seed in exp.run_seeds:
+            if exp.run_dir(seed).is_dir():
+                write_run_record(exp, seed, provenance())
 
 
 def test_figure_target_one_curve_per_yaml_and_default_out(three_seeds, tmp_path, monkeypatch):
