@@ -130,6 +130,17 @@ class _StrictLoader(yaml.SafeLoader):
                     key_node.start_mark)
         return super().construct_mapping(node, deep)
 
+    def construct_bounded_int(self, node):
+        """An integer, or an error at its mark if Python refuses to read it (more than 4300 digits)."""
+        try:
+            return self.construct_yaml_int(node)
+        except ValueError:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"an integer of {len(node.value)} characters, too long to read", node.start_mark) from None
+
+
+_StrictLoader.add_constructor("tag:yaml.org,2002:int", _StrictLoader.construct_bounded_int)
+
 
 def _expanded(root: yaml.Node) -> tuple[int, int]:
     """Values under a composed YAML node and its height, aliases expanded (a shared node counts at every use),

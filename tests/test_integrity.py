@@ -292,6 +292,7 @@ def test_yaml_too_deep_or_too_large_is_one_line(tmp_path, monkeypatch, capsys, t
     ("name: x\n  levels: []\n", "line 2, column 9"),
     ("name: x\nseeds: [1, 2\nruns: 2\n", "line 3, column 5"),
     ("name: 'x\n", "line 2, column 1"),
+    ("name: x\nruns: " + "9" * 5000 + "\n", "line 2, column 7"),  # Python reads at most 4300 digits: a ValueError
 ])
 def test_invalid_yaml_names_line_and_column(tmp_path, monkeypatch, capsys, text, where):
     monkeypatch.chdir(tmp_path)
