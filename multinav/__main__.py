@@ -60,7 +60,7 @@ def _check_count(value: int, flag: str, limit: int) -> None:
 def _check_outputs(out: str, where: str, address: str | None) -> None:
     """Before anything is written: the output root is writable and the cluster, if any, answers."""
     check_writable_dir(out, where)
-    if address:
+    if address is not None:  # an empty one too: it is refused, not taken as "none"
         from multinav.ray_session import check_address
 
         check_address(address)

@@ -20,10 +20,20 @@ DEEP_FIGURES = ("fig6", "fig6-reference", "fig6-ablations", "fig6-paper-ablation
 COMPARED = {"fig6-ablations": "fig6-reference", "fig6-paper-ablations": "fig6"}
 
 
+#: The repository this package is in: where relative paths of bundled configs are found from another directory.
+REPOSITORY = Path(__file__).resolve().parent.parent
+
+
+def in_repository(path: str | Path) -> Path:
+    """A relative ``path`` from the working directory if it is there, else from :data:`REPOSITORY`."""
+    path = Path(path)
+    return path if path.is_absolute() or path.exists() or not (REPOSITORY / path).exists() else REPOSITORY / path
+
+
 def experiments_dir(figure: str) -> Path:
     """``experiments/<figure>`` relative to the working directory, else to the repository of this package."""
     here = Path("experiments") / figure
-    return here if here.is_dir() else Path(__file__).resolve().parent.parent / "experiments" / figure
+    return here if here.is_dir() else REPOSITORY / "experiments" / figure
 
 
 def figure_experiments(figure: str, out: str, seed: int | None = None) -> list:

@@ -31,6 +31,7 @@ import numpy as np
 from multinav.config import ConfigError, check, check_name, check_seeds, check_writable_dir, from_dict, read_yaml
 from multinav.evaluation import COLUMNS, atomic_write_text, read_csv
 from multinav.experiment import ExperimentConfig, load_experiment
+from multinav.figures import REPOSITORY, in_repository
 from multinav.hierarchy import check_levels
 from multinav.metrics import first_step, gap_area, relative_gap, within_tolerance
 from multinav.ray_session import check_address
@@ -87,6 +88,9 @@ def load_tune(path: str, out: str | None = None, overrides: list[str] = ()) -> t
         check(key not in TUNE_KEYS, f"--set {key}", f"is set by the tune config ({TUNE_KEYS.get(key)})")
     if out is not None:
         cfg.out = out
+    experiment = in_repository(cfg.experiment)
+    check(experiment.is_file(), f"{path}: experiment", f"{cfg.experiment}: no such file (a relative path is read "
+          f"from the working directory, else from {REPOSITORY})")
     keys = list(cfg.grid)
     points = []
     for values in itertools.product(*(cfg.grid[k] for k in keys)):
@@ -95,7 +99,7 @@ def load_tune(path: str, out: str | None = None, overrides: list[str] = ()) -> t
         assignments = [*cfg.set, *overrides, *(f"{k}={json.dumps(v)}" for k, v in point.items()),
                        f"name={point_name(name, point)}", f"seeds={list(cfg.seeds)}", f"seed={cfg.seeds[0]}",
                        f"runs={len(cfg.seeds)}"]
-        exp = load_experiment(cfg.experiment, assignments, out=cfg.out)
+        exp = load_experiment(str(experiment), assignments, out=cfg.out)
         check_levels(exp)
         points.append((point, exp))
     names = [exp.name for _, exp in points]
@@ -205,7 +209,7 @@ def tune_command(path: str, address: str | None = None, out: str | None = None, 
     name, cfg, points = load_tune(path, out, overrides)
     root = Path(points[0][1].out)
     check_writable_dir(root, "--out" if out is not None else f"{path}: out")
-    if address:
+    if address is not None:
         check_address(address)
     exps = [exp for _, exp in points]
     print(f"{name}: {len(points)} grid point{'s' if len(points) != 1 else ''} × {len(cfg.seeds)} "

@@ -25,10 +25,21 @@ def write_tune(tmp_path, **fields) -> str:
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "tune_configs").glob("*.yaml")), ids=lambda p: p.name)
-def test_shipped_tune_configs_load(path):
+def test_shipped_tune_configs_load(path, tmp_path, monkeypatch):
     name, cfg, points = load_tune(str(path))
     assert len(points) == math.prod(len(v) for v in cfg.grid.values())
     assert len({exp.name for _, exp in points}) == len(points)
+    monkeypatch.chdir(tmp_path)  # elsewhere: their experiment (relative to the repository) is found there
+    elsewhere = [(exp.name, exp.levels, exp.run_seeds) for _, exp in load_tune(str(path))[2]]  # out: from here
+    assert elsewhere == [(exp.name, exp.levels, exp.run_seeds) for _, exp in points]
+
+
+def test_a_tune_configs_missing_experiment_names_the_key(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ConfigError) as err:
+        load_tune(write_tune(tmp_path, experiment="experiments/none.yaml"))
+    assert err.value.where == f"{tmp_path / 'grid.yaml'}: experiment"
+    assert err.value.what.startswith("experiments/none.yaml: no such file (a relative path is read from the working")
 
 
 def test_grid_points_carry_their_values(tmp_path):
