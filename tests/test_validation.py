@@ -160,6 +160,7 @@ CASES = [
      "--set seeds", "set by the tune config"),
     ("tune grid over seed", ["tune", "--params", "grid.yaml"], tune_config(grid={"seed": [0, 1]}),
      "grid.seed", "set by the tune config"),
+    ("empty --address", ["train", "--address", "", "--out", "out"], None, "--address", "expected host:port"),
     # one kind of config given for the other: said as such, not as an unknown key or a missing list of levels
     ("tune of an experiment", ["tune", "--params", ROOMS4], None, ROOMS4, "is an experiment config"),
     ("train of a tune config", ["train", "--params", "grid.yaml", "--out", "out"], tune_config(), "grid.yaml",
