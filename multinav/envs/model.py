@@ -59,6 +59,25 @@ class TabularModel:
         cdf[-1] = 1.0
         return cdf
 
+    @cached_property
+    def reachable(self) -> np.ndarray:
+        """bool [S]: the states an episode can be in, from the start distribution through non-terminal outcomes of
+        positive probability under some actions (a terminal outcome ends the episode, so its next state is not
+        reached as a state to act from)."""
+        live = (self.prob > 0) & ~self.terminal
+        seen = self.start > 0
+        frontier = np.flatnonzero(seen)
+        while frontier.size:
+            successors = np.unique(self.next_state[frontier][live[frontier]])
+            frontier = successors[~seen[successors]]
+            seen[frontier] = True
+        return seen
+
+    def with_start(self, start: np.ndarray) -> "TabularModel":
+        """The same dynamics with another start distribution."""
+        return TabularModel(self.next_state, self.prob, self.reward, self.terminal, np.asarray(start, dtype=float),
+                            self.time_limit)
+
     @classmethod
     def from_outcomes(cls, outcomes: list[list[dict]], start: np.ndarray, time_limit: int) -> "TabularModel":
         """Build from ``outcomes[s][a] = {(next_state, reward, terminal): probability}``, merging duplicates."""

@@ -40,18 +40,29 @@ def greedy_rollouts(next_state, cdf, reward, terminal, start_cdf, time_limit, po
     return lengths, returns, successes
 
 
-def output_table_name(tables: dict[str, np.ndarray]) -> str:
-    return "passive" if "passive" in tables else "q"
+def exploring_start_distribution(env) -> np.ndarray:
+    """Uniform over the states of a product env's model a training episode can be in (reachable from its start,
+    not terminal) whose automaton state is not the failure sink: from the sink the task cannot be completed, so
+    nothing is learned there that the level below could use."""
+    model, dfa = env.model, env.task.dfa
+    live = model.reachable.copy()
+    if dfa.sink is not None:
+        live &= np.arange(model.n_states) % dfa.n_states != dfa.sink  # product ids are inner_id·|Q| + q
+    return live / live.sum()
 
 
 def tabular_learner(learner_class, level, env, potential, rng: np.random.Generator):
     """The level's learner on its product model; with a potential, the shaped level as the registry builds it (the
-    kernel reads Φ by state id, γ and the return-invariant flag off it)."""
+    kernel reads Φ by state id, γ and the return-invariant flag off it). With ``exploring_starts`` the learner's
+    model starts its episodes from :func:`exploring_start_distribution`; evaluation keeps the level's start."""
     cfg = level.algorithm
+    model = env.model
+    if getattr(cfg, "exploring_starts", False):
+        model = model.with_start(exploring_start_distribution(env))
     if potential is None:
-        return learner_class(cfg, env.model, None, cfg.gamma, False, rng)
+        return learner_class(cfg, model, None, cfg.gamma, False, rng)
     shaped = shape_level(env, potential, level.shaping, cfg.gamma)
-    return learner_class(cfg, env.model, shaped.potential_table(), shaped.gamma, shaped.return_invariant, rng)
+    return learner_class(cfg, model, shaped.potential_table(), shaped.gamma, shaped.return_invariant, rng)
 
 
 def evaluated_training(learner, model, level, eval_rng: np.random.Generator, step_offset: int) -> Iterator[dict]:
@@ -95,6 +106,8 @@ def run_tabular_level(ctx: LevelContext, learner_class) -> LevelResult:
         ctx.report({"level": level.name, **row})
 
     tables = learner.tables()
+    if hasattr(learner, "visits"):  # which states the level valued: shaping.fill_unvisited reads it
+        tables = {**tables, "visits": learner.visits()}
     save_arrays(ctx.models_dir, tables)
     _write_episodes(ctx.logs_dir / "episodes.csv", learner.episodes())
     log.write()

@@ -54,6 +54,7 @@ class DelayedQConfig:
     m: int | None = None  # samples per attempted update; null = the PAC formula (paper: 15)
     q_init: float | None = None  # optimistic initial Q; null = r_max/(1−γ) as the original; r_max is the tight
     # bound for a goal MDP, whose only reward (≤ r_max) comes once, at the goal
+    exploring_starts: bool = False  # start each training episode uniformly in a reachable state outside the sink
 
     def validate(self, where: str) -> None:
         check(self.total_steps > 0, f"{where}.total_steps", f"must be > 0, got {self.total_steps}")

@@ -17,6 +17,7 @@ through a Python env loop (``python -m multinav bench tabular``).
 
 from __future__ import annotations
 
+import typing
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -26,6 +27,7 @@ import numpy as np
 from multinav.config import check
 from multinav.envs.model import TabularModel
 from multinav.shaping import shaping_term
+from multinav.tabular.value_iteration import value_iteration
 
 _shaping_term = numba.njit(cache=True)(shaping_term)  # the wrapper's F, compiled into the training loop
 
@@ -43,10 +45,16 @@ class QLearningConfig:
     epsilon_end: float = 0.0  # ε reached at epsilon_decay_steps, constant afterwards
     epsilon_decay_steps: int | None = None  # null = total_steps
     passive: bool = True  # with shaping: train a passive learner on the true reward and output it (Algorithm 1)
+    exploring_starts: bool = False  # start each training episode uniformly in a reachable state outside the sink
+    value_from: typing.Literal["q_table", "empirical_model"] = "q_table"  # the output Q: the (passive) Q-table,
+    # or value iteration on the model estimated from the level's own transitions (certainty equivalence)
 
     def validate(self, where: str) -> None:
         check(self.total_steps > 0, f"{where}.total_steps", f"must be > 0, got {self.total_steps}")
         check(0.0 < self.gamma <= 1.0, f"{where}.gamma", f"must be in (0, 1], got {self.gamma}")
+        # Value iteration needs a discount below 1 to converge on a model with cycles.
+        check(self.value_from == "q_table" or self.gamma < 1.0, f"{where}.value_from",
+              f"empirical_model needs gamma < 1, got {self.gamma}")
         for name in ("learning_rate", "learning_rate_end"):
             value = getattr(self, name)
             check(value is None or 0.0 < value <= 1.0, f"{where}.{name}", f"must be in (0, 1], got {value}")
@@ -83,9 +91,11 @@ def _train(next_state, cdf, reward, terminal, start_cdf, time_limit,
            potential, shaping_gamma, return_invariant,
            q_act, q_out, two_learners, gamma,
            lr0, lr1, eps0, eps1, eps_steps, total_steps,
-           t0, n_steps, episode, returns, log_len, log_ret_act, log_ret_out, n_logged, rng):
+           t0, n_steps, episode, returns, log_len, log_ret_act, log_ret_out, n_logged, counts, rng):
     """Advance training by up to ``n_steps`` env steps from global step ``t0``; the episode carries over between
     calls. Returns the steps taken: fewer than ``n_steps`` when the ``log_*`` arrays are full (grow them, call again).
+    ``counts[s, a, o]`` counts the transitions taken (outcome ``o`` of the model's row, i.e. one distinct
+    (next state, reward, terminal) triple).
 
     ``episode`` = [state, steps in episode]; ``returns`` = [discounted shaped return, discounted true return,
     current discount] of the running episode; finished episodes are appended to the ``log_*`` arrays.
@@ -104,6 +114,7 @@ def _train(next_state, cdf, reward, terminal, start_cdf, time_limit,
         else:
             a = argmax_random_ties(q_act[s], rng)
         o = sample_outcome(cdf[s, a], rng.random())
+        counts[s, a, o] += 1
         s2, r, done = next_state[s, a, o], reward[s, a, o], terminal[s, a, o]
         k += 1
         truncated = (not done) and k >= time_limit
@@ -179,6 +190,8 @@ class QLearning(ChunkedTraining):
         self.returns = np.array([0.0, 0.0, 1.0])
         self.log = episode_log(("length", "return_active", "return_passive"))
         self.n_logged = np.zeros(1, dtype=np.int64)
+        self.counts = np.zeros(model.next_state.shape, dtype=np.int64)
+        self._empirical: tuple[int, np.ndarray, np.ndarray] | None = None  # (t, V, Q) of the last estimate
 
     def train_chunk(self, n_steps: int) -> int:
         cfg, m = self.cfg, self.model
@@ -189,16 +202,48 @@ class QLearning(ChunkedTraining):
                       cfg.learning_rate, lr1, cfg.epsilon, cfg.epsilon_end,
                       cfg.epsilon_decay_steps or cfg.total_steps, cfg.total_steps, self.t, n_steps, self.episode,
                       self.returns, self.log["length"], self.log["return_active"], self.log["return_passive"],
-                      self.n_logged, self.rng)
+                      self.n_logged, self.counts, self.rng)
 
     def output_q(self) -> np.ndarray:
-        """Q of the level's output learner: the passive one when there is one."""
-        return self.q_passive
+        """Q of the level's output: the passive table when there is one, else the single table; with
+        ``value_from: empirical_model``, Q* of the model estimated from the transitions so far."""
+        if self.cfg.value_from == "q_table":
+            return self.q_passive
+        if self._empirical is None or self._empirical[0] != self.t:
+            # Warm-started from the previous estimate: the model changed little since, so few sweeps are needed.
+            v0 = None if self._empirical is None else self._empirical[1]
+            v, q = value_iteration(empirical_model(self.model, self.counts), self.cfg.gamma, v0=v0)
+            self._empirical = (self.t, v, q)
+        return self._empirical[2]
 
     def tables(self) -> dict[str, np.ndarray]:
-        return {"active": self.q_active, "passive": self.q_passive} if self.two_learners else {"q": self.q_active}
+        tables = {"active": self.q_active, "passive": self.q_passive} if self.two_learners else {"q": self.q_active}
+        if self.cfg.value_from == "empirical_model":
+            tables["counts"] = self.counts
+        return tables
+
+    def visits(self) -> np.ndarray:
+        """Training steps taken from each state (the learner's record of which states it valued)."""
+        return self.counts.sum(axis=(1, 2))
 
     def episodes(self) -> dict[str, np.ndarray]:
         """Per training episode: length, discounted return seen by the acting learner and by the output learner."""
         n = int(self.n_logged[0])
         return {name: values[:n] for name, values in self.log.items()}
+
+
+def empirical_model(model: TabularModel, counts: np.ndarray) -> TabularModel:
+    """The certainty-equivalence estimate of ``model`` from transition counts ``[S, A, K]`` over its outcomes.
+
+    Each outcome of a model row is one distinct (next state, reward, terminal) triple, so counting outcomes is
+    counting the observed transitions: P̂(o | s, a) = n(s, a, o) / n(s, a), with the observed reward and end. A
+    state-action never tried leads nowhere and earns nothing (a terminal outcome of reward 0), so its Q̂ is 0:
+    the estimate values only what the learner saw.
+    """
+    tried = counts.sum(axis=2)  # [S, A]
+    prob = np.where(tried[..., None] > 0, counts / np.maximum(tried, 1)[..., None], 0.0)
+    untried = tried == 0
+    prob[untried, 0] = 1.0
+    reward = np.where(untried[..., None], 0.0, model.reward)
+    terminal = model.terminal | untried[..., None]
+    return TabularModel(model.next_state, prob, reward, terminal, model.start, model.time_limit)

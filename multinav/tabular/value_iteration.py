@@ -17,14 +17,16 @@ from multinav.config import check
 from multinav.envs.model import TabularModel
 
 
-def value_iteration(model: TabularModel, gamma: float, tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
-    """Optimal values ``V* [S]`` and ``Q* [S, A]``, iterated from 0 until the largest change is below ``tol`` (so
-    the error is at most tol·γ/(1 − γ))."""
+def value_iteration(model: TabularModel, gamma: float, tol: float = 1e-12,
+                    v0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Optimal values ``V* [S]`` and ``Q* [S, A]``, iterated from ``v0`` (default 0) until the largest change is
+    below ``tol`` (so the error is at most tol·γ/(1 − γ)). A ``v0`` near the answer (the values of a slightly
+    different model) only saves iterations."""
     if not 0.0 <= gamma < 1.0:
         raise ValueError(f"gamma must be in [0, 1), got {gamma}")
     expected_reward = (model.prob * model.reward).sum(axis=2)  # [S, A]
     weight = model.prob * gamma * ~model.terminal  # [S, A, K]
-    v = np.zeros(model.n_states)
+    v = np.zeros(model.n_states) if v0 is None else np.array(v0, dtype=float)
     while True:
         q = expected_reward + (weight * v[model.next_state]).sum(axis=2)
         v_new = q.max(axis=1)
