@@ -34,7 +34,8 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
                         "bundled 8-rooms hierarchy, one seed)")
     parser.add_argument("--runs", type=int, metavar="N", help="number of runs (seeds seed..seed+N-1)")
     parser.add_argument("--seed", type=int, metavar="S", help="seed of the first run")
-    parser.add_argument("--out", metavar="DIR", help="output root (default: the config's out, 'outputs')")
+    parser.add_argument("--out", metavar="DIR", help="output root (default: an experiment file's out, else 'outputs'; never "
+                        "the out a run.yaml recorded)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config value, e.g. levels.grid.algorithm.total_steps=20000 (repeatable)")
     parser.add_argument("--address", metavar="ADDR", help="run the trials on an existing Ray cluster "
@@ -72,8 +73,10 @@ def _check_seed(seed: int | None) -> None:
 
 
 def _experiment_from_args(args):
-    from multinav.experiment import load_experiment
+    from multinav.experiment import check_settable, load_experiment
 
+    for assignment in args.overrides:
+        check_settable(assignment)
     overrides = list(args.overrides)
     if args.runs is not None:
         if args.runs <= 0:

@@ -112,6 +112,22 @@ def _parse_levels(raw: dict) -> dict:
 PLACEMENT_KEYS = {"out", "runs", "seed", "seeds", "max_concurrent", "batch_seeds", "name"}
 
 
+#: Keys a user's ``--set`` may not change, and what to do instead: where runs go and which seeds they are (each has
+#: its flag, and a flag's value would silently replace the key's), and the run record's own keys (an ``overrides``
+#: set would rewrite the record of the assignments that made the run, and with it the run's directory).
+NOT_SETTABLE = {"runs": "use --runs", "seed": "use --seed", "seeds": "use --seed and --runs (or seeds: in the "
+                "experiment file)", "out": "use --out",
+                "overrides": "the run record's list of --set assignments is written by --set itself",
+                "provenance": "the run record's provenance is written by the run itself"}
+
+
+def check_settable(assignment: str, where: str = "--set ") -> None:
+    """A user's ``dotted.key=value`` does not assign a key of :data:`NOT_SETTABLE` (one line naming what to use);
+    ``where`` prefixes the key in the error."""
+    key = assignment.partition("=")[0].split(".")[0]
+    check(key not in NOT_SETTABLE, f"{where}{key}", f"cannot be set this way: {NOT_SETTABLE.get(key)}")
+
+
 def apply_override(raw: dict, assignment: str, record: bool = True) -> None:
     """``dotted.key=value`` into the raw config; ``levels.<name>.`` addresses a level by name. With ``record``, an
     override of a key outside :data:`PLACEMENT_KEYS` is recorded in ``raw["overrides"]`` (normalised ``key=value``)."""
@@ -144,7 +160,8 @@ def apply_override(raw: dict, assignment: str, record: bool = True) -> None:
 
 def load_experiment(path: str | None, overrides: list[str] = (), out: str | None = None) -> ExperimentConfig:
     """Read, override and validate an experiment (the bundled default when ``path`` is None); ``out`` (a path, taken
-    as written: never parsed as YAML) replaces the config's output root."""
+    as written: never parsed as YAML) replaces the config's output root, which for a run's ``run.yaml`` is the
+    default ``outputs``, not the root it recorded."""
     if path is None:
         from importlib import resources
 
@@ -162,6 +179,10 @@ def load_experiment(path: str | None, overrides: list[str] = (), out: str | None
         apply_override(raw, assignment)
     if out is not None:
         raw["out"] = out
+    elif "provenance" in raw:
+        # A run record's `out` is where that run was written, not a place this command was told to write to: its
+        # re-run goes to the default, never to a recorded directory the user did not name (moved or deleted since).
+        raw["out"] = ExperimentConfig.out
     levels = [_named_level(level, i) for i, level in enumerate(raw["levels"])]
     exp = from_dict(ExperimentConfig, {**raw, "levels": levels}, "")
     return resolve_paths(exp)

@@ -30,7 +30,7 @@ import numpy as np
 
 from multinav.config import ConfigError, check, check_name, check_seeds, check_writable_dir, from_dict, read_yaml
 from multinav.evaluation import COLUMNS, atomic_write_text, read_csv
-from multinav.experiment import ExperimentConfig, load_experiment
+from multinav.experiment import ExperimentConfig, check_settable, load_experiment
 from multinav.figures import REPOSITORY, in_repository
 from multinav.hierarchy import check_levels
 from multinav.metrics import first_step, gap_area, relative_gap, within_tolerance
@@ -82,10 +82,14 @@ def load_tune(path: str, out: str | None = None, overrides: list[str] = ()) -> t
     check_name(name, f"{path}: the tune name (its file name)")
     for key in cfg.grid:
         check(key not in TUNE_KEYS, f"grid.{key}", f"is set by the tune config ({TUNE_KEYS.get(key)})")
-    for assignment in overrides:
-        key = assignment.partition("=")[0]
-        check(key not in cfg.grid, f"--set {key}", "is swept by the grid: change the grid instead")
-        check(key not in TUNE_KEYS, f"--set {key}", f"is set by the tune config ({TUNE_KEYS.get(key)})")
+        check_settable(key, "grid.")
+    # The config's own `set` too: a key a grid point or the tune config assigns after it would silently win.
+    for where, assignments in (("set: ", cfg.set), ("--set ", overrides)):
+        for assignment in assignments:
+            key = assignment.partition("=")[0]
+            check(key not in cfg.grid, f"{where}{key}", "is swept by the grid: change the grid instead")
+            check(key not in TUNE_KEYS, f"{where}{key}", f"is set by the tune config ({TUNE_KEYS.get(key)})")
+            check_settable(assignment, where)
     if out is not None:
         cfg.out = out
     experiment = in_repository(cfg.experiment)

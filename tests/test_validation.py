@@ -48,6 +48,15 @@ def write(name, content):
     return make
 
 
+def experiment_with(**fields):
+    """exp.yaml: the experiment ROOMS4 with some top-level fields replaced (the seeds: --set does not place runs)."""
+    def make(tmp):
+        raw = yaml.safe_load(Path(ROOMS4).read_text())
+        raw.update(fields)
+        (tmp / "exp.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+    return make
+
+
 def run_yaml_with(**changes):
     """A run.yaml as `train` writes it (seed 5), with some of its fields edited."""
     def make(tmp):
@@ -97,10 +106,11 @@ CASES = [
     ("--runs 1e7", train("--runs", "10000000"), None, "runs", "[1, 1000000]"),
     # seeds
     ("--seed -5", train("--seed", "-5"), None, "--seed", "[0, 2**63)"),
-    ("seed -5 in the file", sets("seed=-5"), None, "seed", ">= 0"),
-    ("seeds [3, 3]", sets("seeds=[3, 3]", "seed=3", "runs=2"), None, "seeds", "seed 3 more than once"),
-    ("seeds []", sets("seeds=[]"), None, "seeds", "at least one seed"),
-    ("seeds [-1]", sets("seeds=[-1]", "seed=-1"), None, "seed", ">= 0"),
+    ("seed -5 in the file", train(params="exp.yaml"), experiment_with(seed=-5), "seed", ">= 0"),
+    ("seeds [3, 3]", train(params="exp.yaml"), experiment_with(seeds=[3, 3], seed=3, runs=2), "seeds",
+     "seed 3 more than once"),
+    ("seeds []", train(params="exp.yaml"), experiment_with(seeds=[]), "seeds", "at least one seed"),
+    ("seeds [-1]", train(params="exp.yaml"), experiment_with(seeds=[-1], seed=-1), "seed", ">= 0"),
     ("edited seed: of a run.yaml", ["train", "--params", "run.yaml", "--out", "out"], run_yaml_with(seed=7),
      "seed", "disagree with seeds [5]"),
     ("runs: with seeds: of a run.yaml", ["train", "--params", "run.yaml", "--out", "out"], run_yaml_with(runs=3),
