@@ -1,8 +1,8 @@
-"""A short deep run's logs, pinned: ``train`` of two tiny experiments (plain Dueling DQN, and Algorithm 1's pair
-shaped from a grid level) from a temporary working directory writes logs equal, byte for byte, to the ones committed
-in ``tests/expected/deep/``. The C++ kernels give the same floats on every x86-64 CPU
-(``test_kernel_portability``), so this holds on any such machine; a change that moves a single float of training
-fails here. learner.csv is compared without its two timing columns (``env_steps_per_s``, ``updates_per_s``: wall
+"""A short deep run's logs, pinned: ``train`` of three tiny experiments (plain Dueling DQN, Algorithm 1's pair
+shaped from a grid level, and plain DQN on the reference's network) from a temporary working directory writes logs
+equal, byte for byte, to the ones committed in ``tests/expected/deep/``. The C++ kernels give the same floats on every
+x86-64 CPU (``test_kernel_portability``), so this holds on any such machine; a change that moves a single float of
+training fails here. learner.csv is compared without its two timing columns (``env_steps_per_s``, ``updates_per_s``: wall
 clock), every other file whole.
 
 After a change that is meant to change training, regenerate the expected files and say why in the commit:
@@ -34,7 +34,10 @@ GRID = {"name": "grid", "env": {"kind": "grid_rooms", "map": CORRIDOR, "start": 
         "task": {"kind": "reach", "goal": "b"},
         "algorithm": {"kind": "q_learning", "total_steps": 2000, "gamma": 0.9},
         "evaluation": {"interval": 1000, "episodes": 2}}
-EXPERIMENTS = {"pinned-plain": [CONTINUOUS], "pinned-shaped": [GRID, {**CONTINUOUS, "shaping": {"from": "grid"}}]}
+REFERENCE = {**CONTINUOUS, "algorithm": {**CONTINUOUS["algorithm"], "total_steps": 600, "network": "reference"},
+             "evaluation": {"interval": 300, "episodes": 3, "final_episodes": 5}}
+EXPERIMENTS = {"pinned-plain": [CONTINUOUS], "pinned-shaped": [GRID, {**CONTINUOUS, "shaping": {"from": "grid"}}],
+               "pinned-reference": [REFERENCE]}
 LOGS = ("evaluation.csv", "episodes.csv", "final.csv", "learner.csv")
 TIMING = ("env_steps_per_s", "updates_per_s")
 

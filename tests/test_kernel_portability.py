@@ -1,6 +1,7 @@
 """The C++ kernels give the same floats on every x86-64 instruction set: a short deep run (both members, shaped, a few dozen SGD steps)
-trained with the library built for the baseline x86-64, for x86-64-v3 (AVX2, FMA available) and, where this CPU has
-it, x86-64-v4 (AVX-512), ends with bit-identical weights, Adam moments and evaluation. This is what makes a deep run a
+of each network (the paper's, the reference's) trained with the library built for the baseline x86-64, for
+x86-64-v3 (AVX2, FMA available) and, where this CPU has it, x86-64-v4 (AVX-512), ends with bit-identical weights,
+Adam moments and evaluation. This is what makes a deep run a
 function of its seed on any x86-64 machine; a test pinned to one CPU's floats could not show it."""
 
 import os
@@ -15,8 +16,8 @@ from multinav.rllib import per_state
 
 TESTS = Path(__file__).parent
 
-# A few hundred env steps of the corridor level of test_dqn (shaped: two members, SGD from step 200), then a digest
-# of every tensor of the module and the optimiser and of a greedy evaluation.
+# A few hundred env steps of the corridor level of test_dqn (shaped: two members, SGD from step 200) on each network,
+# then a digest of every tensor of the module and the optimiser and of a greedy evaluation.
 RUN = """
 import hashlib, sys, torch
 sys.path.insert(0, {tests!r})
@@ -25,14 +26,15 @@ from multinav.rllib import level as deep, per_state
 from test_batched_seeds import member_state
 from test_dqn import context, corridor_level
 assert per_state.library() is not None
-tmp = Path({tmp!r})
-level = corridor_level(600, shaped=True, eval_interval=300)
-trainer = deep.DeepLevelTrainer([context(level, tmp)])
-trainer.train_until(600)
 digest = hashlib.sha256()
-for name, t in sorted(member_state(trainer, 0).items()):
-    digest.update(name.encode() + t.detach().contiguous().numpy().tobytes())
-digest.update(repr(sorted(trainer.evaluate(trainer.runs[0]).items())).encode())
+for network in ("paper", "reference"):
+    level = corridor_level(600, shaped=True, eval_interval=300, network=network)
+    trainer = deep.DeepLevelTrainer([context(level, Path({tmp!r}) / network)])
+    assert trainer.learner._whole_step_for_update() is not None
+    trainer.train_until(600)
+    for name, t in sorted(member_state(trainer, 0).items()):
+        digest.update(name.encode() + t.detach().contiguous().numpy().tobytes())
+    digest.update(repr(sorted(trainer.evaluate(trainer.runs[0]).items())).encode())
 print(per_state.target(), digest.hexdigest())
 """
 

@@ -137,14 +137,15 @@ def test_whole_net_kernel_matches_the_torch_ops(hiddens, block_units, shared_row
             torch.testing.assert_close(net(*args, members), reference.detach(), rtol=1e-5, atol=1e-5)
 
 
-def _stepped_trainers(tmp_path, monkeypatch, shaped, grad_clip, restore=False):
+def _stepped_trainers(tmp_path, monkeypatch, shaped, grad_clip, restore=False, network="paper"):
     """Two batches of seeds 3 and 4 from the same state, 8 SGD steps each: one with the whole step in C++, one on
     the autograd path (loss in torch, backward, clipping, MemberAdam); with ``restore``, each learner's state is
     set from its own saved state after 4 steps (Adam's state becomes new tensors, as on a restore)."""
     from multinav.rllib import level as deep
     from test_dqn import context, corridor_level
 
-    level = corridor_level(1000, shaped=shaped, learning_starts=300, updates_per_step=2, grad_clip=grad_clip)
+    level = corridor_level(1000, shaped=shaped, learning_starts=300, updates_per_step=2, grad_clip=grad_clip,
+                           network=network)
     pair = [deep.DeepLevelTrainer([context(level, tmp_path / f"{kind}{s}", seed=s) for s in (3, 4)])
             for kind in ("whole", "autograd")]
     for trainer in pair:
@@ -166,27 +167,34 @@ def _stepped_trainers(tmp_path, monkeypatch, shaped, grad_clip, restore=False):
 
 
 @pytest.mark.skipif(per_state.library() is None, reason="no C++ compiler")
-@pytest.mark.parametrize("shaped, grad_clip, restore", [
-    (True, 40.0, False), (False, 40.0, False),
-    (True, 1e-3, False),  # every step clips
-    (True, 40.0, True),  # the step must follow Adam's state into its new tensors, not update the old ones
+@pytest.mark.parametrize("shaped, grad_clip, restore, network", [
+    (True, 40.0, False, "paper"), (False, 40.0, False, "paper"),
+    (True, 1e-3, False, "paper"),  # every step clips
+    (True, 40.0, True, "paper"),  # the step must follow Adam's state into its new tensors, not update the old ones
+    (True, 40.0, False, "reference"), (False, 40.0, False, "reference"), (True, 1e-3, False, "reference"),
+    (True, 40.0, True, "reference"),
 ])
-def test_the_whole_sgd_step_in_one_call_is_the_autograd_step(tmp_path, monkeypatch, shaped, grad_clip, restore):
+def test_the_whole_sgd_step_in_one_call_is_the_autograd_step(tmp_path, monkeypatch, shaped, grad_clip, restore,
+                                                             network):
     from test_batched_seeds import member_state
 
-    whole, autograd = _stepped_trainers(tmp_path, monkeypatch, shaped, grad_clip, restore)
+    whole, autograd = _stepped_trainers(tmp_path, monkeypatch, shaped, grad_clip, restore, network)
     for g in (0, 1):
         expected = member_state(autograd, g)
         got = member_state(whole, g)
         assert got.keys() == expected.keys()
-        for key, value in expected.items():
-            torch.testing.assert_close(got[key], value, rtol=1e-4, atol=1e-6)  # float rounding only
+        for key, value in expected.items():  # float rounding only, grown through 8 Adam steps (lr 1e-3): the
+            # reference net's sums run over 256 units, and an Adam step normalises a gradient near 0 to a full step
+            torch.testing.assert_close(got[key], value, rtol=1e-4, atol=1e-6 if network == "paper" else 1e-5)
         np.testing.assert_allclose(whole.runs[g].replay.sum_tree, autograd.runs[g].replay.sum_tree, rtol=1e-4, atol=1e-5)
     assert whole.learner.num_sgd_steps == autograd.learner.num_sgd_steps == [8, 8]
     # The step did something: the online nets moved away from the targets (not synced within 8 steps).
     online = dict(whole.module.qnet.named_parameters())
     target = dict(whole.module.target_qnet.named_parameters())
-    assert all(not torch.equal(online[k], target[k]) for k in ("head_w", "weights.0"))
+    moved = ("head_w", "weights.0") if network == "paper" else (
+        "weights.0", "scales.0", "shifts.0", "block_w", "block_scale", "block_shift", "out_w", "value_hidden_w",
+        "adv_hidden_w", "value_w", "value_b", "adv_w", "adv_b")
+    assert all(not torch.equal(online[k], target[k]) for k in moved)
 
 
 @pytest.mark.skipif(per_state.library() is None, reason="no C++ compiler")
@@ -208,3 +216,102 @@ def test_the_whole_sgd_step_skips_a_seed_whose_gradient_is_not_finite(tmp_path):
         torch.testing.assert_close(after[1][key], value, rtol=0, atol=0, equal_nan=True)
     assert not torch.equal(after[0]["qnet.head_w"], before[0]["qnet.head_w"])  # seed 3 stepped
     assert after[0]["adam.0.step"].tolist() == [4, 4] and after[1]["adam.0.step"].tolist() == [0, 0]
+
+
+def _perturbed_net(network, seeds, gen, members=2):
+    from multinav.rllib.module import NETWORKS
+
+    net = NETWORKS[network](members=members, state_dim=6, n_automaton=10, n_actions=6, hiddens=[64, 64],
+                            block_units=64, seed=seeds)
+    with torch.no_grad():  # non-zero biases and shifts, scales off 1: their indexing and gradients are checked too
+        for p in net.parameters():
+            p.add_(torch.randn(p.shape, generator=gen) * 0.1)
+    return net
+
+
+@pytest.mark.skipif(per_state.library() is None, reason="no C++ compiler")
+@pytest.mark.parametrize("network", ["paper", "reference"])
+def test_the_whole_steps_loss_and_gradient_are_autograds(network):
+    """One whole step from a given state, read before Adam changes anything (lr 0: the first moment is 0.1 times the
+    gradient): the TD errors, losses, norms and every parameter's gradient of torch's ops and autograd, for two
+    seeds of two members, rows in any automaton order, some terminal."""
+    from multinav.rllib.learner import double_q_loss
+    from multinav.rllib.module import _StackedNet
+
+    gen = torch.Generator().manual_seed(7)
+    net, target = _perturbed_net(network, [0, 1], gen), _perturbed_net(network, [2, 3], gen)
+    rows, gamma, delta = 64, 0.9, 1.0
+    state, next_state = torch.randn(2, rows, 6, generator=gen), torch.randn(2, rows, 6, generator=gen)
+    automaton, next_automaton = (torch.randint(0, 10, (2, rows), generator=gen) for _ in range(2))
+    actions = torch.randint(0, 6, (2, rows), generator=gen)
+    rewards = torch.randn(4, rows, generator=gen)
+    terminated = (torch.rand(2, rows, generator=gen) < 0.2).float()
+    weights = torch.rand(2, rows, generator=gen)
+    params = net.whole_step_parameters()
+
+    q = _StackedNet.forward(net, state, automaton)  # torch's ops, with gradient
+    with torch.no_grad():
+        q_next, q_target = _StackedNet.forward(net, next_state, next_automaton), \
+            _StackedNet.forward(target, next_state, next_automaton)
+    per_member = lambda t: t.repeat_interleave(2, dim=0)  # noqa: E731
+    loss, td = double_q_loss(q, q_next, q_target, per_member(actions), rewards, per_member(terminated),
+                             per_member(weights), gamma, delta)
+    grads = torch.autograd.grad(loss.sum(), params)
+    norm = torch.stack([torch.linalg.vector_norm(g.reshape(4, -1), dim=1) for g in grads]).norm(dim=0)
+
+    online = [p.detach().clone() for p in params]
+    exp_avg = [torch.zeros_like(p) for p in online]
+    step = per_state.WholeSGDStep(network, online, [p.detach().clone() for p in target.whole_step_parameters()],
+                                  exp_avg, [torch.zeros_like(p) for p in online], [torch.zeros(4) for _ in online])
+    td_got, loss_got, norm_got, stepped = step(
+        [0, 1, 2, 3], 2, state, automaton, next_state, next_automaton, actions, rewards, terminated, weights,
+        rows_per_step=rows, gamma=gamma, huber_delta=delta, grad_clip=1e9, lr=0.0, betas=(0.9, 0.999), eps=1e-8)
+    assert stepped == [[True, True]] and (td > delta).any() and (td < delta).any()  # both sides of the Huber loss
+    torch.testing.assert_close(td_got, td, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(loss_got[0], loss.detach(), rtol=1e-5, atol=1e-7)
+    torch.testing.assert_close(norm_got[0], norm, rtol=1e-5, atol=1e-7)
+    for got, want, p in zip(exp_avg, grads, params):
+        assert got.shape == p.shape
+        torch.testing.assert_close(got / 0.1, want, rtol=1e-4, atol=1e-6)
+    assert all(torch.equal(a, b) for a, b in zip(online, params))  # lr 0: nothing moved
+
+
+@pytest.mark.skipif(per_state.library() is None, reason="no C++ compiler")
+@pytest.mark.parametrize("network", ["paper", "reference"])
+def test_the_members_pass_is_the_torch_ops_and_its_argmax(network):
+    """MembersQ (acting, evaluation, the reference net's passes without gradient): the Q-values of torch's ops for
+    any members, rows per seed or shared; its greedy actions are argmax of its Q-values (the first of equal maxima);
+    and for the paper's net its floats are those of the pass training and acting used before (dueling_q), bit for
+    bit, so the paper net's actions cannot change."""
+    from multinav.rllib.module import _StackedNet
+
+    gen = torch.Generator().manual_seed(11)
+    net = _perturbed_net(network, [0, 1, 2], gen)
+    call = net.members_call()
+    state, automaton = torch.randn(3, 37, 6, generator=gen), torch.randint(0, 10, (3, 37), generator=gen)
+    for members, rows, share in [(None, slice(None), 2), (slice(2, 6), slice(1, None), 2),
+                                 (torch.tensor([5, 0, 3]), slice(0, 1), 3)]:
+        x, q = (state[rows], automaton[rows]) if share == 2 else (state[0:1], automaton[0:1])
+        with torch.no_grad():
+            expected = _StackedNet.forward(net, x if share == 2 else x[0], q if share == 2 else q[0], members)
+        got, greedy = call(net.member_index(members), x, q, share, greedy=True)
+        torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+        assert torch.equal(greedy, got.argmax(dim=-1))
+        if network == "paper":
+            with torch.no_grad():
+                assert torch.equal(got, net(x if share == 2 else x[0], q if share == 2 else q[0], members))
+    tie = torch.tensor([[[1.0, 3.0, 3.0, -1.0, 0.0, 3.0]], [[float("nan"), 0.0, 1.0, float("nan"), 0.0, 0.0]]])
+    assert tie.argmax(dim=-1).tolist() == [[1], [0]]  # what members_q's argmax follows
+
+
+@pytest.mark.skipif(per_state.library() is None, reason="no C++ compiler")
+def test_a_target_net_copied_from_a_net_has_its_own_members_call():
+    import copy
+
+    net = _perturbed_net("reference", [0], torch.Generator().manual_seed(1))
+    net.members_call()
+    target = copy.deepcopy(net)
+    with torch.no_grad():
+        target.value_b.add_(1.0)  # V + 1: every Q-value + 1
+        state, automaton = torch.randn(3, 6), torch.randint(0, 10, (3,))
+        torch.testing.assert_close(target(state, automaton), net(state, automaton) + 1.0)

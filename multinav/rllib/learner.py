@@ -65,7 +65,7 @@ from ray.rllib.utils.metrics import (
     NUM_MODULE_STEPS_TRAINED_LIFETIME,
 )
 
-from multinav.rllib.module import NEXT_OBS, OldCheckpointLayout, StackedDuelingQNet, _groups_first, _split_obs
+from multinav.rllib.module import NEXT_OBS, OldCheckpointLayout, _groups_first, _split_obs
 from multinav.rllib.per_state import WholeSGDStep
 
 logger = logging.getLogger(__name__)
@@ -282,7 +282,7 @@ class ActivePassiveDQNLearner(TorchLearner):
     def _whole_step_for_update(self) -> WholeSGDStep | None:
         """The whole-step call for the current tensors (made on first use, again if Adam's state was replaced, as
         on a restore), or None: the autograd path (the reference network, no kernels)."""
-        if self._whole_step is False or not isinstance(self.qmodule.qnet, StackedDuelingQNet):
+        if self._whole_step is False:
             return None
         optimizer = self.get_optimizer(self.module_id)
         step = self._whole_step
@@ -319,7 +319,8 @@ class ActivePassiveDQNLearner(TorchLearner):
         for p in online:
             optimizer._member_views(p)  # Adam's state, made on first use
         adam = [optimizer.state[p] for p in online]
-        return WholeSGDStep.build(online, target, *([s[k] for s in adam] for k in ("exp_avg", "exp_avg_sq", "step")))
+        return WholeSGDStep.build(self.qmodule.qnet.network, online, target,
+                                  *([s[k] for s in adam] for k in ("exp_avg", "exp_avg_sq", "step")))
 
     def _count_sgd_step(self, groups: list[int], finite: list[bool]) -> list[int]:
         """Count an SGD step of ``groups``; a seed whose gradient is not finite (``finite``) skips it. Returns the

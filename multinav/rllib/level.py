@@ -198,13 +198,18 @@ class DeepLevelTrainer:
     # ------------------------------------------------------------------------------------------------ acting
     def act(self, runs: list[SeedRun]) -> list[int]:
         """ε-greedy actions of ``runs``: each seed draws from its own exploration stream; the greedy ones come from
-        one forward pass of every seed's acting member."""
+        one C++ call for the acting members of the seeds that act greedily (:meth:`_greedy_actions`), else from one
+        forward pass of every seed's acting member."""
         actions: list[int | None] = []
         for run in runs:
             eps = self.cfg.epsilon_at(run.step)
             explore = run.explore_rng.random() < eps
             actions.append(int(run.explore_rng.integers(self.n_actions)) if explore else None)
-        if any(a is None for a in actions):
+        greedy = [(run, run.obs) for run, a in zip(runs, actions) if a is None]
+        if greedy and self.module.qnet.members_call() is not None:
+            chosen = iter(self._greedy_actions(greedy, self.module.acting_member))
+            return [next(chosen) if a is None else a for a in actions]
+        if greedy:
             states = np.stack([np.asarray(run.obs["state"], dtype=np.float32) for run in self.runs])
             obs = {"state": torch.from_numpy(states).unsqueeze(1),
                    "automaton": torch.tensor([[int(run.obs["automaton"])] for run in self.runs])}
@@ -222,8 +227,20 @@ class DeepLevelTrainer:
         return self._greedy(run, obs, self.module.acting_member)
 
     def _greedy(self, run: SeedRun, obs: dict, member: int) -> int:
+        if self.module.qnet.members_call() is not None:
+            return self._greedy_actions([(run, obs)], member)[0]
         with torch.no_grad():
             return int(self.module.q_values(obs_batch(obs)["obs"], group=run.group)[member, 0].argmax())
+
+    def _greedy_actions(self, observations: list[tuple[SeedRun, dict]], member: int) -> list[int]:
+        """Greedy actions of ``member`` (acting or output) of each run for its observation, in one C++ call
+        (:class:`~multinav.rllib.per_state.MembersQ`): only those members' passes, the floats the module's forward
+        gives them, no module forward per env step."""
+        index = torch.tensor([run.group * self.members + member for run, _ in observations])
+        states = torch.from_numpy(np.stack([np.asarray(obs["state"], dtype=np.float32) for _, obs in observations]))
+        automata = torch.tensor([[int(obs["automaton"])] for _, obs in observations])
+        _, greedy = self.module.qnet.members_call()(index, states.unsqueeze(1), automata, greedy=True)
+        return greedy[:, 0].tolist()
 
     # ------------------------------------------------------------------------------------------------ training
     def train_until(self, stop: int) -> None:

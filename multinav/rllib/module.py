@@ -47,7 +47,7 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.apis import TargetNetworkAPI
 from ray.rllib.core.rl_module.torch.torch_rl_module import TorchRLModule
 
-from multinav.rllib.per_state import dueling_q, per_state_relu
+from multinav.rllib.per_state import MembersQ, dueling_q, per_state_relu
 
 
 class _RLlibOwnDeprecation(logging.Filter):
@@ -208,6 +208,28 @@ class _StackedNet(nn.Module):
             return x.repeat_interleave(share, dim=0), q.repeat_interleave(share, dim=0)
         return x, q
 
+    def members_call(self) -> MembersQ | None:
+        """The C++ call that computes some members' Q-values and greedy actions from the parameters in place
+        (:class:`~multinav.rllib.per_state.MembersQ`; made once: the parameters are updated in place, never
+        replaced), or None without the kernels."""
+        if "_members_q" not in self.__dict__:
+            self.__dict__["_members_q"] = MembersQ.build(self.network, self.whole_step_parameters())
+        return self.__dict__["_members_q"]
+
+    def member_index(self, members: Members) -> torch.Tensor:
+        """The selected members as indices into the stack."""
+        if members is None:
+            return torch.arange(self.members)
+        if isinstance(members, slice):
+            return torch.arange(*members.indices(self.members))
+        return members.long()
+
+    def __getstate__(self):
+        # A copy (the target net is a deepcopy) must not keep a call that points into this net's parameters.
+        state = dict(super().__getstate__())
+        state.pop("_members_q", None)
+        return state
+
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         key = prefix + "block_w"
         if key in state_dict and len(state_dict[key].shape) == 3:
@@ -218,6 +240,8 @@ class _StackedNet(nn.Module):
 class StackedDuelingQNet(_StackedNet):
     """Independent Dueling Q-nets with per-automaton-state blocks, stored as stacked weights: ``members`` per group,
     one group per initialisation seed (``seed``: an int, or a list for a batch of seeds)."""
+
+    network = "paper"
 
     def __init__(self, members: int, state_dim: int, n_automaton: int, n_actions: int, hiddens: list[int],
                  block_units: int, seed: int | list[int]):
@@ -286,6 +310,7 @@ class StackedReferenceQNet(_StackedNet):
     """
 
     HEAD_UNITS = 256
+    network = "reference"
 
     def __init__(self, members: int, state_dim: int, n_automaton: int, n_actions: int, hiddens: list[int],
                  block_units: int, seed: int | list[int]):
@@ -321,6 +346,21 @@ class StackedReferenceQNet(_StackedNet):
         return [self.block_w, self.block_b, self.block_scale, self.block_shift, self.out_w, self.out_b,
                 self.value_hidden_w, self.value_hidden_b, self.adv_hidden_w, self.adv_hidden_b, self.value_w,
                 self.value_b, self.adv_w, self.adv_b, *self.weights, *self.biases, *self.scales, *self.shifts]
+
+    def whole_step_parameters(self) -> list[torch.Tensor]:
+        """The parameters in the order of the C++ kernels (``ReferenceNet`` of per_state.cpp): the hidden layers'
+        weights, biases, scales and shifts, then block_w ... adv_b as :meth:`_parameter_list` has them."""
+        params = self._take(None)
+        return params[14:] + params[:14]
+
+    def forward(self, state: torch.Tensor, automaton: torch.Tensor, members: Members = None) -> torch.Tensor:
+        """A pass without gradient (acting, evaluation, the s' passes of the autograd path) is one C++ call over
+        the selected members (:meth:`members_call`); with gradient, or without the kernels, torch's ops."""
+        call = None if torch.is_grad_enabled() and self.block_w.requires_grad else self.members_call()
+        if call is None:
+            return super().forward(state, automaton, members)
+        x, states, share = self._batches(state, automaton, members)
+        return call(self.member_index(members), x, states, share)[0]
 
     def q_routed(self, h: torch.Tensor, route: Routing, members: Members = None) -> torch.Tensor:
         """Q-values in input row order of rows in the routing order of :meth:`route`."""

@@ -112,15 +112,15 @@ inline void affine(int64_t m, int64_t n_in, int64_t n_out, const float* x, const
 }
 
 // The backward of `affine` given gp = dL/dz [m, out]: dW += x^T @ gp, db += gp's column sums and, if grad_x,
-// grad_x = gp @ W^T (t: scratch of in * out floats for W^T, so that the row loop is the forward's).
+// grad_x (+)= gp @ W^T (t: scratch of in * out floats for W^T, so that the row loop is the forward's).
 inline void affine_backward(int64_t m, int64_t n_in, int64_t n_out, const float* x, const float* w, const float* gp,
-                            float* grad_w, float* grad_b, float* grad_x, float* t) {
+                            float* grad_w, float* grad_b, float* grad_x, float* t, bool accumulate_x = false) {
   gemm(n_in, n_out, m, x, 1, n_in, gp, n_out, grad_w, n_out, true);  // A(k, r) = x[r, k]
   for (int64_t r = 0; r < m; r++)
     for (int64_t j = 0; j < n_out; j++) grad_b[j] += gp[r * n_out + j];
   if (grad_x) {
     transpose(w, n_in, n_out, t);
-    gemm(m, n_in, n_out, gp, n_out, 1, t, n_in, grad_x, n_in, false);
+    gemm(m, n_in, n_out, gp, n_out, 1, t, n_in, grad_x, n_in, accumulate_x);
   }
 }
 
@@ -285,7 +285,231 @@ void dueling_q_backward(int64_t members, int64_t share, int64_t rows, const floa
   }
 }
 
-// n_steps consecutive SGD steps of the paper's Dueling DQN (double Q, importance-weighted Huber loss, global-norm
+}  // extern "C"
+
+namespace {
+
+// The paper's net for the whole SGD step and members_q: its parameters' floats per member (in the step's order:
+// hidden_w..., hidden_b..., block_w, block_b, head_w, head_b), the activations a pass with gradient keeps per row,
+// and the pass and its backward on one member's parameters (dueling_q_forward / dueling_q_backward, one member).
+struct PaperNet {
+  int64_t d_in, n_hidden;
+  const int64_t* widths;
+  int64_t n_automaton, units, n_actions, saved_per_row;
+  std::vector<int64_t> size;
+
+  explicit PaperNet(const int64_t* dims)
+      : d_in(dims[0]), n_hidden(dims[1]), widths(dims + 2), n_automaton(dims[2 + dims[1]]),
+        units(dims[3 + dims[1]]), n_actions(dims[4 + dims[1]]), saved_per_row(units), size(2 * n_hidden + 4) {
+    int64_t in = d_in;
+    for (int64_t l = 0; l < n_hidden; l++) {
+      size[l] = in * widths[l];
+      size[n_hidden + l] = widths[l];
+      saved_per_row += widths[l];
+      in = widths[l];
+    }
+    size[2 * n_hidden] = n_automaton * in * units;
+    size[2 * n_hidden + 1] = n_automaton * units;
+    size[2 * n_hidden + 2] = units * (1 + n_actions);
+    size[2 * n_hidden + 3] = 1 + n_actions;
+  }
+  void forward(const float* const* p, int64_t rows, const float* x, const int64_t* a, float* q, float* keep) {
+    const int64_t n = n_hidden;
+    dueling_q_forward(1, 1, rows, x, d_in, n, widths, p, p + n, p[2 * n], p[2 * n + 1], n_automaton, units, a,
+                      p[2 * n + 2], p[2 * n + 3], n_actions, q, keep);
+  }
+  void backward(const float* const* p, int64_t rows, const float* x, const int64_t* a, const float* saved,
+                const float* grad_q, float* const* g) {
+    const int64_t n = n_hidden;
+    dueling_q_backward(1, 1, rows, x, d_in, n, widths, p, p[2 * n], n_automaton, units, a, p[2 * n + 2], n_actions,
+                       saved, grad_q, g, g + n, g[2 * n], g[2 * n + 1], g[2 * n + 2], g[2 * n + 3]);
+  }
+};
+
+// The reference's RLlib 1.13 graph (module.py StackedReferenceQNet), per member: hidden layers
+// h = relu(h @ W + b) * scale + shift; the row's block z1 = relu(h @ block_w[q] + block_b[q]) * block_scale[q] +
+// block_shift[q]; its block output layer z2 = relu(z1 @ out_w[q] + out_b[q]) (H units); dueling heads V =
+// relu(z2 @ Wv + bv) @ wv + bv', A = relu(z2 @ Wa + ba) @ wa + ba'; Q = V + A - mean A. Parameters in the step's
+// order: W..., b..., scale..., shift... (per hidden layer), then block_w, block_b, block_scale, block_shift, out_w,
+// out_b, value_hidden_w, value_hidden_b, adv_hidden_w, adv_hidden_b, value_w, value_b, adv_w, adv_b. Kept per row
+// by a pass with gradient: each hidden layer's ReLU output and h, then z1 before and after its affine map, z2, and
+// the heads' hidden layers. Scratch is held here, sized on first use (a pass without `keep` works in it).
+struct ReferenceNet {
+  int64_t d_in, n_hidden;
+  const int64_t* widths;
+  int64_t n_automaton, units, head, n_actions, saved_per_row, widest;
+  std::vector<int64_t> size;
+  std::vector<float> work, head_t, dv, dadv, dvh, dah, dz2, dz1, dh, dh_prev, t;
+
+  explicit ReferenceNet(const int64_t* dims)
+      : d_in(dims[0]), n_hidden(dims[1]), widths(dims + 2), n_automaton(dims[2 + dims[1]]),
+        units(dims[3 + dims[1]]), head(dims[4 + dims[1]]), n_actions(dims[5 + dims[1]]),
+        saved_per_row(2 * units + 3 * head), widest(d_in > units ? d_in : units), size(4 * n_hidden + 14) {
+    const int64_t n = n_hidden, d = n_automaton;
+    int64_t in = d_in;
+    for (int64_t l = 0; l < n; l++) {
+      size[l] = in * widths[l];
+      size[n + l] = size[2 * n + l] = size[3 * n + l] = widths[l];
+      saved_per_row += 2 * widths[l];
+      widest = widths[l] > widest ? widths[l] : widest;
+      in = widths[l];
+    }
+    const int64_t sizes[14] = {d * in * units, d * units, d, d, d * units * head, d * head, head * head, head,
+                               head * head, head, head, 1, head * n_actions, n_actions};
+    for (int64_t k = 0; k < 14; k++) size[4 * n + k] = sizes[k];
+  }
+
+  void forward(const float* const* p, int64_t rows, const float* x, const int64_t* a, float* q, float* keep) {
+    const int64_t n = n_hidden, U = units, H = head, A = n_actions;
+    if (!keep) {
+      if ((int64_t)work.size() < rows * saved_per_row) work.resize(rows * saved_per_row);
+      keep = work.data();
+    }
+    const float* h = x;
+    int64_t width = d_in;
+    float* next = keep;
+    for (int64_t l = 0; l < n; l++) {
+      const int64_t w = widths[l];
+      float* act = next;
+      float* hl = act + rows * w;
+      affine(rows, width, w, h, p[l], p[n + l], act);
+      relu(act, rows * w);
+      const float *scale = p[2 * n + l], *shift = p[3 * n + l];
+      for (int64_t r = 0; r < rows; r++)
+        for (int64_t j = 0; j < w; j++) hl[r * w + j] = act[r * w + j] * scale[j] + shift[j];
+      h = hl;
+      width = w;
+      next = hl + rows * w;
+    }
+    const float* const* top = p + 4 * n;
+    float *z1a = next, *z1 = z1a + rows * U, *z2 = z1 + rows * U, *vh = z2 + rows * H, *ah = vh + rows * H;
+    state_runs(a, rows, [&](int64_t start, int64_t end) {
+      const int64_t g = a[start];
+      affine(end - start, width, U, h + start * width, top[0] + g * width * U, top[1] + g * U, z1a + start * U);
+    });
+    relu(z1a, rows * U);
+    for (int64_t r = 0; r < rows; r++) {
+      const float scale = top[2][a[r]], shift = top[3][a[r]];
+      for (int64_t j = 0; j < U; j++) z1[r * U + j] = z1a[r * U + j] * scale + shift;
+    }
+    state_runs(a, rows, [&](int64_t start, int64_t end) {
+      const int64_t g = a[start];
+      affine(end - start, U, H, z1 + start * U, top[4] + g * U * H, top[5] + g * H, z2 + start * H);
+    });
+    relu(z2, rows * H);
+    affine(rows, H, H, z2, top[6], top[7], vh);
+    relu(vh, rows * H);
+    affine(rows, H, H, z2, top[8], top[9], ah);
+    relu(ah, rows * H);
+    head_t.resize(A * H);  // the advantage kernel transposed: a dot product per output
+    transpose(top[12], H, A, head_t.data());
+    std::vector<float> adv(A);
+    for (int64_t r = 0; r < rows; r++) {
+      const float value = top[11][0] + dot(vh + r * H, top[10], H);
+      float mean = 0.0f;
+      for (int64_t c = 0; c < A; c++) {
+        adv[c] = top[13][c] + dot(ah + r * H, head_t.data() + c * H, H);
+        mean += adv[c];
+      }
+      mean /= (float)A;
+      for (int64_t c = 0; c < A; c++) q[r * A + c] = value + adv[c] - mean;
+    }
+  }
+
+  // Gradients of sum(grad_q * q) for the pass that kept `saved`, accumulated into g (zeroed by the caller).
+  void backward(const float* const* p, int64_t rows, const float* x, const int64_t* a, const float* saved,
+                const float* grad_q, float* const* g) {
+    const int64_t n = n_hidden, U = units, H = head, A = n_actions;
+    const float* const* top = p + 4 * n;
+    float* const* gtop = g + 4 * n;
+    dv.resize(rows);
+    dadv.resize(rows * A);
+    dvh.resize(rows * H);
+    dah.resize(rows * H);
+    dz2.resize(rows * H);
+    dz1.resize(rows * U);
+    dh.resize(rows * widest);
+    dh_prev.resize(rows * widest);
+    const int64_t wt = widest * widest > H * H ? widest * widest : H * H;
+    t.resize(wt > U * H ? wt : U * H);
+    head_t.resize(A * H);
+    int64_t hidden_floats = 0;
+    for (int64_t l = 0; l < n; l++) hidden_floats += 2 * widths[l];
+    const float *z1a = saved + rows * hidden_floats, *z1 = z1a + rows * U, *z2 = z1 + rows * U, *vh = z2 + rows * H,
+                *ah = vh + rows * H;
+    for (int64_t r = 0; r < rows; r++) {  // Q = V + A - mean A
+      float sum = 0.0f;
+      for (int64_t c = 0; c < A; c++) sum += grad_q[r * A + c];
+      dv[r] = sum;
+      for (int64_t c = 0; c < A; c++) dadv[r * A + c] = grad_q[r * A + c] - sum / (float)A;
+    }
+    // value head: dwv += vh^T dv, dbv' += sum dv, dvh = dv wv^T (through the ReLU)
+    for (int64_t r = 0; r < rows; r++) {
+      for (int64_t j = 0; j < H; j++) gtop[10][j] += vh[r * H + j] * dv[r];
+      gtop[11][0] += dv[r];
+      for (int64_t j = 0; j < H; j++) dvh[r * H + j] = vh[r * H + j] > 0.0f ? dv[r] * top[10][j] : 0.0f;
+    }
+    // advantage head: dwa^T = dadv^T @ ah (vectorised over H), dba' = column sums, dah = dadv @ wa^T
+    gemm(A, H, rows, dadv.data(), 1, A, ah, H, head_t.data(), H, false);
+    for (int64_t j = 0; j < H; j++)
+      for (int64_t c = 0; c < A; c++) gtop[12][j * A + c] += head_t[c * H + j];
+    for (int64_t r = 0; r < rows; r++)
+      for (int64_t c = 0; c < A; c++) gtop[13][c] += dadv[r * A + c];
+    transpose(top[12], H, A, head_t.data());
+    gemm(rows, H, A, dadv.data(), A, 1, head_t.data(), H, dah.data(), H, false);
+    for (int64_t e = 0; e < rows * H; e++) dah[e] = ah[e] > 0.0f ? dah[e] : 0.0f;
+    // the heads' hidden layers, both from z2: dz2 = dvh @ Wv^T + dah @ Wa^T (through z2's ReLU)
+    affine_backward(rows, H, H, z2, top[6], dvh.data(), gtop[6], gtop[7], dz2.data(), t.data());
+    affine_backward(rows, H, H, z2, top[8], dah.data(), gtop[8], gtop[9], dz2.data(), t.data(), true);
+    for (int64_t e = 0; e < rows * H; e++) dz2[e] = z2[e] > 0.0f ? dz2[e] : 0.0f;
+    // block output layers and blocks, run by run
+    const int64_t width = n ? widths[n - 1] : d_in;
+    const float* h = n ? saved + rows * (hidden_floats - width) : x;  // the last hidden layer's h
+    state_runs(a, rows, [&](int64_t start, int64_t end) {
+      const int64_t s = a[start];
+      affine_backward(end - start, U, H, z1 + start * U, top[4] + s * U * H, dz2.data() + start * H,
+                      gtop[4] + s * U * H, gtop[5] + s * H, dz1.data() + start * U, t.data());
+    });
+    for (int64_t r = 0; r < rows; r++) {  // z1 = z1a * scale[q] + shift[q], z1a = relu(...)
+      const int64_t s = a[r];
+      const float scale = top[2][s];
+      float d_scale = 0.0f, d_shift = 0.0f;
+      for (int64_t j = 0; j < U; j++) {
+        const float gz = dz1[r * U + j];
+        d_scale += gz * z1a[r * U + j];
+        d_shift += gz;
+        dz1[r * U + j] = z1a[r * U + j] > 0.0f ? gz * scale : 0.0f;
+      }
+      gtop[2][s] += d_scale;
+      gtop[3][s] += d_shift;
+    }
+    state_runs(a, rows, [&](int64_t start, int64_t end) {
+      const int64_t s = a[start];
+      affine_backward(end - start, width, U, h + start * width, top[0] + s * width * U, dz1.data() + start * U,
+                      gtop[0] + s * width * U, gtop[1] + s * U, n ? dh.data() + start * width : nullptr, t.data());
+    });
+    // hidden layers, last to first: h_l = act_l * scale_l + shift_l, act_l = relu(h_{l-1} @ W_l + b_l)
+    const float* out_l = saved + rows * hidden_floats;
+    for (int64_t l = n - 1; l >= 0; l--) {
+      const int64_t w = widths[l], w_in = l ? widths[l - 1] : d_in;
+      out_l -= 2 * rows * w;  // this layer's activations, then its h
+      const float* act = out_l;
+      const float* in_l = l ? out_l - rows * w_in : x;  // the previous layer's h
+      const float* scale = p[2 * n + l];
+      for (int64_t r = 0; r < rows; r++)
+        for (int64_t j = 0; j < w; j++) {
+          const float gh = dh[r * w + j];
+          g[2 * n + l][j] += gh * act[r * w + j];
+          g[3 * n + l][j] += gh;
+          dh[r * w + j] = act[r * w + j] > 0.0f ? gh * scale[j] : 0.0f;
+        }
+      affine_backward(rows, w_in, w, in_l, p[l], dh.data(), g[l], g[n + l], l ? dh_prev.data() : nullptr, t.data());
+      if (l) dh.swap(dh_prev);
+    }
+  }
+};
+
+// n_steps consecutive SGD steps of a stacked Dueling DQN (double Q, importance-weighted Huber loss, global-norm
 // clipping per member, Adam per member) for the members in `member_index` (n_groups groups of `group` members: a
 // seed's members share its minibatches; step k's minibatch of group b is rows [k * rows, (k + 1) * rows) of batch b
 // of x, automaton, next_x, next_automaton, actions, terminated, weights [n_groups, n_steps * rows, ...]). Each step,
@@ -293,36 +517,24 @@ void dueling_q_backward(int64_t members, int64_t share, int64_t rows, const floa
 // backward into a scratch gradient, the norm; then, if every member of the group has a finite norm, the clipped Adam
 // step of each (else the group's step is skipped, stepped[b] = 0). A member's weights, its Adam state and its
 // gradient stay in cache from its first pass to its step, instead of each pass and the optimiser streaming over all
-// members. `params` / `target`: (hidden_w[l]..., hidden_b[l]..., block_w, block_b, head_w, head_b), member axis first
-// (as dueling_q_forward); exp_avg, exp_avg_sq the same shapes, steps[p] [members] (MemberAdam's state). rewards
-// [n_groups * group, rows]: each member's own column (shaped or true). Adam as torch's fused CPU kernel: m += (1 -
-// beta1)(g - m), v = beta2 v + (1 - beta2) g^2, p -= (lr / (1 - beta1^t)) m / (sqrt(v) / sqrt(1 - beta2^t) + eps).
-// Out: td_abs [n_groups * group, n_steps * rows] (|Q(s, a) - target|), loss and norm [n_steps, n_groups * group],
-// stepped [n_steps, n_groups].
-void dqn_sgd_step(int64_t n_steps, int64_t n_groups, int64_t group, const int64_t* member_index, int64_t rows,
-                  int64_t d_in,
-                  const float* x, const int64_t* automaton, const float* next_x, const int64_t* next_automaton,
-                  const int64_t* actions, const float* rewards, const float* terminated, const float* weights,
-                  int64_t n_hidden, const int64_t* widths, int64_t n_automaton, int64_t units, int64_t n_actions,
-                  float* const* params, const float* const* target, float* const* exp_avg, float* const* exp_avg_sq,
-                  float* const* steps, float gamma, float delta, float max_norm, float lr, float beta1, float beta2,
-                  float eps, float* td_abs, float* loss, float* norm, uint8_t* stepped) {
-  const int64_t n_params = 2 * n_hidden + 4, n_head = 1 + n_actions;
-  std::vector<int64_t> size(n_params);  // floats per member of each parameter
-  int64_t in = d_in, total = units, per_member = 0;
-  for (int64_t l = 0; l < n_hidden; l++) {
-    size[l] = in * widths[l];
-    size[n_hidden + l] = widths[l];
-    total += widths[l];
-    in = widths[l];
-  }
-  size[2 * n_hidden] = n_automaton * in * units;
-  size[2 * n_hidden + 1] = n_automaton * units;
-  size[2 * n_hidden + 2] = units * n_head;
-  size[2 * n_hidden + 3] = n_head;
+// members. `params` / `target`: the net's parameters in its order (PaperNet, ReferenceNet), member axis first;
+// exp_avg, exp_avg_sq the same shapes, steps[p] [members] (MemberAdam's state). rewards [n_groups * group, rows]:
+// each member's own column (shaped or true). Adam as torch's fused CPU kernel: m += (1 - beta1)(g - m), v = beta2 v +
+// (1 - beta2) g^2, p -= (lr / (1 - beta1^t)) m / (sqrt(v) / sqrt(1 - beta2^t) + eps). Out: td_abs [n_groups *
+// group, n_steps * rows] (|Q(s, a) - target|), loss and norm [n_steps, n_groups * group], stepped [n_steps, n_groups].
+template <class Net>
+void sgd_steps(Net& model, int64_t n_steps, int64_t n_groups, int64_t group, const int64_t* member_index,
+               int64_t rows, const float* x, const int64_t* automaton, const float* next_x,
+               const int64_t* next_automaton, const int64_t* actions, const float* rewards, const float* terminated,
+               const float* weights, float* const* params, const float* const* target, float* const* exp_avg,
+               float* const* exp_avg_sq, float* const* steps, float gamma, float delta, float max_norm, float lr,
+               float beta1, float beta2, float eps, float* td_abs, float* loss, float* norm, uint8_t* stepped) {
+  const int64_t n_params = (int64_t)model.size.size(), n_actions = model.n_actions, d_in = model.d_in;
+  const std::vector<int64_t>& size = model.size;  // floats per member of each parameter
+  int64_t per_member = 0;
   for (int64_t p = 0; p < n_params; p++) per_member += size[p];
-  std::vector<float> grad(group * per_member), saved(rows * total), q(rows * n_actions), q_next(rows * n_actions),
-      q_target(rows * n_actions), grad_q(rows * n_actions);
+  std::vector<float> grad(group * per_member), saved(rows * model.saved_per_row), q(rows * n_actions),
+      q_next(rows * n_actions), q_target(rows * n_actions), grad_q(rows * n_actions);
   std::vector<const float*> net(n_params);
   std::vector<float*> g_ptr(n_params);
   auto member_net = [&](const float* const* stack, int64_t m) {
@@ -330,9 +542,7 @@ void dqn_sgd_step(int64_t n_steps, int64_t n_groups, int64_t group, const int64_
   };
   auto pass = [&](const float* const* stack, int64_t m, const float* xb, const int64_t* ab, float* out, float* keep) {
     member_net(stack, m);
-    dueling_q_forward(1, 1, rows, xb, d_in, n_hidden, widths, net.data(), net.data() + n_hidden, net[2 * n_hidden],
-                      net[2 * n_hidden + 1], n_automaton, units, ab, net[2 * n_hidden + 2], net[2 * n_hidden + 3],
-                      n_actions, out, keep);
+    model.forward(net.data(), rows, xb, ab, out, keep);
   };
   const int64_t stride = n_steps * rows;  // rows of a group's batch
   const int64_t n_members = n_groups * group;
@@ -371,10 +581,7 @@ void dqn_sgd_step(int64_t n_steps, int64_t n_groups, int64_t group, const int64_
         gm += size[p];
       }
       member_net(params, m);
-      dueling_q_backward(1, 1, rows, xb, d_in, n_hidden, widths, net.data(), net[2 * n_hidden], n_automaton, units, ab,
-                         net[2 * n_hidden + 2], n_actions, saved.data(), grad_q.data(), g_ptr.data(),
-                         g_ptr.data() + n_hidden, g_ptr[2 * n_hidden], g_ptr[2 * n_hidden + 1], g_ptr[2 * n_hidden + 2],
-                         g_ptr[2 * n_hidden + 3]);
+      model.backward(net.data(), rows, xb, ab, saved.data(), grad_q.data(), g_ptr.data());
       const float* g = grad.data() + j * per_member;
       rf acc = rf{};
       int64_t e = 0;
@@ -410,6 +617,75 @@ void dqn_sgd_step(int64_t n_steps, int64_t n_groups, int64_t group, const int64_
         g += size[p];
       }
     }
+  }
+}
+
+// Q-values of the members member_index[i] (i < n) of a stacked net; member i reads batch i / share of x
+// [n / share, rows, d_in] and automaton [n / share, rows]; q [n, rows, A] out and, if `greedy`, each row's greedy
+// action [n, rows] (the first of equal maxima, a NaN above any number: torch's argmax). A member's Q-values are the
+// floats of its passes in the whole step (and, the paper's, of dueling_q_forward).
+template <class Net>
+void q_of_members(Net& model, int64_t n, const int64_t* member_index, int64_t share, int64_t rows, const float* x,
+                  const int64_t* automaton, const float* const* params, float* q, int64_t* greedy) {
+  const int64_t n_params = (int64_t)model.size.size(), A = model.n_actions;
+  std::vector<const float*> net(n_params);
+  for (int64_t i = 0; i < n; i++) {
+    for (int64_t p = 0; p < n_params; p++) net[p] = params[p] + member_index[i] * model.size[p];
+    float* qi = q + i * rows * A;
+    model.forward(net.data(), rows, x + (i / share) * rows * model.d_in, automaton + (i / share) * rows, qi, nullptr);
+    if (!greedy) continue;
+    for (int64_t r = 0; r < rows; r++) {
+      const float* qr = qi + r * A;
+      int64_t best = 0;
+      for (int64_t a = 1; a < A; a++)
+        if (!(qr[best] != qr[best]) && (qr[a] > qr[best] || qr[a] != qr[a])) best = a;
+      greedy[i * rows + r] = best;
+    }
+  }
+}
+
+}  // namespace
+
+extern "C" {
+
+// The whole SGD steps (sgd_steps) of the paper's net: dims = d_in, n_hidden, widths..., n_automaton, units,
+// n_actions.
+void dqn_sgd_step(int64_t n_steps, int64_t n_groups, int64_t group, const int64_t* member_index, int64_t rows,
+                  const float* x, const int64_t* automaton, const float* next_x, const int64_t* next_automaton,
+                  const int64_t* actions, const float* rewards, const float* terminated, const float* weights,
+                  const int64_t* dims, float* const* params, const float* const* target, float* const* exp_avg,
+                  float* const* exp_avg_sq, float* const* steps, float gamma, float delta, float max_norm, float lr,
+                  float beta1, float beta2, float eps, float* td_abs, float* loss, float* norm, uint8_t* stepped) {
+  PaperNet model(dims);
+  sgd_steps(model, n_steps, n_groups, group, member_index, rows, x, automaton, next_x, next_automaton, actions,
+            rewards, terminated, weights, params, target, exp_avg, exp_avg_sq, steps, gamma, delta, max_norm, lr,
+            beta1, beta2, eps, td_abs, loss, norm, stepped);
+}
+
+// The same for the reference's net: dims = d_in, n_hidden, widths..., n_automaton, units, head units, n_actions.
+void reference_sgd_step(int64_t n_steps, int64_t n_groups, int64_t group, const int64_t* member_index, int64_t rows,
+                        const float* x, const int64_t* automaton, const float* next_x, const int64_t* next_automaton,
+                        const int64_t* actions, const float* rewards, const float* terminated, const float* weights,
+                        const int64_t* dims, float* const* params, const float* const* target, float* const* exp_avg,
+                        float* const* exp_avg_sq, float* const* steps, float gamma, float delta, float max_norm,
+                        float lr, float beta1, float beta2, float eps, float* td_abs, float* loss, float* norm,
+                        uint8_t* stepped) {
+  ReferenceNet model(dims);
+  sgd_steps(model, n_steps, n_groups, group, member_index, rows, x, automaton, next_x, next_automaton, actions,
+            rewards, terminated, weights, params, target, exp_avg, exp_avg_sq, steps, gamma, delta, max_norm, lr,
+            beta1, beta2, eps, td_abs, loss, norm, stepped);
+}
+
+// q_of_members for the paper's net (reference = 0, dims as dqn_sgd_step's) or the reference's (1, as
+// reference_sgd_step's): acting and evaluation in one call, without copying the selected members' weights.
+void members_q(int64_t reference, int64_t n, const int64_t* member_index, int64_t share, int64_t rows, const float* x,
+               const int64_t* automaton, const int64_t* dims, const float* const* params, float* q, int64_t* greedy) {
+  if (reference) {
+    ReferenceNet model(dims);
+    q_of_members(model, n, member_index, share, rows, x, automaton, params, q, greedy);
+  } else {
+    PaperNet model(dims);
+    q_of_members(model, n, member_index, share, rows, x, automaton, params, q, greedy);
   }
 }
 

@@ -141,8 +141,10 @@ def library() -> ctypes.CDLL | None:
                                                   _I, _P, _P]
                 lib.dueling_q_backward.argtypes = [_I, _I, _I, _P, _I, _I, _P, _P, _P, _I, _I, _P, _P, _I, _P, _P,
                                                    _P, _P, _P, _P, _P, _P]
-                lib.dqn_sgd_step.argtypes = [_I, _I, _I, _P, _I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _I, _P, _I, _I, _I,
-                                             _P, _P, _P, _P, _P, *[ctypes.c_float] * 7, _P, _P, _P, _P]
+                for step in (lib.dqn_sgd_step, lib.reference_sgd_step):
+                    step.argtypes = [_I, _I, _I, _P, _I, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P,
+                                     *[ctypes.c_float] * 7, _P, _P, _P, _P]
+                lib.members_q.argtypes = [_I, _I, _P, _I, _I, _P, _P, _P, _P, _P, _P]
                 _library = lib
         if reason is not None:
             logger.warning("multinav: the deep level's Q-nets run on torch's ops, not the C++ kernels (%s); same "
@@ -268,33 +270,84 @@ def dueling_q(x: torch.Tensor, automaton: torch.Tensor, hidden_w: list[torch.Ten
     return _DuelingQ.apply(x.contiguous(), automaton.long().contiguous(), share, len(hidden_w), *params)
 
 
-class WholeSGDStep:
-    """Whole SGD steps of stacked paper Dueling nets, consecutive ones in one C++ call (``dqn_sgd_step`` of
-    ``per_state.cpp``): double-Q Huber loss, backward, per-member global-norm clipping and Adam, member after member,
-    in place on
-    ``params`` (hidden_w..., hidden_b..., block_w, block_b, head_w, head_b; member axis first) and the Adam state
-    (``exp_avg``, ``exp_avg_sq`` as the parameters, ``steps[p]`` [members]), reading ``target``. Made once for these
-    tensors (:meth:`build`; their addresses are read then): a new one is needed when any is replaced (Adam's state
-    on a restore)."""
+def net_dims(network: str, params: list[torch.Tensor]) -> tuple[int, list[int]]:
+    """The kernels' description of a stacked net from its parameters in the whole step's order
+    (``whole_step_parameters`` of the net): (1 for the reference's graph, else 0; d_in, n_hidden, widths...,
+    n_automaton, units, [head units,] n_actions)."""
+    if network == "reference":
+        n = (len(params) - 14) // 4
+        block_w, out_w, adv_w = params[4 * n], params[4 * n + 4], params[4 * n + 12]
+        return 1, [params[0].shape[1] if n else block_w.shape[2], n, *[w.shape[-1] for w in params[:n]],
+                   block_w.shape[1], block_w.shape[-1],
+                   out_w.shape[-1], adv_w.shape[-1]]
+    n = (len(params) - 4) // 2
+    block_w, head_w = params[2 * n], params[2 * n + 2]
+    return 0, [params[0].shape[1] if n else block_w.shape[2], n, *[w.shape[-1] for w in params[:n]],
+               block_w.shape[1], block_w.shape[-1], head_w.shape[-1] - 1]
 
-    def __init__(self, params, target, exp_avg, exp_avg_sq, steps):
+
+class MembersQ:
+    """Q-values and greedy actions of some members of a stacked net in one C++ call (``members_q`` of
+    ``per_state.cpp``), reading the parameters in place (the selected members' weights are not copied): an acting
+    step is one call, not a module forward (the reference net's: a dozen torch ops). A member's Q-values are the
+    floats of its passes in :class:`WholeSGDStep` and, the paper's, of :func:`dueling_q`, so its argmax is theirs.
+    Made for these tensors (their addresses are read once): the nets update their parameters in place."""
+
+    def __init__(self, network: str, params: list[torch.Tensor]):
+        if not all(p.is_contiguous() and p.dtype == torch.float32 for p in params):
+            raise ValueError("the members' passes read the parameters in place: they must be contiguous float32")
+        self.params = params  # held: the pointer array points into them
+        self.pointers = _pointers(params)
+        self.reference, dims = net_dims(network, params)
+        self.dims = (ctypes.c_int64 * len(dims))(*dims)
+        self.n_actions = dims[-1]
+
+    @classmethod
+    def build(cls, network: str, params: list[torch.Tensor]) -> MembersQ | None:
+        """The call for these parameters, or None without the kernels (the caller runs the module's forward)."""
+        return None if library() is None else cls(network, params)
+
+    def __call__(self, members: torch.Tensor, x: torch.Tensor, automaton: torch.Tensor, share: int = 1,
+                 greedy: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Q-values [n, B, A] of ``members`` (int64 indices into the stack, n of them), member i on batch
+        i // ``share`` of ``x`` [n / share, B, d] and ``automaton`` [n / share, B]; with ``greedy`` also each row's
+        greedy action [n, B] (torch's argmax: the first of equal maxima)."""
+        n, (batches, rows, _) = len(members), x.shape
+        if batches * share != n:
+            raise ValueError(f"{batches} batches of rows for {n} members sharing {share}")
+        x, automaton = x.contiguous(), automaton.long().contiguous()
+        q = torch.empty(n, rows, self.n_actions)
+        actions = torch.empty(n, rows, dtype=torch.int64) if greedy else None
+        library().members_q(self.reference, n, members.data_ptr(), share, rows, x.data_ptr(), automaton.data_ptr(),
+                            self.dims, self.pointers, q.data_ptr(), _ptr(actions))
+        return q, actions
+
+
+class WholeSGDStep:
+    """Whole SGD steps of a stacked Dueling net (``network``: the paper's or the reference's graph), consecutive ones
+    in one C++ call (``dqn_sgd_step`` / ``reference_sgd_step`` of ``per_state.cpp``): double-Q Huber loss,
+    backward, per-member global-norm clipping and Adam, member after member, in place on ``params`` (the net's
+    ``whole_step_parameters``: member axis first) and the Adam state (``exp_avg``, ``exp_avg_sq`` as the parameters,
+    ``steps[p]`` [members]), reading ``target``. Made once for these tensors (:meth:`build`; their addresses are
+    read then): a new one is needed when any is replaced (Adam's state on a restore)."""
+
+    def __init__(self, network, params, target, exp_avg, exp_avg_sq, steps):
         tensors = (params, target, exp_avg, exp_avg_sq, steps)
         if not all(t.is_contiguous() and t.dtype == torch.float32 for ts in tensors for t in ts):
             raise ValueError("the whole SGD step updates in place: parameters and Adam state must be contiguous "
                              "float32")
         self.tensors = tensors  # held: the pointer arrays below point into them
         self.pointers = [_pointers(ts) for ts in tensors]
-        self.n_hidden = n_hidden = (len(params) - 4) // 2
-        self.widths = (ctypes.c_int64 * max(1, n_hidden))(*[w.shape[-1] for w in params[:n_hidden]])
-        block_w, head_w = params[2 * n_hidden], params[2 * n_hidden + 2]
-        self.n_automaton, self.units, self.n_actions = block_w.shape[1], block_w.shape[-1], head_w.shape[-1] - 1
+        reference, dims = net_dims(network, params)
+        self.dims = (ctypes.c_int64 * len(dims))(*dims)
+        self.kernel = library().reference_sgd_step if reference else library().dqn_sgd_step
         self._indices: dict[tuple, torch.Tensor] = {}
 
     @classmethod
-    def build(cls, params, target, exp_avg, exp_avg_sq, steps) -> WholeSGDStep | None:
+    def build(cls, network, params, target, exp_avg, exp_avg_sq, steps) -> WholeSGDStep | None:
         """The step for these tensors, or None without the kernels (the caller runs the autograd path: the same
         maths)."""
-        return None if library() is None else cls(params, target, exp_avg, exp_avg_sq, steps)
+        return None if library() is None else cls(network, params, target, exp_avg, exp_avg_sq, steps)
 
     def __call__(self, member_index: list[int], group: int, x: torch.Tensor, automaton: torch.Tensor,
                  next_x: torch.Tensor, next_automaton: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor,
@@ -306,7 +359,7 @@ class WholeSGDStep:
         n / ``rows_per_step`` SGD steps, on consecutive minibatches of ``rows_per_step`` rows. Returns (|TD errors|
         [b * group, n], losses and gradient norms [steps, b * group], whether each seed was stepped [steps][b]: a
         non-finite norm skips the seed's whole step)."""
-        batches, total_rows, d_in = x.shape
+        batches, total_rows, _ = x.shape
         steps, rest = divmod(total_rows, rows_per_step)
         if rest or not steps:
             raise ValueError(f"{total_rows} rows are not whole minibatches of {rows_per_step}")
@@ -319,9 +372,7 @@ class WholeSGDStep:
         index = self._indices.get(key)
         if index is None:
             index = self._indices[key] = torch.tensor(member_index, dtype=torch.int64)
-        library().dqn_sgd_step(steps, batches, group, index.data_ptr(), rows_per_step, d_in,
-                               *[c.data_ptr() for c in columns],
-                               self.n_hidden, self.widths, self.n_automaton, self.units, self.n_actions,
-                               *self.pointers, gamma, huber_delta, grad_clip, lr, betas[0], betas[1], eps,
-                               td.data_ptr(), loss.data_ptr(), norm.data_ptr(), stepped)
+        self.kernel(steps, batches, group, index.data_ptr(), rows_per_step, *[c.data_ptr() for c in columns],
+                    self.dims, *self.pointers, gamma, huber_delta, grad_clip, lr, betas[0], betas[1], eps,
+                    td.data_ptr(), loss.data_ptr(), norm.data_ptr(), stepped)
         return td, loss, norm, [[bool(v) for v in stepped[k * batches:(k + 1) * batches]] for k in range(steps)]
