@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -21,6 +22,10 @@ COLUMNS = ["step", "total_step", "length_mean", "length_std", "success_rate", "r
 #: exact_length / exact_value: expected episode length and discounted return (within the time limit) of the current
 #: greedy policy on the level's known model; optimal_*: the same of the optimal policy.
 TABULAR_COLUMNS = COLUMNS + ["exact_length", "optimal_length", "exact_value", "optimal_value"]
+
+
+#: The name of :func:`atomic_write_bytes`' temporary file: ``.<name>.<mkstemp's 8 random characters>.tmp``.
+TEMPORARY_NAME = re.compile(r"\..+\.[a-z0-9_]{8}\.tmp")
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

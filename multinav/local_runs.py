@@ -7,9 +7,11 @@ run as it ends one. Workers are forked, so that they start with this process's i
 this process runs other threads (a Ray instance, say), with which a fork can deadlock: then they are spawned. A run
 is the same :func:`multinav.run_store.train_run` a trial calls, so its outputs are the same.
 
-Ctrl-C reaches a terminal's whole process group: workers ignore it (they start with SIGINT blocked and then ignore
-it), this process ends them (SIGTERM) and the command exits with 130; the runs they were in resume when the same
-command runs again, as after a kill. A worker whose command is gone (SIGKILL) stops at its run's next evaluation.
+Ctrl-C (and SIGHUP, a closed terminal) reaches a terminal's whole process group: workers ignore both (they start
+with the signals blocked and then ignore them), this process ends them (SIGTERM) and the command exits with 130 (129);
+the runs they were in resume when the same command runs again, as after a kill. A worker ends on SIGTERM (ours, or
+one sent to the whole group with the command's) by raising SystemExit, so that the write it is in removes its
+temporary file. A worker whose command is gone (SIGKILL) stops at its run's next evaluation.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from collections import deque
 from multiprocessing import connection
 
 from multinav.experiment import ExperimentConfig
-from multinav.interrupts import deferred, raise_if_interrupted
+from multinav.interrupts import SIGNALS, deferred, raise_if_interrupted
 from multinav.progress import PROGRESS_INTERVAL, Progress, failure
 from multinav.ray_session import TERMINATE_GRACE, local_cpus
 from multinav.run_store import run_label, train_run
@@ -72,9 +74,9 @@ class _Worker:
     def __init__(self, context, origin: dict, others: list):
         ours, theirs = context.Pipe()
         inherited = [*others, ours] if context.get_start_method() == "fork" else []
-        # Blocked here, SIGINT stays blocked in the child until it ignores it: a Ctrl-C during its start-up
-        # cannot interrupt it half way (and print a traceback).
-        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        # Blocked here, the signals stay blocked in the child until it has its own handlers: one during its
+        # start-up cannot interrupt it half way (a forked child has this process's handlers) and print a traceback.
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, set(SIGNALS))
         try:
             self.process = context.Process(target=_serve, args=(theirs, os.getpid(), origin, inherited),
                                            daemon=True, name="multinav-run")
@@ -153,10 +155,16 @@ def _receive(worker: _Worker, queue: deque, progress: Progress) -> bool:
 
 
 # ====================================================================================================== worker side
+def _exit_on_sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)  # not an Exception: the run's `except Exception` does not take it for a failure
+
+
 def _serve(conn, parent: int, origin: dict, inherited: list) -> None:
     """A worker: runs as they come through ``conn``, until its other end closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, set(SIGNALS))
     for other in inherited:
         other.close()
 

@@ -18,6 +18,7 @@ did not register in time (retried once, then one line).
 from __future__ import annotations
 
 import json
+import logging
 import os
 import shutil
 import socket
@@ -28,7 +29,7 @@ from pathlib import Path
 from typing import Iterator
 
 from multinav.config import ConfigError
-from multinav.interrupts import deferred, raise_if_interrupted
+from multinav.interrupts import deferred, raise_if_interrupted, reclaimed
 
 #: Seconds a cluster given by --address has to accept a connection and answer it as a gRPC server.
 CONNECT_TIMEOUT = 5.0
@@ -176,7 +177,9 @@ def ray_session(address: str | None) -> Iterator[None]:
             return
         if address:
             try:
-                ray.init(address=address, log_to_driver=False)  # the cluster's own resources and dashboard settings
+                with reclaimed():  # SIGTERM and SIGHUP stay ours (multinav.interrupts)
+                    # The cluster's own resources and dashboard settings; Ray's INFO lines are not the command's.
+                    ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
             except ConnectionError as err:  # reachable, but no Ray cluster answered
                 raise ConfigError("--address", str(err).splitlines()[0]) from None
             try:
@@ -212,8 +215,9 @@ def _start_local(session: Path) -> None:
         (session / "owner.json").write_text(json.dumps({"pid": os.getpid(), "started": started,
                                                         "instance": instance}))
         try:
-            with _marked(instance):
-                ray.init(num_cpus=local_cpus(), include_dashboard=False, log_to_driver=False, _temp_dir=str(session))
+            with _marked(instance), reclaimed():  # SIGTERM and SIGHUP stay ours (multinav.interrupts)
+                ray.init(num_cpus=local_cpus(), include_dashboard=False, log_to_driver=False, _temp_dir=str(session),
+                         logging_level=logging.WARNING)  # not its "Started a local Ray instance": ours are the lines
             return
         except Exception as err:  # Ray raises a bare Exception for it
             if STARTUP_TIMEOUT not in str(err):

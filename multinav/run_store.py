@@ -25,7 +25,7 @@ from pathlib import Path
 import yaml
 
 from multinav.config import check, to_dict
-from multinav.evaluation import atomic_write_text
+from multinav.evaluation import TEMPORARY_NAME, atomic_write_text
 from multinav.experiment import ExperimentConfig
 from multinav.hierarchy import run_hierarchy
 from multinav.run_record import check_made_by, map_hashes, read_run_record, run_identity
@@ -134,11 +134,20 @@ def train_run(exp: ExperimentConfig, seed: int, origin: dict, report=lambda row:
     with run_lock(exp.run_dir(seed)):
         if is_finished(exp, seed):  # finished by the command whose lock this one waited for
             return read_json(exp.run_dir(seed) / "finished.json", run_remedy(exp.run_dir(seed)))
+        remove_temporary_files(exp.run_dir(seed))
         if (exp.run_dir(seed) / "run.yaml").exists():
             note_resume(exp, seed, origin)
         else:
             write_run_record(exp, seed, origin)
         return run_one(exp, seed, report=report)
+
+
+def remove_temporary_files(run_dir: Path) -> None:
+    """The temporary files of atomic writes that a killed process left in the run (SIGKILL gives it no time to
+    remove them); under the run's lock no write of another process is in flight."""
+    for path in run_dir.rglob(".*.tmp"):
+        if path.is_file() and TEMPORARY_NAME.fullmatch(path.name):
+            path.unlink()
 
 
 def run_label(exp: ExperimentConfig, seed: int) -> str:

@@ -372,7 +372,7 @@ def test_a_checkpoint_without_checksums_is_damaged_and_passed_over(tmp_path, mon
     assert "intact: checkpoint_000000200" in err
 
     notices = []
-    exp = load_experiment(str(run / "run.yaml"))
+    exp = load_experiment(str(run / "run.yaml"), out="out")  # where it was made
     run_one(exp, 0, report=lambda row: notices.append(row["message"]) if row.get("event") == "notice" else None)
     assert notices == [f"damaged checkpoint {newest / 'meta.json'}: records no checksums to verify the checkpoint's "
                        "files against; resuming from checkpoint_000000200"]

@@ -82,7 +82,7 @@ def test_workers_write_what_each_run_writes_alone_and_no_ray_starts(tmp_path):
     assert "Ray" not in stderr and not (tmp_path / "ray").exists()
     for seed in range(3):
         files = run_files(tmp_path / "out/rooms4-shaped" / f"seed{seed}")
-        assert len(files) == 9 and files == alone(tmp_path / "alone", ROOMS4, seed)
+        assert len(files) == 11 and files == alone(tmp_path / "alone", ROOMS4, seed)
 
 
 def test_ctrl_c_exits_130_ends_the_workers_and_the_same_command_resumes(tmp_path):

@@ -157,7 +157,8 @@ def test_overrides_get_their_own_run_directory_named_by_them(tmp_path):
     assert a.run_dir(0).parent.name.startswith("rooms4-shaped+") and a.run_dir(0) != b.run_dir(0)
     assert a.overrides == TINY  # placement keys (out) are not overrides
     write_run_record(a, 0, provenance())
-    again = load_experiment(str(a.run_dir(0) / "run.yaml"))  # re-running a run.yaml finds its own directory
+    # Re-running a run.yaml under the out it was made in finds its own directory.
+    again = load_experiment(str(a.run_dir(0) / "run.yaml"), out=str(tmp_path))
     assert again.run_dir(0) == a.run_dir(0) and again.overrides == TINY
 
 
