@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -19,7 +20,6 @@ from multinav.config import (INT64_LIMIT, MAX_EVALUATION_EPISODES, ConfigError, 
                              check_writable_dir)
 
 EXIT_BAD_INPUT = 2
-EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command ended by Ctrl-C
 
 
 class _Parser(argparse.ArgumentParser):
@@ -146,7 +146,8 @@ def cmd_reproduce(args) -> int:
 def cmd_analyze(args) -> int:
     from multinav.analysis import analyze_command
 
-    return analyze_command(args.what, args.runs, args.window, args.episodes, args.step)
+    return analyze_command(args.what, args.runs, args.window, args.episodes, args.step, args.gamma,
+                           args.fill_unvisited)
 
 
 def cmd_bench(args) -> int:
@@ -269,9 +270,9 @@ def build_parser() -> argparse.ArgumentParser:
     analyze = sub.add_parser("analyze", help="measurements on runs (potential: learned vs exact V*; episodes: "
                              "goal and sink episodes over training; support: replay data near each member's "
                              "greedy route)")
-    analyze.add_argument("what", choices=["potential", "episodes", "support"], help="potential: how informative "
-                         "the upper level's V̂* was as the potential of the bottom level (against the exact V* of its "
-                         "model); episodes: the bottom level's training episodes that reached the goal or the "
+    analyze.add_argument("what", choices=["potential", "episodes", "support"], help="potential: how close "
+                         "the upper level's V̂* was, as the potential of the bottom level, to the exact V* of its "
+                         "model (of a tabular bottom level: its own V̂*); episodes: the bottom level's training episodes that reached the goal or the "
                          "failure sink, per window of level steps; support: at a deep run's newest checkpoint, the "
                          "replay rows near the states each member's greedy episodes visit")
     analyze.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories (<out>/<exp>/seed<S>); "
@@ -281,6 +282,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "evaluation's at the checkpoint's step first)")
     analyze.add_argument("--step", type=int, default=None, help="support: the checkpoint of this level step (default: "
                          "the newest)")
+    analyze.add_argument("--gamma", type=float, default=None, help="potential, a run whose bottom level is tabular: "
+                         "the γ of the shaping term (default: the level's own)")
+    analyze.add_argument("--fill-unvisited", default=None, metavar="LEVEL", help="potential, a run whose bottom "
+                         "level is tabular: measure its V̂* as shaping.fill_unvisited: LEVEL would hand it down")
     analyze.set_defaults(func=cmd_analyze)
 
     bench = sub.add_parser("bench", help="throughput against a baseline measured in the same run")
@@ -314,8 +319,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {names or 'output'}: {err.strerror or err}", file=sys.stderr)
             return EXIT_BAD_INPUT
         except KeyboardInterrupt:
-            print("interrupted: finished runs are kept; the same command resumes the others", file=sys.stderr)
-            return EXIT_INTERRUPTED
+            signum = interrupts.received()
+            how = "" if signum == signal.SIGINT else f" ({signum.name})"
+            print(f"interrupted{how}: finished runs are kept; the same command resumes the others", file=sys.stderr)
+            return 128 + signum  # as a shell reports a command a signal ended: 130 (Ctrl-C), 143, 129
         except RayStartError as err:
             print(f"error: {err}", file=sys.stderr)
             return 1

@@ -6,18 +6,22 @@ training episodes that reached the goal and those that entered the automaton's f
 that ended in it. A total over the whole run hides what it shows: e.g. goal episodes that rise while ε is large and
 stop as it decays.
 
-``potential``: how informative the potential handed down to a level was.
+``potential``: how close the potential handed down to a level was to the exact optimal value it estimates.
 
-For a finished run whose bottom level is shaped by an upper tabular level, compare the learned V̂* of that upper
-level (the passive learner's max-Q, what Φ = V̂*∘φ used) with the exact V* of its known model (value iteration,
-the upper level's γ):
+For a finished run whose bottom level is shaped by an upper tabular level, the potential is that level's V̂* as the
+run used it (the passive learner's max-Q, or the exact V* with ``shaping.value: exact``, with the upper level's V̂*
+where the learner never went under ``shaping.fill_unvisited``); for a run whose bottom level is tabular, the
+potential it would hand down (its own V̂*). Against the exact V* of the level's known model (value iteration, the
+level's γ):
 
-* at the bottom level's start (its start cell in the automaton's initial state);
-* along the optimal route: the upper states the exact-optimal policy visits from the start, weighted by their
-  expected visits within the time limit: the share of that weight where V̂* is exactly 0 (the learner never
-  valued the state: crossing into it costs the lower agent a shaping penalty −Φ(s)) and the weighted mean of V̂*/V*;
-* per automaton state: the share of upper states with V* > 0 where V̂* is 0 (the "cliffs" of a learned potential;
-  the exact V* has none).
+* at the start (the bottom level's start cell in the automaton's initial state);
+* along the optimal route: the states the exact-optimal policy visits from the start, weighted by their expected
+  visits within the time limit: the share of that weight where V̂* is exactly 0 (the learner never valued the
+  state: crossing into it costs the lower agent a shaping penalty −Φ(s)) and the weighted mean of V̂*/V*;
+* over the reachable states with V* > 0, overall and per automaton state (:mod:`multinav.potential_quality`): the
+  error of the shaping term F = γE[Φ(s′)] − Φ(s) each state and action gets (γ: the one the run shaped with; the
+  level's own for a tabular bottom level), the value error, the share within 10% of V*, Spearman's rank
+  correlation, and the share where V̂* is 0 (the "cliffs" of a learned potential; the exact V* has none).
 
 ``support``: whether each member's greedy policy stays where its replay buffer has data. At a deep run's newest
 checkpoint (or the one of ``--step``), each member (active and passive with shaping, the single one without) plays
@@ -30,6 +34,7 @@ error at work; the active learner's own route is covered by construction.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +42,9 @@ import numpy as np
 from multinav.config import check
 from multinav.envs.factory import make_env
 from multinav.evaluation import read_csv
-from multinav.hierarchy import load_finished_level
+from multinav.hierarchy import filled_upper, load_finished_level
+from multinav.levels import is_deep
+from multinav.potential_quality import potential_quality
 from multinav.run_record import load_run
 from multinav.mappings import make_mapping
 from multinav.metrics import run_episodes
@@ -62,62 +69,99 @@ def optimal_occupancy(model, policy: np.ndarray) -> np.ndarray:
     return visits
 
 
-def potential_strength(run_dir: str | Path) -> dict:
-    """The comparison above for one run (see the module docstring)."""
+def potential_strength(run_dir: str | Path, gamma: float | None = None, fill_unvisited: str | None = None) -> dict:
+    """The comparison above for one run (see the module docstring). For a run whose bottom level is tabular,
+    ``gamma`` (the γ of F; default the level's own) and ``fill_unvisited`` (a level of the run) measure it as a
+    level below would be shaped with ``shaping.gamma`` and ``shaping.fill_unvisited``."""
 
     run_dir = Path(run_dir)
     check((run_dir / "run.yaml").is_file(), str(run_dir), "not a run directory (no run.yaml)")
     exp = load_run(run_dir / "run.yaml")
     bottom = exp.levels[-1]
     names = [level.name for level in exp.levels]
-    check(bottom.shaping is not None and bottom.shaping.source in names, str(run_dir),
-          "its bottom level is not shaped by an upper level of the same run")
-    upper_cfg = exp.levels[names.index(bottom.shaping.source)]
-    upper = load_finished_level(run_dir, upper_cfg)
-    check(upper is not None and upper.value is not None, str(run_dir), f"level {upper_cfg.name!r} has not finished")
-    model = upper.env.model
-    v_star, q_star = value_iteration(model, upper_cfg.algorithm.gamma)
-    v_hat = upper.value
-    lower_env = make_env(bottom.env, bottom.task, f"levels.{bottom.name}")
-    mapping = make_mapping(bottom.env.kind, lower_env, upper.kind, upper.env, f"levels.{bottom.name}.shaping")
-    start_obs, _ = lower_env.reset(seed=0)
-    start = upper.env.state_id(mapping(start_obs))
+    # A deep bottom level: the potential it was shaped with; a tabular one: its own V̂*, as it would hand it down.
+    shaped = is_deep(bottom) and bottom.shaping is not None and bottom.shaping.source in names
+    check(shaped or not is_deep(bottom), str(run_dir),
+          "its bottom level is neither tabular nor shaped by an upper level of the same run")
+    for flag, value in (("--gamma", gamma), ("--fill-unvisited", fill_unvisited)):
+        check(value is None or not shaped, flag, f"{run_dir}: its deep level is shaped as its shaping section "
+              "says; the flag is for a run whose bottom level is tabular")
+    check(gamma is None or 0.0 < gamma <= 1.0, "--gamma", f"must be in (0, 1], got {gamma}")
+    check(fill_unvisited is None or fill_unvisited in names[:-1], "--fill-unvisited",
+          f"{run_dir} has no upper level {fill_unvisited!r} (levels: {', '.join(names)})")
+    source_cfg = exp.levels[names.index(bottom.shaping.source)] if shaped else bottom
+    source = load_finished_level(run_dir, source_cfg)
+    check(source is not None and source.value is not None, str(run_dir),
+          f"level {source_cfg.name!r} has not finished")
+    model = source.env.model
+    v_star, q_star = value_iteration(model, source_cfg.algorithm.gamma)
+    if shaped and bottom.shaping.value == "exact":
+        source = replace(source, value=v_star)
+    fill_unvisited = bottom.shaping.fill_unvisited if shaped else fill_unvisited
+    if fill_unvisited is not None:
+        fill_cfg = exp.levels[names.index(fill_unvisited)]
+        fill = load_finished_level(run_dir, fill_cfg)
+        check(fill is not None, str(run_dir), f"level {fill_cfg.name!r} has not finished")
+        source = filled_upper(source, fill, f"levels.{bottom.name}.shaping" if shaped else "--fill-unvisited")
+    if shaped:
+        gamma = bottom.algorithm.gamma if bottom.shaping.gamma is None else bottom.shaping.gamma
+        lower_env = make_env(bottom.env, bottom.task, f"levels.{bottom.name}")
+        mapping = make_mapping(bottom.env.kind, lower_env, source.kind, source.env, f"levels.{bottom.name}.shaping")
+        start = source.env.state_id(mapping(lower_env.reset(seed=0)[0]))
+    else:
+        gamma = source_cfg.algorithm.gamma if gamma is None else gamma
+        start = int(np.argmax(model.start))
+    v_hat = source.value
     visits = optimal_occupancy(model, greedy_policy(q_star))
     on_route = (visits > 0) & (v_star > 0)
     weight = visits[on_route] / visits[on_route].sum()
-    n_q = upper.env.task.dfa.n_states
-    automaton = np.arange(model.n_states) % n_q
-    per_q = {}
-    for q in range(n_q):
-        valued = (automaton == q) & (v_star > 0)
-        if valued.any():
-            per_q[upper.env.task.dfa.state_names[q]] = float((v_hat[valued] == 0).mean())
-    return {"run": str(run_dir), "upper_level": upper_cfg.name, "start_state": int(start),
+    dfa = source.env.task.dfa
+    quality = potential_quality(model, v_hat, v_star, gamma, dfa.n_states, dfa.state_names)
+    return {"run": str(run_dir), "level": source_cfg.name, "start_state": int(start),
             "v_hat_start": float(v_hat[start]), "v_star_start": float(v_star[start]),
             "route_zero_share": float(weight[v_hat[on_route] == 0].sum()),
-            "route_ratio": float((weight * v_hat[on_route] / v_star[on_route]).sum()),
-            "zero_share_by_automaton_state": per_q}
+            "route_ratio": float((weight * v_hat[on_route] / v_star[on_route]).sum()), **quality}
 
 
-def potential_report(runs: list[str]) -> str:
-    """A markdown table of :func:`potential_strength` for several runs, and the mean over them."""
-    results = [potential_strength(run) for run in runs]
-    names = list(results[0]["zero_share_by_automaton_state"])
-    head = ("| run | V̂*(start) | V*(start) | optimal route: share with V̂* = 0 | optimal route: mean V̂*/V* | "
-            + " | ".join(f"V̂* = 0 in {q}" for q in names) + " |")
-    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+#: The columns of the overall table: (heading, key, format).
+_OVERALL = (("V̂*(start)", "v_hat_start", "{:.3f}"), ("V*(start)", "v_star_start", "{:.3f}"),
+            ("optimal route: share with V̂* = 0", "route_zero_share", "{:.0%}"),
+            ("optimal route: mean V̂*/V*", "route_ratio", "{:.2f}"),
+            ("shaping-term error", "shaping_term_error", "{:.3f}"), ("value error", "value_error", "{:.3f}"),
+            ("within 10% of V*", "within_10pc", "{:.0%}"), ("Spearman", "spearman", "{:.3f}"),
+            ("V̂* = 0", "zero_share", "{:.0%}"))
 
-    def line(label: str, rows: list[dict]) -> str:
-        mean = lambda key: float(np.mean([r[key] for r in rows]))  # noqa: E731
-        per_q = [float(np.mean([r["zero_share_by_automaton_state"].get(q, np.nan) for r in rows])) for q in names]
-        return (f"| {label} | {mean('v_hat_start'):.3f} | {mean('v_star_start'):.3f} | "
-                f"{100 * mean('route_zero_share'):.0f}% | {mean('route_ratio'):.2f} | "
-                + " | ".join(f"{100 * v:.0f}%" for v in per_q) + " |")
 
+def potential_report(runs: list[str], gamma: float | None = None, fill_unvisited: str | None = None) -> str:
+    """Two markdown tables of :func:`potential_strength` for several runs, and the mean over them: the measures
+    overall, then the shaping-term error and the share of V̂* = 0 per automaton state."""
+    results = [potential_strength(run, gamma, fill_unvisited) for run in runs]
     for r in results:
-        lines.append(line(Path(r["run"]).name if Path(r["run"]).name.startswith("seed") else r["run"], [r]))
-    if len(results) > 1:
-        lines.append(line(f"mean of {len(results)}", results))
+        r.update(r.pop("overall"))
+    names = list(dict.fromkeys(q for r in results for q in r["by_automaton_state"]))
+    label = lambda r: "/".join(Path(r["run"]).parts[-2:])  # noqa: E731  (<experiment>/seed<S>)
+    rows = [(label(r), [r]) for r in results] + ([(f"mean of {len(results)}", results)] if len(results) > 1 else [])
+
+    def mean(group, get) -> float:  # over the runs where the measure is defined (Spearman of a constant Φ is not)
+        values = np.array([get(r) for r in group], dtype=float)
+        return float(values[~np.isnan(values)].mean()) if (~np.isnan(values)).any() else float("nan")
+
+    head = "| run | " + " | ".join(h for h, _, _ in _OVERALL) + " |"
+    lines = [f"Potential from level {results[0]['level']!r}, over its reachable states with V* > 0:", "",
+             head, "|" + "---|" * (head.count("|") - 1)]
+    for name, group in rows:
+        lines.append(f"| {name} | " + " | ".join(fmt.format(mean(group, lambda r, k=key: r[k]))
+                                                 for _, key, fmt in _OVERALL) + " |")
+    head = "| run | " + " | ".join(f"{q}: shaping-term error / V̂* = 0" for q in names) + " |"
+    lines += ["", "Per automaton state (reachable states with V* > 0):", "", head, "|" + "---|" * (head.count("|") - 1)]
+    nan = {"shaping_term_error": np.nan, "zero_share": np.nan}
+    for name, group in rows:
+        cells = []
+        for q in names:
+            err = mean(group, lambda r: r["by_automaton_state"].get(q, nan)["shaping_term_error"])
+            zero = mean(group, lambda r: r["by_automaton_state"].get(q, nan)["zero_share"])
+            cells.append(f"{err:.3f} / {zero:.0%}")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -241,7 +285,7 @@ def support_report(runs: list[str], episodes: int, step: int | None = None) -> s
 
 
 def analyze_command(what: str, runs: list[str], window: int = 100_000, episodes: int = 10,
-                    step: int | None = None) -> int:
+                    step: int | None = None, gamma: float | None = None, fill_unvisited: str | None = None) -> int:
     check(what in ("potential", "episodes", "support"), "analyze",
           f"unknown analysis {what!r} (known: potential, episodes, support)")
     check(bool(runs), f"analyze {what}", "give at least one run directory")
@@ -249,7 +293,9 @@ def analyze_command(what: str, runs: list[str], window: int = 100_000, episodes:
     check(episodes > 0, "--episodes", f"must be > 0, got {episodes}")
     for run in runs:
         check(Path(run).is_dir(), run, "no such run directory")
-    reports = {"potential": lambda: potential_report(runs), "episodes": lambda: episodes_report(runs, window),
+    for flag, value in (("--gamma", gamma), ("--fill-unvisited", fill_unvisited)):
+        check(value is None or what == "potential", flag, "is for analyze potential")
+    reports = {"potential": lambda: potential_report(runs, gamma, fill_unvisited), "episodes": lambda: episodes_report(runs, window),
                "support": lambda: support_report(runs, episodes, step)}
     print(reports[what](), end="")
     return 0

@@ -398,6 +398,7 @@ class ShapingConfig:
     gamma: float | None = None  # discount of the shaping term F = γΦ(s') − Φ(s); null = the level's own γ
     value: typing.Literal["passive", "exact"] = "passive"  # upper V̂*: the passive learner's max-Q, or exact V*
     different_map: bool = False  # the upper level's map differs from this level's on purpose (else an error)
+    fill_unvisited: str | None = None  # an upper level whose V̂* gives Φ where the source level never visited
 
     def validate(self, where: str) -> None:
         # γ ≤ 0 or > 1 (or NaN) is no discount: F = γΦ(s') − Φ(s) would reward standing still or running away.

@@ -60,6 +60,12 @@ class ExperimentConfig:
                 check(level.shaping.source in names[:i] and not is_deep(self.levels[names.index(
                     level.shaping.source)]), f"levels.{level.name}.shaping.value",
                       "exact needs a tabular upper level of this experiment (its model and γ)")
+            if level.shaping is not None and level.shaping.fill_unvisited is not None:
+                fill, where_fill = level.shaping.fill_unvisited, f"levels.{level.name}.shaping.fill_unvisited"
+                check(fill in names[:i] and not is_deep(self.levels[names.index(fill)]), where_fill,
+                      f"{fill!r} is not a tabular level above this one")
+                check(fill != level.shaping.source, where_fill, "names the level the potential comes from")
+                check(level.shaping.value == "passive", where_fill, "the exact V* has no unvisited state")
             if level.shaping is not None and level.shaping.source not in names[:i]:
                 check(level.shaping.source not in names, f"levels.{level.name}.shaping.from",
                       f"level {level.shaping.source!r} is not above this level")

@@ -37,6 +37,8 @@ class TrainedLevel:
     steps: int
     step_offset: int  # training steps of the levels it depends on (its own total_step shift)
 
+    visits: np.ndarray | None = None  # training steps from each state (tabular learners that sample transitions)
+
     @property
     def cumulative_steps(self) -> int:
         """The shift of a level shaped by this one: every step spent on the levels above it."""
@@ -55,8 +57,9 @@ def load_finished_level(run_dir: Path, level: LevelConfig) -> TrainedLevel | Non
     if info is None:
         return None
     value = np.load(models / "value.npy") if info["value"] else None
+    visits = np.load(models / "visits.npy") if "visits.npy" in info["checksums"] else None
     return TrainedLevel(level.env.kind, make_env(level.env, level.task, f"levels.{level.name}"), value, info["steps"],
-                        info["step_offset"])
+                        info["step_offset"], visits)
 
 
 def load_run_level(path: str, where: str) -> TrainedLevel:
@@ -90,6 +93,9 @@ def check_levels(exp: ExperimentConfig) -> None:
                   f"{where}.env.map", f"differs from the map of the level shaping it ({src}); set "
                   f"shaping.different_map: true if the mapping between the two maps is intended")
             make_mapping(level.env.kind, env, upper[0], upper[1], f"{where}.shaping")
+            fill = level.shaping.fill_unvisited
+            if fill is not None:
+                make_mapping(upper[0], upper[1], level_kind(exp, fill), envs[fill], f"{where}.shaping.fill_unvisited")
 
 
 def level_kind(exp: ExperimentConfig, name: str) -> str:
@@ -116,6 +122,8 @@ def run_hierarchy(exp: ExperimentConfig, seed: int, report: Callable[[dict], Non
                 offset = upper.cumulative_steps  # the paper's shifted curves: the steps spent above count
                 if level.shaping.value == "exact":
                     upper = _exact_upper(upper, exp, src)
+                if level.shaping.fill_unvisited is not None:
+                    upper = filled_upper(upper, trained[level.shaping.fill_unvisited], f"{where}.shaping")
                 mapping = make_mapping(level.env.kind, env_factory(), upper.kind, upper.env, f"{where}.shaping")
                 potential = make_potential(mapping, upper.env, upper.value)
             logs, models = level_dirs(run_dir, level.name)
@@ -139,3 +147,19 @@ def _exact_upper(upper: TrainedLevel, exp: ExperimentConfig, source: str) -> Tra
     gamma = next(level.algorithm.gamma for level in exp.levels if level.name == source)
     v_star, _ = value_iteration(upper.env.model, gamma)
     return TrainedLevel(upper.kind, upper.env, v_star, upper.steps, upper.step_offset)
+
+
+def filled_upper(upper: TrainedLevel, fill: TrainedLevel, where: str) -> TrainedLevel:
+    """``shaping.fill_unvisited``: ``upper`` with V̂* replaced, at each state its learner never visited, by the
+    ``fill`` level's V̂* at that state's image (e.g. the abstract level's V̂*(room, q) for a grid cell). A learner
+    values only the states it visited: elsewhere its V̂* is 0, a cliff that shaping turns into a penalty for
+    entering those states."""
+    check(upper.visits is not None, f"{where}.fill_unvisited",
+          "the level the potential comes from has no visit record (only Q-learning levels keep one)")
+    check(upper.visits.shape == upper.value.shape, f"{where}.fill_unvisited",
+          f"the visit record has shape {upper.visits.shape}, the value table {upper.value.shape}")
+    mapping = make_mapping(upper.kind, upper.env, fill.kind, fill.env, f"{where}.fill_unvisited")
+    filled = upper.value.copy()
+    for s in np.flatnonzero(upper.visits == 0):
+        filled[s] = fill.value[fill.env.state_id(mapping(upper.env.observation(s)))]
+    return TrainedLevel(upper.kind, upper.env, filled, upper.steps, upper.step_offset, upper.visits)

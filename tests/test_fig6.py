@@ -96,8 +96,12 @@ def test_reproduce_a_deep_figure_then_analyze_its_potential(tmp_path, monkeypatc
 
     assert main(["analyze", "potential", "runs/tiny-dqn-shaped/seed0", "runs/tiny-dqn-shaped/seed1"]) == 0
     report = capsys.readouterr().out.splitlines()
-    assert report[0].startswith("| run | V̂*(start) | V*(start)") and len(report) == 5  # 2 seeds and their mean
-    v_hat, v_star = (float(v) for v in report[2].split("|")[2:4])
+    assert report[0] == "Potential from level 'grid', over its reachable states with V* > 0:"
+    assert report[2].startswith("| run | V̂*(start) | V*(start)")
+    overall = report[2:report.index("", 2)]
+    assert [row.split(" | ")[0] for row in overall[2:]] == ["| tiny-dqn-shaped/seed0", "| tiny-dqn-shaped/seed1",
+                                                             "| mean of 2"]
+    v_hat, v_star = (float(v) for v in report[4].split("|")[2:4])
     assert v_star == round(0.9 ** 2, 3)  # 3 cells up to the goal row, no failures: reward on the 3rd step
     assert 0 < v_hat <= v_star + 1e-9
 
