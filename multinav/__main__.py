@@ -16,6 +16,7 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # the nets and tables here are tiny: threads only add overhead
 
 from multinav import interrupts  # noqa: E402
+from multinav.environment import check_environment  # noqa: E402
 from multinav.config import (INT64_LIMIT, MAX_EVALUATION_EPISODES, ConfigError,  # noqa: E402
                              check_writable_dir)
 
@@ -58,13 +59,13 @@ def _check_count(value: int, flag: str, limit: int) -> None:
         raise ConfigError(flag, f"must be in [1, {limit}], got {value}")
 
 
-def _check_outputs(out: str, where: str, address: str | None) -> None:
-    """Before anything is written: the output root is writable and the cluster, if any, answers."""
-    check_writable_dir(out, where)
-    if address is not None:  # an empty one too: it is refused, not taken as "none"
-        from multinav.ray_session import check_address
+def _check_outputs(out: str, where: str, address: str | None, local_ray: bool) -> None:
+    """Before anything is written: the output root is writable, and the cluster, if any, answers, else the local
+    Ray instance, if one is started, fits its directory."""
+    from multinav.ray_session import check_ray
 
-        check_address(address)
+    check_writable_dir(out, where)
+    check_ray(address, local_ray)
 
 
 def _check_seed(seed: int | None) -> None:
@@ -95,11 +96,11 @@ def _experiment_from_args(args):
 
 def cmd_train(args) -> int:
     from multinav.hierarchy import check_levels
-    from multinav.runs import run_experiment, summary_table
+    from multinav.runs import has_deep_level, run_experiment, summary_table
 
     exp = _experiment_from_args(args)
     check_levels(exp)
-    _check_outputs(exp.out, "--out" if args.out is not None else "out", args.address)
+    _check_outputs(exp.out, "--out" if args.out is not None else "out", args.address, has_deep_level(exp))
     results = run_experiment(exp, address=args.address)
     print(summary_table(exp))
     failed = len(exp.run_seeds) - len(results)
@@ -134,9 +135,10 @@ def cmd_tune(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
+    from multinav.figures import DEEP_FIGURES
     from multinav.reproduce import reproduce
 
-    _check_outputs(args.out, "--out", args.address)
+    _check_outputs(args.out, "--out", args.address, args.figure in DEEP_FIGURES)
     if args.figures is not None:
         check_writable_dir(args.figures, "--figures")
     _check_seed(args.seed)
@@ -305,6 +307,7 @@ def main(argv: list[str] | None = None) -> int:
     with interrupts.command():
         try:
             args = build_parser().parse_args(argv)
+            check_environment()
             _check_paths(args)
             code = args.func(args)
             interrupts.raise_if_interrupted()  # a Ctrl-C whose KeyboardInterrupt was lost on the way still counts

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Iterator
 
 from multinav.config import ConfigError
+from multinav.environment import check_ray_temp
 from multinav.interrupts import deferred, raise_if_interrupted, reclaimed
 
 #: Seconds a cluster given by --address has to accept a connection and answer it as a gRPC server.
@@ -48,7 +49,8 @@ class RayStartError(RuntimeError):
 
 
 def temp_root() -> Path:
-    return Path(os.environ.get("MULTINAV_RAY_TEMP") or f"/tmp/multinav-ray-{os.getuid()}")
+    """``$MULTINAV_RAY_TEMP`` (checked by :mod:`multinav.environment`), else the default; absolute, as Ray wants."""
+    return Path(os.environ.get("MULTINAV_RAY_TEMP") or f"/tmp/multinav-ray-{os.getuid()}").absolute()
 
 
 def local_cpus() -> int:
@@ -60,6 +62,15 @@ def local_cpus() -> int:
 
 
 # ====================================================================================================== --address
+def check_ray(address: str | None, local: bool = True) -> None:
+    """Before anything is written: the cluster at ``address`` answers (an empty one too is checked, and refused, not
+    taken as "none"), else the local instance, if ``local`` (one is started), fits its directory."""
+    if address is not None:
+        check_address(address)
+    elif local:
+        check_ray_temp(temp_root())
+
+
 def check_address(address: str) -> None:
     """One-line error, within :data:`CONNECT_TIMEOUT`, if no Ray cluster answers at ``address``; checked before
     anything is written. ``ray.init`` would retry for minutes, on an address where nothing listens as well as on one
@@ -188,6 +199,7 @@ def ray_session(address: str | None) -> Iterator[None]:
             finally:
                 ray.shutdown()
             return
+        check_ray_temp(temp_root())
         session = temp_root() / str(os.getpid())
         try:
             clean_stale_sessions()

@@ -78,7 +78,7 @@ def _trial(config: dict, plan: dict) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.chdir(plan["cwd"])  # Tune starts trials in their own directory; user code may expect the caller's
     runs = plan["trials"][trial_key(config)]
-    batched = len(runs) > 1 and _is_deep(from_dict(ExperimentConfig, plan["experiments"][runs[0][0]], ""))
+    batched = len(runs) > 1 and has_deep_level(from_dict(ExperimentConfig, plan["experiments"][runs[0][0]], ""))
     failures = []
     jobs = []
     for name, seed in runs:
@@ -156,7 +156,7 @@ def run_experiments(exps: list[ExperimentConfig], address: str | None = None, lo
         progress = Progress(len(pending), log)
         here, trials = [], []
         for item in pending:
-            (here if address is None and trial_configs is None and not _is_deep(item[0]) else trials).append(item)
+            (here if address is None and trial_configs is None and not has_deep_level(item[0]) else trials).append(item)
         if here:
             local_runs.run_local(here, min(limits, default=None), provenance(), progress)
         if trials:
@@ -167,7 +167,7 @@ def run_experiments(exps: list[ExperimentConfig], address: str | None = None, lo
                        for s in exp.run_seeds if is_finished(exp, s)] for exp in exps}
 
 
-def _is_deep(exp: ExperimentConfig) -> bool:
+def has_deep_level(exp: ExperimentConfig) -> bool:
     return any(is_deep(level) for level in exp.levels)
 
 
@@ -178,7 +178,7 @@ def group_runs(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int)
     the trial start-up a handful of times."""
     deep: dict[int, list[tuple]] = {}
     for item in pending:
-        if _is_deep(item[0]):
+        if has_deep_level(item[0]):
             deep.setdefault(id(item[0]), []).append(item)
     per_experiment = [[items[i:i + items[0][0].seeds_per_trial] for i in range(0, len(items),
                                                                            items[0][0].seeds_per_trial)]
@@ -187,7 +187,7 @@ def group_runs(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int)
     # two for each one of an arm of 5), so that a figure stopped half way has every arm at the same share of its seeds.
     order = sorted((k / len(trials), e, k) for e, trials in enumerate(per_experiment) for k in range(len(trials)))
     batches = [per_experiment[e][k] for _, e, k in order]
-    tabular = [item for item in pending if not _is_deep(item[0])]
+    tabular = [item for item in pending if not has_deep_level(item[0])]
     n_groups = min(4 * max_concurrent, -(-len(tabular) // 3))
     return batches + [tabular[g::n_groups] for g in range(n_groups)]
 
@@ -217,7 +217,7 @@ def _run_trials(pending: list[tuple[ExperimentConfig, int]], max_concurrent: int
         else:
             groups = [[item] for item in pending]
             configs = [trial_configs[(exp.name, seed)] for exp, seed in pending]
-        deep = any(_is_deep(exp) for exp, _ in pending)
+        deep = any(has_deep_level(exp) for exp, _ in pending)
         plan = {"cwd": os.getcwd(), "provenance": provenance(deep=deep),
                 "experiments": {exp.name: to_dict(exp) for exp, _ in pending},
                 "trials": {trial_key(c): [(exp.name, seed) for exp, seed in g] for c, g in zip(configs, groups)}}

@@ -34,7 +34,7 @@ from multinav.experiment import ExperimentConfig, check_settable, load_experimen
 from multinav.figures import REPOSITORY, in_repository
 from multinav.hierarchy import check_levels
 from multinav.metrics import first_step, gap_area, relative_gap, within_tolerance
-from multinav.ray_session import check_address
+from multinav.ray_session import check_ray
 from multinav.run_store import is_finished
 from multinav.runs import run_experiments
 
@@ -213,8 +213,7 @@ def tune_command(path: str, address: str | None = None, out: str | None = None, 
     name, cfg, points = load_tune(path, out, overrides)
     root = Path(points[0][1].out)
     check_writable_dir(root, "--out" if out is not None else f"{path}: out")
-    if address is not None:
-        check_address(address)
+    check_ray(address)
     exps = [exp for _, exp in points]
     print(f"{name}: {len(points)} grid point{'s' if len(points) != 1 else ''} × {len(cfg.seeds)} "
           f"seed{'s' if len(cfg.seeds) != 1 else ''} = {len(points) * len(cfg.seeds)} runs; "
