@@ -43,7 +43,7 @@ from multinav.config import check
 from multinav.envs.factory import make_env
 from multinav.evaluation import read_csv
 from multinav.hierarchy import filled_upper, load_finished_level
-from multinav.levels import is_deep
+from multinav.levels import first_logged_step, is_deep
 from multinav.potential_quality import potential_quality
 from multinav.run_record import load_run
 from multinav.mappings import make_mapping
@@ -186,11 +186,18 @@ def episodes_report(runs: list[str], window: int) -> str:
     for run in runs:
         run_dir = Path(run)
         check((run_dir / "run.yaml").is_file(), str(run_dir), "not a run directory (no run.yaml)")
-        level = load_run(run_dir / "run.yaml").levels[-1].name
-        path = run_dir / "logs" / level / "episodes.csv"
-        check(path.is_file(), str(path), "no episode log: has the level started and reached a checkpoint?")
+        level = load_run(run_dir / "run.yaml").levels[-1]
+        check(is_deep(level), str(run_dir), f"its bottom level {level.name!r} is tabular, whose episode log "
+              "records lengths and returns, not goal or sink episodes: analyze episodes reads a deep level's")
+        path = run_dir / "logs" / level.name / "episodes.csv"
+        finished = (run_dir / "finished.json").is_file()
+        check(path.is_file() or not finished, str(run_dir), f"damaged: finished, but without "
+              f"{path.relative_to(run_dir)}; delete the run's directory to retrain it")
+        check(path.is_file(), str(run_dir), f"not logged yet: level {level.name!r} writes its episode log with "
+              f"its first checkpoint, at level step {first_logged_step(level)}")
         rows = read_csv(path, ("step", "success", "sink"))
-        per_run.append((run_dir, episode_windows(rows, window), int(rows[-1]["step"]) if rows else 0))
+        last = int(rows[-1]["step"]) if rows else 0
+        per_run.append((run_dir, episode_windows(rows, window), last if finished else f"{last} (not finished)"))
     keys = sorted({k for _, windows, _ in per_run for k in windows})
     steps = lambda n: f"{n // 1000}k" if n and n % 1000 == 0 else str(n)  # noqa: E731
     label = lambda k: f"{steps(k * window)}–{steps((k + 1) * window)}"  # noqa: E731

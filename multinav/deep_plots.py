@@ -35,7 +35,7 @@ from multinav.config import ConfigError, check, read_yaml
 from multinav.evaluation import atomic_write_text, read_csv
 from multinav.figures import COMPARED, check_figure_run, figure_experiments
 from multinav.experiment import load_experiment
-from multinav.levels import DEEP, is_deep
+from multinav.levels import DEEP, first_logged_step, is_deep
 from multinav.metrics import SUCCESS_CRITERION, first_step, succeeded
 from multinav.plots import band, seed_runs, table_csv
 
@@ -258,7 +258,8 @@ def plot_deep_figure(figure: str, experiments: list, destination: Path, in_progr
     try:
         arms = [arm for arm in (load_arm(exp, "started" if in_progress else "all") for exp in experiments)
                 if arm is not None]
-        check(bool(arms), figure, f"no run has logged an evaluation yet under {experiments[0].out}")
+        if not arms:
+            return not_evaluated_yet(figure, experiments)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -272,6 +273,26 @@ def plot_deep_figure(figure: str, experiments: list, destination: Path, in_progr
             atomic_write_text(Path(destination) / f"{name}-comparison.md", markdown)
             atomic_write_text(Path(destination) / f"{name}-comparison.csv", table_csv(rows))
             print(f"{name}: against {BASELINES[figure]}\n{markdown}")
+    return 0
+
+
+def not_evaluated_yet(figure: str, experiments: list, directories: list[Path] | None = None) -> int:
+    """``--in-progress`` before the first evaluation is logged: the runs train as they should, so it is no error;
+    it says what it waits for, writes nothing and exits 0 (check for the figure's file to tell). No run started at
+    all is an error: nothing trains there. ``directories``: where each experiment's runs are, if not its
+    ``run_dir``."""
+    where = directories or [None] * len(experiments)
+    runs = [exp.run_dir(seed) if directory is None else directory / f"seed{seed}"
+            for exp, directory in zip(experiments, where) for seed in exp.run_seeds]
+    started = sum((run / "run.yaml").is_file() for run in runs)
+    out = Path(experiments[0].out)  # made absolute by load_experiment: shown as typed, if under the working dir
+    out = out.relative_to(Path.cwd()) if out.is_relative_to(Path.cwd()) else out
+    check(started > 0, figure, f"no run started under {out}: `python -m multinav reproduce {figure}"
+          f"{'' if out == Path('outputs') else f' --out {out}'}` trains them")  # a directory given holds runs
+    steps = sorted({first_logged_step(exp.levels[-1]) for exp in experiments})
+    print(f"{figure}: nothing drawn yet: {started} of {len(runs)} runs started, none has logged an evaluation of "
+          f"its deep level; the first are logged with its first checkpoint, at level step "
+          f"{' or '.join(map(str, steps))} (a shaped run trains its upper levels first)")
     return 0
 
 

@@ -35,6 +35,13 @@ def is_deep(level: "LevelConfig") -> bool:
     return level.algorithm.kind in DEEP
 
 
+def first_logged_step(level: "LevelConfig") -> int:
+    """The level step at which a deep level's logs first reach the disk: they are written with its checkpoints
+    (every ``checkpoint_interval`` steps and at the end), its evaluations (at step 0 and every interval) with them;
+    what ``plot --in-progress`` and ``analyze episodes`` wait for."""
+    return min(level.algorithm.checkpoint_interval, level.algorithm.total_steps)
+
+
 def _load(target: str) -> Any:
     module, name = target.split(":")
     return getattr(importlib.import_module(module), name)

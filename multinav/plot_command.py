@@ -7,7 +7,8 @@ import argparse
 from pathlib import Path
 
 from multinav.config import check
-from multinav.deep_plots import directory_experiment, load_arm, plot_deep_figure, write_deep_figure
+from multinav.deep_plots import (directory_experiment, load_arm, not_evaluated_yet, plot_deep_figure,
+                                 write_deep_figure)
 from multinav.evaluation import atomic_write_text
 from multinav.figures import DEEP_FIGURES, FIGURES, figure_experiments
 from multinav.plots import (BOOTSTRAP_RESAMPLES, RETURN_PANEL, Source, check_finished, draw, figure_sources,
@@ -36,7 +37,8 @@ def plot_command(targets: list[str], out: str | None, ci: str = "bootstrap", tol
             experiments[Path(target)] = exp = directory_experiment(Path(target)) if Path(target).is_dir() else None
             check(exp is not None, target, "not an output directory of a deep level's runs (--deep)")
         arms = [load_arm(exp, "started" if in_progress else "all", path) for path, exp in experiments.items()]
-        check(any(arms), "plot", "no run has logged an evaluation yet")
+        if not any(arms):
+            return not_evaluated_yet("plot", list(experiments.values()), list(experiments))
         name = together or "_vs_".join(path.resolve().name for path in experiments)
         write_deep_figure(f"{name}-progress" if in_progress else name, [a for a in arms if a], destination)
         return 0
@@ -91,7 +93,8 @@ def add_plot_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--in-progress", action="store_true",
                         help="a deep-level figure (or --deep) from the runs still training too, as "
                         "<figure>-progress (the table "
-                        "says up to which total_step every seed has evaluations)")
+                        "says up to which total_step every seed has evaluations; before the first is logged it says "
+                        "at which level step it comes, draws nothing and exits 0)")
     parser.add_argument("--outputs", default="outputs", metavar="DIR",
                         help="root of the run outputs, where a figure's experiments are found (default outputs)")
     parser.add_argument("--seed", type=int, metavar="S", help="a figure's runs from seed S on, as many as each "

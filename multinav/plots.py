@@ -194,6 +194,10 @@ def load_curve(source: Source, target: str, with_returns: bool = False) -> Curve
     check(directory.is_dir(), target, f"{directory}: no such directory (has {name} been trained?)")
     runs = seed_runs(directory, source.seeds)
     check(bool(runs), target, f"{directory} has no runs (seed*/)")
+    # A figure's runs were checked by check_finished, naming its reproduce command; a directory's are checked here.
+    unfinished = [run.name for run in runs if not (run / "finished.json").is_file()]
+    check(not unfinished, target, f"{directory}: {', '.join(unfinished)} not finished (no finished.json): plot "
+          "draws finished runs; the command that trains them resumes them")
     evaluations, returns, infos = [], [], []
     for run in runs:
         info = describe_run(run, target)
