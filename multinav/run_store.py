@@ -24,7 +24,7 @@ from pathlib import Path
 
 import yaml
 
-from multinav.config import check, to_dict
+from multinav.config import ConfigError, check, to_dict
 from multinav.evaluation import TEMPORARY_NAME, atomic_write_text
 from multinav.experiment import ExperimentConfig
 from multinav.hierarchy import run_hierarchy
@@ -35,7 +35,9 @@ from multinav.rllib.checkpoints import list_checkpoints, recorded_config_change
 
 
 def provenance(deep: bool = False) -> dict:
-    """Commit, uncommitted diff and package versions of the code that runs; with ``deep``, the Q-nets' kernel build."""
+    """Commit, uncommitted diff and package versions of the code that runs; with ``deep``, the Q-nets' kernel build
+    in this process (a command's: its fallback to torch's ops is warned of on the command's stderr, where a trial's
+    warning is not seen; the run record takes the training process's own, :func:`write_run_record`)."""
     repo = Path(__file__).resolve().parent.parent
     info: dict = {"python": platform.python_version()}
 
@@ -63,10 +65,18 @@ def provenance(deep: bool = False) -> dict:
 
 
 def write_run_record(exp: ExperimentConfig, seed: int, origin: dict) -> Path:
+    """``run.yaml`` of a run that starts, with ``origin`` (:func:`provenance`) and, with a deep level, what its
+    Q-nets run on in this process, the one that trains it (``kernels``: a fallback to torch's ops is recorded as
+    one, with its reason)."""
     run_dir = exp.run_dir(seed)
     record = to_dict(exp.for_seed(seed))
     sources = source_hashes(exp)
-    record["provenance"] = {**origin, "maps": map_hashes(exp), **({"sources": sources} if sources else {})}
+    kernels = {}
+    if any(is_deep(level) for level in exp.levels):
+        from multinav.rllib.per_state import kernel_build  # torch: only for experiments with a deep level
+
+        kernels = {"kernels": kernel_build()}
+    record["provenance"] = {**origin, **kernels, "maps": map_hashes(exp), **({"sources": sources} if sources else {})}
     _write_record(run_dir / "run.yaml", record)
     return run_dir
 
@@ -136,6 +146,7 @@ def train_run(exp: ExperimentConfig, seed: int, origin: dict, report=lambda row:
             return read_json(exp.run_dir(seed) / "finished.json", run_remedy(exp.run_dir(seed)))
         remove_temporary_files(exp.run_dir(seed))
         if (exp.run_dir(seed) / "run.yaml").exists():
+            check_implementation(exp, seed, read_run_record(exp.run_dir(seed) / "run.yaml"))  # as this process has it
             note_resume(exp, seed, origin)
         else:
             write_run_record(exp, seed, origin)
@@ -161,6 +172,30 @@ def check_same_run(exp: ExperimentConfig, seed: int) -> None:
     old = check_made_by(exp, seed, "use another --out or experiment name")
     if old is not None:
         check_run_files(exp, seed, old)
+        check_implementation(exp, seed, old)
+
+
+def check_implementation(exp: ExperimentConfig, seed: int, record: dict) -> None:
+    """An unfinished deep run resumes only on the implementation of the Q-nets its record names (``kernels``:
+    ``c++`` or ``torch``): their floats differ at rounding, so a run continued on the other matches neither's
+    uninterrupted run. Refused in one line naming both and why this process has its own; a record from before
+    runs named it is not checked."""
+    recorded = (record.get("provenance") or {}).get("kernels") or {}
+    if not any(is_deep(level) for level in exp.levels) or is_finished(exp, seed) or "implementation" not in recorded:
+        return
+    from multinav.rllib.per_state import kernel_build  # torch: only for experiments with a deep level
+
+    here = kernel_build(warn=False)  # refused, the error is the command's only line
+    if here["implementation"] == recorded["implementation"]:
+        return
+
+    def named(build: dict) -> str:
+        why = build.get("reason") if build["implementation"] == "torch" else build.get("compiler")
+        return f"{build['implementation']} ({why or 'not recorded'})"
+
+    raise ConfigError(str(exp.run_dir(seed) / "run.yaml"), f"made with implementation {named(recorded)}, but here "
+                      f"it would resume on {named(here)}: a run continued on another implementation matches neither's "
+                      "uninterrupted run; resume it where its implementation runs, or use another --out")
 
 
 def is_finished(exp: ExperimentConfig, seed: int) -> bool:

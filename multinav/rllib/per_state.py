@@ -25,7 +25,9 @@ v3 and v4 levels and compares their floats bit for bit. run.yaml records the bui
 The library is compiled on first use with the C++ compiler of the machine (``$CXX``, else ``c++``/``g++``/``clang++``;
 about 1 s) into ``$MULTINAV_CACHE`` (default ``~/.cache/multinav``), named by a hash of its source, flags and
 compiler, written atomically (concurrent workers may build it at once). Without a compiler, or with
-``MULTINAV_PER_STATE=torch``, torch's ops run (a warning says so once): the same maths, slower.
+``MULTINAV_PER_STATE=torch``, torch's ops run (a warning says so once): the same maths, slower, other floats at
+rounding; so run.yaml records which made a run and why (:func:`kernel_build`), and a run resumes only on its own
+(:func:`multinav.run_store.check_implementation`).
 """
 
 from __future__ import annotations
@@ -56,6 +58,8 @@ _X86_LEVELS = [("x86-64-v2", {"cx16", "lahf_lm", "popcnt", "sse4_1", "sse4_2", "
                ("x86-64-v4", {"avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl"})]
 _P, _I = ctypes.c_void_p, ctypes.c_int64
 _library: ctypes.CDLL | None | bool = False  # False: not tried yet; None: unavailable (torch path)
+_fallback: str | None = None  # why torch's ops run (the warning's, and run.yaml's, reason)
+_unwarned = False  # a fallback found by a quiet library() call, not warned of yet
 
 
 def _compiler() -> str | None:
@@ -120,9 +124,10 @@ def _build(compiler: str) -> Path:
     return target
 
 
-def library() -> ctypes.CDLL | None:
-    """The compiled kernels (built on first use), or None when torch's ops run (see the module docstring)."""
-    global _library
+def library(warn: bool = True) -> ctypes.CDLL | None:
+    """The compiled kernels (built on first use), or None when torch's ops run (see the module docstring), warned of
+    once; ``warn`` False defers the warning, so that a resume refused for its implementation is one line."""
+    global _library, _fallback, _unwarned
     if _library is False:
         reason = None
         if os.environ.get("MULTINAV_PER_STATE", "") == "torch":
@@ -147,17 +152,20 @@ def library() -> ctypes.CDLL | None:
                 lib.members_q.argtypes = [_I, _I, _P, _I, _I, _P, _P, _P, _P, _P, _P]
                 _library = lib
         if reason is not None:
-            logger.warning("multinav: the deep level's Q-nets run on torch's ops, not the C++ kernels (%s); same "
-                           "maths, its training loop about 1.5x slower", reason)
-            _library = None
+            _library, _fallback, _unwarned = None, reason, True
+    if warn and _unwarned:
+        logger.warning("multinav: the deep level's Q-nets run on torch's ops, not the C++ kernels (%s); same "
+                       "maths, its training loop about 1.5x slower", _fallback)
+        _unwarned = False
     return _library
 
 
-def kernel_build() -> dict:
-    """What the Q-nets of this process run on, for run.yaml: the compiler, its version and flags, or torch's ops."""
-    lib = library()
+def kernel_build(warn: bool = True) -> dict:
+    """What the Q-nets of this process run on, for run.yaml: the compiler, its version and flags, or torch's ops and
+    why (``warn``: as :func:`library`)."""
+    lib = library(warn)
     if lib is None:
-        return {"implementation": "torch"}
+        return {"implementation": "torch", "reason": _fallback}
     compiler = _compiler()
     return {"implementation": "c++", "compiler": compiler, "compiler_version": compiler_version(compiler),
             "flags": build_flags()}
