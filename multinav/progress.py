@@ -28,15 +28,60 @@ def failure(err: BaseException) -> tuple[str, str | None]:
 PROGRESS_INTERVAL = 2.0
 
 
+def clock(seconds: float | None) -> str:
+    """hh:mm:ss (hours past 24 too), ``?`` while unknown."""
+    if seconds is None or seconds != seconds or seconds == math.inf:
+        return "?"
+    seconds = round(seconds)
+    return f"{seconds // 3600:02d}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+def run_work(levels) -> list[tuple[str, int]]:
+    """A run's levels and the steps each counts for in the command's ETA: a deep level's, if the run has one (the
+    tabular levels above it take seconds, a deep level minutes to hours), else every level's."""
+    from multinav.levels import is_deep
+
+    deep = any(is_deep(level) for level in levels)
+    return [(level.name, level.algorithm.total_steps if is_deep(level) or not deep else 0) for level in levels]
+
+
 class Progress:
     """The progress lines of a command's runs: the first evaluation of each of a run's levels and then at most one
-    line per :data:`PROGRESS_INTERVAL`, its notices, its end, and the count of runs ended."""
+    line per :data:`PROGRESS_INTERVAL`, its notices, its end, and the count of runs ended.
 
-    def __init__(self, total: int, log):
+    Each line also gives the command's ETA: the share of all its runs still to train at the rate the command has
+    trained so far (shares of runs per second of wall clock since it started, what resumed runs had done before
+    not counted), so that queued runs and the ones training side by side are in it; ``work`` gives each run's levels
+    and the steps each counts for (:func:`run_work`), without which only ended runs count."""
+
+    def __init__(self, total: int, log, work: dict[str, list[tuple[str, int]]] | None = None):
         self.total, self.log, self.done, self.last = total, log, 0, {}
         self.os_errors: list[list] = []  # (errno, strerror, filename) of runs that failed on the file system
+        self.work, self.started = work or {}, time.monotonic()
+        self.share: dict[str, float] = {}  # the share of each run trained so far (ended: 1), and at its first line
+        self.first_share: dict[str, float] = {}
+
+    def _trained(self, run: str, row: dict) -> None:
+        levels = self.work.get(run)
+        if not levels or sum(w for _, w in levels) == 0:
+            return
+        names = [name for name, _ in levels]
+        if row.get("level") not in names:
+            return
+        k = names.index(row["level"])
+        done = sum(w for _, w in levels[:k]) + min(float(row.get("step") or 0), levels[k][1])
+        self.share[run] = done / sum(w for _, w in levels)
+        self.first_share.setdefault(run, self.share[run])
+
+    def command_eta(self) -> float | None:
+        """Seconds left for all the command's runs at its rate so far; None before any progress."""
+        gained = sum(self.share[run] - self.first_share.get(run, 0.0) for run in self.share)
+        if gained <= 0:
+            return None
+        return max(self.total - sum(self.share.values()), 0.0) * (time.monotonic() - self.started) / gained
 
     def evaluation(self, run: str, row: dict) -> None:
+        self._trained(run, row)
         now = time.monotonic()
         # Keyed by level too: a fast upper level must not hide the first line of the (deep) level below it.
         key = (run, row.get("level"))
@@ -47,13 +92,11 @@ class Progress:
                 f"length {row.get('length_mean', float('nan')):.1f} "
                 f"success {row.get('success_rate', float('nan')):.2f}")
         if "env_steps_per_s" in row:  # deep levels: the active member, training successes, speed, time left
-            eta = row.get("eta_s")
             if row.get("members") == 2:  # with one member (plain DQN) the acting one is the output
                 line += f" (active {row['active_success_rate']:.2f})"
-            line += (f"; training episodes reaching the goal {row['train_successes']}/"
-                     f"{row['train_episodes']}; {row['env_steps_per_s']:.0f} env steps/s, ETA "
-                     f"{'?' if eta is None or eta != eta else time.strftime('%H:%M:%S', time.gmtime(eta))}")
-        self.log(line)
+            line += (f"; training episodes reaching the goal {row['train_successes']}/{row['train_episodes']}; "
+                     f"{row['env_steps_per_s']:.0f} env steps/s, ETA {clock(row.get('eta_s'))}")
+        self.log(f"{line}; command ETA {clock(self.command_eta())}")
 
     def notice(self, run: str, message: str) -> None:  # e.g. a damaged checkpoint passed over on resume
         self.log(f"{run}: {message}")
@@ -63,4 +106,5 @@ class Progress:
         if os_error is not None:
             self.os_errors.append(json.loads(os_error))
         self.done += 1
+        self.share[run] = 1.0
         self.log(f"{run}: {'done' if error is None else f'FAILED: {error}'} [{self.done}/{self.total} runs]")

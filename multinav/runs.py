@@ -28,7 +28,7 @@ from multinav.experiment import ExperimentConfig
 from multinav.interrupts import raise_if_interrupted
 from multinav.levels import is_deep
 from multinav.metrics import first_step, relative_gap, within_tolerance
-from multinav.progress import Progress, failure, print_line
+from multinav.progress import Progress, failure, print_line, run_work
 from multinav.ray_session import ray_session
 from multinav.run_store import check_same_run, is_finished, provenance, run_label, train_run
 
@@ -153,7 +153,7 @@ def run_experiments(exps: list[ExperimentConfig], address: str | None = None, lo
                 pending.append((exp, seed))
     if pending:  # run records are written as each run starts
         limits = [exp.max_concurrent for exp in exps if exp.max_concurrent is not None]
-        progress = Progress(len(pending), log)
+        progress = Progress(len(pending), log, {run_label(exp, seed): run_work(exp.levels) for exp, seed in pending})
         here, trials = [], []
         for item in pending:
             (here if address is None and trial_configs is None and not has_deep_level(item[0]) else trials).append(item)
