@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from multinav.arm_comparison import BASELINES, comparison_markdown, comparison_rows
+from multinav.arm_comparison import BASELINES, baselines_of, comparison_markdown, comparison_rows
 from multinav.config import ConfigError, check, read_yaml
 from multinav.evaluation import atomic_write_text, read_csv
 from multinav.figures import COMPARED, check_figure_run, figure_experiments
@@ -267,12 +267,12 @@ def plot_deep_figure(figure: str, experiments: list, destination: Path, in_progr
     if figure in BASELINES:  # in progress: the runs finished so far (the comparison needs final.csv)
         finished = [arm for arm in (load_arm(exp, "finished") for exp in experiments) if arm is not None] \
             if in_progress else arms
-        rows = comparison_rows(finished, BASELINES[figure])
+        rows = comparison_rows(finished, baselines_of(figure, finished))
         if rows:
             markdown = comparison_markdown(rows)
             atomic_write_text(Path(destination) / f"{name}-comparison.md", markdown)
             atomic_write_text(Path(destination) / f"{name}-comparison.csv", table_csv(rows))
-            print(f"{name}: against {BASELINES[figure]}\n{markdown}")
+            print(f"{name}: each arm against its baseline\n{markdown}")
     return 0
 
 

@@ -14,8 +14,10 @@ from multinav.run_record import check_made_by
 #: The tabular figures: Figs. 2a, 2b, 3 and 4 of the paper.
 FIGURES = ("fig2a", "fig2b", "fig3", "fig4")
 #: The deep-level figures: Fig. 6 at the paper's stated replay ratio, at the reference's realised one, the
-#: ablations of the shaped arm at each, and Fig. 6 as the reference ran it (one shaped learner, terminal timeouts).
-DEEP_FIGURES = ("fig6", "fig6-reference", "fig6-ablations", "fig6-paper-ablations", "fig6-as-reference")
+#: ablations of the shaped arm at each, Fig. 6 as the reference ran it (one shaped learner, terminal timeouts), and
+#: the timeouts × potential factorial with the whole potential (experiments/fig6-whole-potential/README.md).
+DEEP_FIGURES = ("fig6", "fig6-reference", "fig6-ablations", "fig6-paper-ablations", "fig6-as-reference",
+                "fig6-whole-potential")
 #: Figures whose drawing also shows another figure's arms, for comparison (the ablations are read against their base).
 COMPARED = {"fig6-ablations": "fig6-reference", "fig6-paper-ablations": "fig6"}
 

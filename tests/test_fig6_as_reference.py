@@ -128,7 +128,7 @@ def test_reproduce_fig6_as_reference_on_a_tiny_profile(tmp_path, monkeypatch, ca
     rows = [dict(zip(header, line.split(","))) for line in comparison[1:]]
     assert [(r["experiment"], r["measure"]) for r in rows] == [
         (arm, m) for arm in ("as-reference-shaped", "as-reference-shaped-abstract")
-        for m in ("final_success", "first_95", "goal_episodes")]
+        for m in ("final_success", "first_95", "first_95_total", "goal_episodes", "success_auc")]
     for r in rows:
         assert float(r["p_better_low"]) <= float(r["p_better"]) <= float(r["p_better_high"])
         assert 0.0 < float(r["rank_test_p"]) <= 1.0
@@ -144,4 +144,13 @@ def test_reproduce_fig6_as_reference_on_a_tiny_profile(tmp_path, monkeypatch, ca
                                                              "episodes.csv")) if e["step"] <= common)
                 for s in range(2)]
     assert goal["per_seed"] == " ".join(map(str, expected))
-    assert (figures / "fig6-as-reference-comparison.md").read_text().startswith("| experiment | measure | seeds learned")
+    assert (figures / "fig6-as-reference-comparison.md").read_text().startswith(
+        "| experiment | baseline | measure | seeds learned")
+    # The same first step in total_step: the shaped arm's is its level step shifted by the grid level's 3000 steps.
+    first = {r["measure"]: r for r in rows if r["experiment"] == "as-reference-shaped"}
+    for level, total in zip(first["first_95"]["per_seed"].split(), first["first_95_total"]["per_seed"].split()):
+        assert total == level == "never" or int(total) == int(level) + 3000
+    for s in range(2):  # the area under the greedy success curve: the mean success of the evaluations to the step
+        rows_s = read_csv(Path(f"runs/as-reference-shaped/seed{s}/logs/continuous/evaluation.csv"))
+        auc = np.mean([r["success_rate"] for r in rows_s if r["step"] <= common])
+        assert first["success_auc"]["per_seed"].split()[s] == _show(float(auc))

@@ -250,3 +250,37 @@ def test_a_run_shaped_with_fill_unvisited_resumes_to_identical_logs_and_a_damage
     assert main(["train", "--params", "filled.yaml"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "visits.npy" in err, err
+
+
+def test_reproduce_fig6_whole_potential_compares_each_arm_with_the_plain_arm_of_its_timeouts(tmp_path, monkeypatch,
+                                                                                         capsys):
+    """A tiny factorial (plain and whole-potential arms, terminal and bootstrapped timeouts, the real arms' names):
+    ``reproduce fig6-whole-potential`` trains them, draws the figure and table, and compares R4 with R0 and R4b with
+    R0b, never across timeouts."""
+    from test_fig6 import CONTINUOUS, GRID, reproduce_here
+
+    folder = tmp_path / "experiments" / "fig6-whole-potential"
+    folder.mkdir(parents=True)
+    whole_grid = {**GRID, "algorithm": {**GRID["algorithm"], "exploring_starts": True,
+                                        "value_from": "empirical_model"}}
+    arms = {}
+    for file, name, terminal, shaped in (("r0-plain", "as-reference-plain", True, False),
+                                         ("r0b-plain-bootstrapped", "ablation-plain-reference-network", False, False),
+                                         ("r4-whole-potential", "whole-potential-shaped", True, True),
+                                         ("r4b-whole-potential-bootstrapped", "whole-potential-shaped-bootstrapped",
+                                          False, True)):
+        algorithm = {**CONTINUOUS["algorithm"], "timeout_terminal": terminal, "passive": False}
+        continuous = {**CONTINUOUS, "algorithm": algorithm, **({"shaping": {"from": "grid"}} if shaped else {})}
+        arms[file] = {"name": name, "runs": 1, "levels": [whole_grid, continuous] if shaped else [continuous]}
+    for file, exp in arms.items():
+        (folder / f"{file}.yaml").write_text(yaml.safe_dump(exp, sort_keys=False))
+    reproduce_here(tmp_path, monkeypatch, capsys, "fig6-whole-potential", 4)
+    figures = Path("runs/figures")
+    assert (figures / "fig6-whole-potential.png").is_file()
+    comparison = (figures / "fig6-whole-potential-comparison.csv").read_text().splitlines()
+    header = comparison[0].split(",")
+    pairs = {(row["experiment"], row["baseline"]) for row in (dict(zip(header, line.split(",")))
+                                                              for line in comparison[1:])}
+    assert pairs == {("whole-potential-shaped", "as-reference-plain"),
+                     ("whole-potential-shaped-bootstrapped", "ablation-plain-reference-network")}
+    assert (Path("runs/whole-potential-shaped/seed0/models/grid/counts.npy")).is_file()

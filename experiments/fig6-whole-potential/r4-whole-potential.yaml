@@ -5,8 +5,8 @@
 #   failure sink, not at the fixed start, so the level sees every state the continuous agent can be in;
 # * value_from: empirical_model: V̂* is value iteration on the model of the level's own transitions (certainty
 #   equivalence), not the max of its Q-table, whose values propagate only along the routes it followed.
-# Measured on the grid level alone (REPRODUCTION.md, "The whole potential"): its shaping term is within ≈ 3% of the
-# exact potential's, where today's V̂*_grid is off by ≈ 170%.
+# Measured on the grid level alone (REPRODUCTION.md, "The whole potential"): its shaping term is within ≈ 2% of the
+# exact potential's, where today's V̂*_grid is off by ≈ 160%.
 base: ../fig6-reference/office-dqn-shaped.yaml
 name: whole-potential-shaped
 runs: 10

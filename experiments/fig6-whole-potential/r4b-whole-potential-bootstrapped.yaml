@@ -1,12 +1,13 @@
 # The timeouts × potential factorial (experiments/fig6-whole-potential/README.md), cell R4b: R1b (one shaped learner,
-# bootstrapped timeouts, the reference's network; r1b-shaped-bootstrapped.yaml) with the whole potential the grid level now hands down.
+# bootstrapped timeouts, the reference's network; r1b-shaped-bootstrapped.yaml) with the whole potential the grid
+# level now hands down.
 # Changed on the grid level only, within its 130000 steps (the paper's budget, so total_step is shifted as R1's):
 # * exploring_starts: each training episode starts uniformly in a reachable (cell, automaton state) outside the
 #   failure sink, not at the fixed start, so the level sees every state the continuous agent can be in;
 # * value_from: empirical_model: V̂* is value iteration on the model of the level's own transitions (certainty
 #   equivalence), not the max of its Q-table, whose values propagate only along the routes it followed.
-# Measured on the grid level alone (REPRODUCTION.md, "The whole potential"): its shaping term is within ≈ 3% of the
-# exact potential's, where today's V̂*_grid is off by ≈ 170%.
+# Measured on the grid level alone (REPRODUCTION.md, "The whole potential"): its shaping term is within ≈ 2% of the
+# exact potential's, where today's V̂*_grid is off by ≈ 160%.
 base: ../fig6-reference/office-dqn-shaped.yaml
 name: whole-potential-shaped-bootstrapped
 runs: 10
