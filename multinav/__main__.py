@@ -158,13 +158,16 @@ def cmd_bench(args) -> int:
     if args.what == "tabular":
         if args.replay is not None:
             raise ConfigError("--replay", "only bench dqn trains on a replay buffer")
+        if args.network is not None:
+            raise ConfigError("--network", "only bench dqn has networks")
         from multinav.tabular.bench import bench_tabular
 
         bench_tabular(steps=args.steps)
     else:
         from multinav.rllib.bench import bench_dqn
 
-        bench_dqn(**({"env_steps": args.steps} if args.steps else {}), replay=args.replay)
+        bench_dqn(**({"env_steps": args.steps} if args.steps else {}), replay=args.replay,
+                  **({"networks": (args.network,)} if args.network else {}))
     return 0
 
 
@@ -296,6 +299,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--replay", type=Path, default=None, metavar="RUN_DIR",
                        help="dqn: train on the latest replay buffers of a deep run's seeds (<out>/<experiment>), "
                             "late-training automaton states, instead of each seed's first 1000 steps")
+    bench.add_argument("--network", choices=["paper", "reference"], default=None,
+                       help="dqn: the Q-nets measured (default: both, in the same rounds)")
     bench.set_defaults(func=cmd_bench)
     return parser
 

@@ -1,8 +1,12 @@
 """bench dqn on a run's replay (``--replay``): which checkpoints it takes, and that it trains on exactly their rows;
-the floor trains every member, with the kernels and on torch's ops; the projection of Fig. 6 schedules the trials
+the floor trains every member of either network, with the kernels and on torch's ops; the output's tables, per
+network (a tiny budget: no timing is checked); the projection of Fig. 6 schedules the trials
 ``reproduce fig6`` queues, in its order."""
 
 import os
+import re
+import subprocess
+import sys
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -52,11 +56,12 @@ def test_a_directory_without_an_intact_checkpoint_is_refused_naming_the_flag(tmp
     assert err.value.where == "--replay" and "no intact checkpoint" in err.value.what
 
 
+@pytest.mark.parametrize("network", bench.NETWORKS)
 @pytest.mark.parametrize("kernels", [True, False])
-def test_the_floor_steps_every_member(tmp_path, monkeypatch, kernels):
+def test_the_floor_steps_every_member(tmp_path, monkeypatch, kernels, network):
     from multinav.rllib import per_state
 
-    trainer = bench._trainer(True, 2, tmp_path)
+    trainer = bench._trainer(True, 2, tmp_path, network)
     if not kernels:
         monkeypatch.setattr(per_state, "_library", None)
     elif per_state.library() is None:
@@ -70,6 +75,23 @@ def test_the_floor_steps_every_member(tmp_path, monkeypatch, kernels):
     for b, p in zip(before, params):
         moved = (p.detach() - b).reshape(floor.m, -1).abs().amax(dim=1)
         assert bool((moved > 0).all()), "every member's every parameter moves (dense Adam)"
+
+
+def test_bench_dqn_prints_each_network_its_floor_and_the_loop_at_the_references_ratio():
+    # A tiny budget (4 env steps a round at the paper's ratio, 400 at the reference's): the output's shape only.
+    done = subprocess.run([sys.executable, "-m", "multinav", "bench", "dqn", "--network", "reference", "--steps", "8"],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    lines = done.stdout.splitlines()
+    assert "network reference," in lines[0] and not any(line.startswith("paper") for line in lines)
+    member = lines.index("network     ours ms  floor ms  share of the floor  (median of 5 rounds, their range; from "
+                         "the totals)")
+    assert re.fullmatch(r"reference +\d+\.\d{3} +\d+\.\d{3} +\d+%  \(\d+-\d+%; \d+%\)", lines[member + 1])
+    loop = [i for i, line in enumerate(lines) if line.startswith("the whole loop at the reference's ratio")][0]
+    assert lines[loop + 1].split() == ["network", "env", "steps/s", "SGD-only", "floor", "share", "overhead/step",
+                                       "SGD/env", "step", "700k-step", "run"]
+    assert re.fullmatch(r"reference +\d+ +\d+ +\d+% +-?\d+\.\d µs +\d\.\d{3} +\d+\.\d min", lines[loop + 2])
+    assert lines[loop + 2:] == lines[-1:]
 
 
 def test_the_projection_of_fig6_schedules_the_trials_reproduce_queues():

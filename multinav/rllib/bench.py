@@ -1,7 +1,8 @@
-"""Throughput of the deep level (``python -m multinav bench dqn``): ours alone, ours with 5 seeds batched, and a
-floor for the same maths (a plain loop without RLlib, env or replay), measured in one run, and the projected wall
-time of Fig. 6. torch and the trainer are imported inside the functions that use them, so that a bad ``--replay``
-is refused before they load.
+"""Throughput of the deep level (``python -m multinav bench dqn [--network paper|reference]``): for each network (default
+both, in the same interleaved rounds, so that they see the same machine), ours alone, ours with 5 seeds batched, and
+a floor for the same maths (a plain loop without RLlib, env or replay), the projected wall time of Fig. 6, and the
+whole loop at the reference's ratio against its SGD-only floor. torch and the trainer are imported inside the
+functions that use them, so that a bad ``--replay`` is refused before they load.
 
 **Ours**: the real training loop of :mod:`multinav.rllib.level` on the office task (10 automaton states) at level 0
 at the paper's replay ratio (16 SGD steps of 64 every 4 env steps) with prioritised replay: env stepping, ε-greedy
@@ -13,18 +14,27 @@ each at its own measured speed. Each seed's replay holds its first 1000 steps, o
 with ``--replay RUN_DIR``, the replay of that run's latest checkpoint of the same seed (:func:`load_replays`): late
 in training a minibatch spans more automaton states, and the per-state block layer runs more, smaller matmuls.
 
-**Floor**: the fastest correct implementation of the same update found here, for the 10 members of 5 shaped seeds: the
-same maths (dense [64, 64] → the selected 64-unit automaton block → dueling heads, double-Q Huber loss, per-member
+**Floor**: the fastest correct implementation of the same update found here, for the 10 members of 5 shaped seeds (and
+for the loop at the reference's ratio, its 1 member): the same maths (the paper's net: dense [64, 64] → the selected
+64-unit automaton block → dueling heads; the reference's with its 256-unit layers; double-Q Huber loss, per-member
 gradient clipping and Adam), 16 SGD steps (an update call's) to one call of the C++ whole step ours trains with
 (:class:`multinav.rllib.per_state.WholeSGDStep`) on minibatches of the trainer's replay prepared before timing (rows
 sorted by automaton state, 32 of them cycled, so they stay in cache), no Python between steps, no RLlib, no env, no
 replay. Its share therefore measures everything around the update in our loop (RLlib's update path, the env, acting,
 replay sampling and priorities, minibatches fresh from the replay). Without the kernels it is the autograd loop of
-torch's ops. Measured alternatives that were slower here: the passes as C++ calls with torch's loss, autograd and fused
+the net's own passes on torch's ops. Measured alternatives that were slower here: the passes as C++ calls with torch's loss, autograd and fused
 Adam between them (0.31 ms per member-update against 0.16 for the whole step in one call, AVX2); with torch's ops, a
 hand-written backward (0.99× the time of autograd), all 10 blocks computed then one gathered (1.5× the time with 3
 automaton states in a minibatch, the same with all 10; see module.py), the block kernels' gradient only for the gathered
 blocks (a sparse leaf; 1.16x faster than a dense one in the floor, 3-7% slower in our loop).
+
+**The loop at the reference's ratio** (``fig6-as-reference``'s schedule: 16 SGD steps of 64 after each episode,
+experiments/fig6-reference/office-dqn.yaml), 1 plain seed: env steps/s of the whole training loop, checkpoints and
+evaluations excepted, against its SGD-only floor (the env steps/s if the loop did nothing but its SGD steps at the
+floor's speed, from the same loop's SGD steps per env step), the share, and the loop's overhead per env step (its time
+per env step beyond the floor's: acting, the env, replay, RLlib's update path). With the replay's first steps the
+episodes run to the time limit (1 update call per 200 steps); trained agents end episodes sooner, and do more SGD steps
+per env step. The 700k-step run it projects is this loop's CPU time alone.
 
 Times are the CPU time of this process (``time.thread_time``): the machine is shared (the lead's runs hold both
 cores), and wall time would count the other processes' share of them; the configurations are interleaved in rounds,
@@ -35,6 +45,7 @@ seconds, by more than separates the two.
 
 from __future__ import annotations
 
+import copy
 import tempfile
 import time
 from dataclasses import replace
@@ -52,26 +63,33 @@ from multinav.runs import group_runs
 
 SEEDS = 5
 CORES = 2
-#: SGD steps per update call of the trainer at the paper's ratio (16 minibatches every 4 env steps).
+#: SGD steps per update call of the trainer at either ratio (16 minibatches every 4 env steps, or per episode).
 CALL = 16
+NETWORKS = ("paper", "reference")
+#: The office task's time limit: an episode, and a whole update call at the reference's ratio, at most every 200 steps.
+TIME_LIMIT = 200
+#: Env steps of a 700k-step run (Fig. 6's shaped arms; ``fig6-as-reference``'s at 840k plain, 700k shaped).
+RUN_STEPS = 700_000
 
 
-def _office_level(shaped: bool):
-
-    cfg = DQNConfig(total_steps=10**9, updates_per_step=4, rollout_fragment_length=4, learning_starts=1000,
-                    checkpoint_interval=10**9)
+def _office_level(shaped: bool, network: str = "paper", ratio: str = "paper"):
+    """The office task's continuous level, ``network``'s Q-nets, at the paper's ratio or (``ratio`` reference) the
+    reference's: 16 SGD steps of 64 after each episode (experiments/fig6-reference/office-dqn.yaml)."""
+    schedule = {"update_on": "episodes", "updates_per_episode": CALL} if ratio == "reference" else \
+        {"updates_per_step": 4, "rollout_fragment_length": 4}
+    cfg = DQNConfig(total_steps=10**9, learning_starts=1000, checkpoint_interval=10**9, network=network, **schedule)
     return LevelConfig(name="continuous",
                        env=EnvConfig(kind="continuous_rooms", map="office", start=[16, 6], fail_p=0.03,
-                                     time_limit=200),
+                                     time_limit=TIME_LIMIT),
                        task=TaskConfig(kind="office"), algorithm=cfg,
                        shaping=ShapingConfig(source="grid") if shaped else None,
                        evaluation=EvaluationConfig(interval=10**9, episodes=1))
 
 
-def _trainer(shaped: bool, seeds: int, tmp: Path):
+def _trainer(shaped: bool, seeds: int, tmp: Path, network: str = "paper", ratio: str = "paper"):
     from multinav.rllib.level import DeepLevelTrainer
 
-    level = _office_level(shaped)
+    level = _office_level(shaped, network, ratio)
     potential = (lambda obs: 0.01 * float(obs["automaton"])) if shaped else None
     # A run's layout (<experiment>/seed<S>/{logs,models}/<level>), so a bench trainer's checkpoints are a run's.
     ctxs = [LevelContext(level, np.random.SeedSequence(seed), tmp / f"seed{seed}/logs/{level.name}",
@@ -141,54 +159,34 @@ class Floor:
     def __init__(self, trainer, minibatches: int = 32):
         import torch
 
-        from multinav.rllib.per_state import WholeSGDStep, dueling_q, per_state_relu
+        from multinav.rllib.per_state import WholeSGDStep
 
-        self.torch, self.per_state_relu, self.dueling_q = torch, per_state_relu, dueling_q
+        self.torch = torch
         cfg = trainer.cfg
         net = trainer.module.qnet
-        self.m, self.d, self.gamma, self.clip = net.members, net.n_automaton, cfg.gamma, cfg.grad_clip
-        names = ["weights.0", "biases.0", "weights.1", "biases.1", "block_w", "block_b", "head_w", "head_b"]
-        state = net.state_dict()
+        self.m, self.gamma, self.clip, self.group = net.members, cfg.gamma, cfg.grad_clip, trainer.members
+        self.lr, self.eps, self.delta, self.rows = cfg.learning_rate, cfg.adam_eps, cfg.huber_delta, cfg.batch_size
         self.updates = 0
         # The whole step in one call: the kernels' parameter order, Adam's state, one minibatch per seed.
-        self.lr, self.eps, self.delta, self.group = cfg.learning_rate, cfg.adam_eps, cfg.huber_delta, trainer.members
         self.member_index = list(range(self.m))
         self.kernel_params = [p.detach().clone() for p in net.whole_step_parameters()]
         self.kernel_target = [t.clone() for t in self.kernel_params]
-        self.whole_step = WholeSGDStep.build(self.kernel_params, self.kernel_target,
+        self.whole_step = WholeSGDStep.build(net.network, self.kernel_params, self.kernel_target,
                                              [torch.zeros_like(t) for t in self.kernel_params],
                                              [torch.zeros_like(t) for t in self.kernel_params],
                                              [torch.zeros(self.m) for _ in self.kernel_params])
-        self.rows, self.whole = cfg.batch_size, None
+        batches = [self._prepare(trainer) for _ in range(minibatches)]
+        self.whole = None
         if self.whole_step is not None:  # CALL minibatches in a row, as one update call hands them over
-            whole = [self._prepare_whole(trainer) for _ in range(minibatches)]
-            self.whole = [[torch.cat(columns, dim=1) for columns in zip(*whole[i:i + CALL])]
+            self.whole = [[torch.cat(columns, dim=1) for columns in zip(*batches[i:i + CALL])]
                           for i in range(0, minibatches, CALL)]
-        else:  # without the kernels: the autograd loop of torch's ops
-            self.params = [state[n].clone().requires_grad_(True) for n in names]
-            self.target = [t.detach().clone() for t in self.params]
+        else:  # without the kernels: the autograd loop of the net's own passes on torch's ops
+            self.online, self.target = copy.deepcopy(net), copy.deepcopy(net).requires_grad_(False)
+            self.params = list(self.online.parameters())
             self.opt = torch.optim.Adam(self.params, lr=cfg.learning_rate, eps=cfg.adam_eps, fused=True)
-            self.batches = [self._prepare(trainer) for _ in range(minibatches)]
+            self.batches = batches
 
     def _prepare(self, trainer):
-        """One minibatch of 64 rows of each seed's replay, per member, sorted by automaton state, routed."""
-        torch = self.torch
-        group = trainer.members
-        rows = [run.replay.gather(run.replay.sample(1, trainer.cfg.batch_size, run.replay_rng)[0])
-                for run in trainer.runs for _ in range(group)]
-        col = {k: torch.from_numpy(np.stack([r[k] for r in rows])) for k in rows[0]}
-        reward = torch.stack([col["shaped_reward" if trainer.reward_columns[i % group] == "shaped_rewards"
-                                  else "reward"][i] for i in range(self.m)])
-        order = col["automaton"].argsort(dim=1, stable=True)
-        take = lambda x: x.gather(1, order if x.dim() == 2 else order.unsqueeze(-1).expand_as(x))  # noqa: E731
-        s, q, s2, q2 = (take(col[k]) for k in ("state", "automaton", "next_state", "next_automaton"))
-        order2 = q2.argsort(dim=1, stable=True)
-        s2 = s2.gather(1, order2.unsqueeze(-1).expand_as(s2))
-        q2 = q2.gather(1, order2)
-        return (s, q, s2, q2, order2.argsort(dim=1), take(col["action"]), take(reward), take(col["terminated"]),
-                torch.ones_like(reward))
-
-    def _prepare_whole(self, trainer):
         """One minibatch of 64 rows of each seed's replay, shared by its members, sorted by automaton state."""
         torch = self.torch
         rows = [run.replay.gather(run.replay.sample(1, trainer.cfg.batch_size, run.replay_rng)[0])
@@ -202,29 +200,6 @@ class Floor:
         return (columns["state"], columns["automaton"], columns["next_state"], columns["next_automaton"],
                 columns["action"], reward, columns["terminated"], torch.ones_like(columns["terminated"],
                                                                                   dtype=torch.float32))
-
-    def _route(self, q):
-        torch = self.torch
-        key = (torch.arange(self.m).view(-1, 1) * self.d + q).view(-1)
-        counts = torch.bincount(key, minlength=self.m * self.d)
-        groups = counts.nonzero().squeeze(1)  # the (member, state) groups with rows
-        return key, groups, counts.index_select(0, groups).cumsum(0).to(torch.int32)
-
-    def _q(self, p, x, route):
-        torch = self.torch
-        w1, b1, w2, b2, wb, bb, wh, bh = p
-        key, groups, offsets = route
-        m, b, _ = x.shape
-        h = torch.relu(torch.baddbmm(b2, torch.relu(torch.baddbmm(b1, x, w1)), w2))
-        z = self.per_state_relu(h.view(m * b, -1), wb.view(-1, *wb.shape[2:]), bb.view(-1, bb.shape[-1]), groups,
-                                offsets, key).view(m, b, -1)
-        out = torch.baddbmm(bh, z, wh)
-        return out[..., :1] + out[..., 1:] - out[..., 1:].mean(dim=-1, keepdim=True)
-
-    def _net(self, p, x, automaton):
-        w1, b1, w2, b2, wb, bb, wh, bh = p
-        q = self.dueling_q(x, automaton, [w1, w2], [b1, b2], wb, bb, wh, bh)
-        return q if q is not None else self._q(p, x, self._route(automaton))  # without the C++ kernels
 
     def update(self, n: int) -> None:
         """``n`` SGD steps of every member: ``CALL`` of them to a whole-step C++ call (as the trainer's update
@@ -248,12 +223,14 @@ class Floor:
     def _update_with_torch(self, n: int) -> None:
         torch = self.torch
         for _ in range(n):
-            s, q, s2, q2, back, action, reward, terminated, weights = self.batches[self.updates % len(self.batches)]
+            s, q, s2, q2, action, reward, terminated, weights = self.batches[self.updates % len(self.batches)]
+            action, terminated, weights = (t.repeat_interleave(self.group, dim=0)  # each member its seed's rows
+                                           for t in (action, terminated.float(), weights))
             with torch.no_grad():
-                best = self._net(self.params, s2, q2).argmax(dim=-1, keepdim=True)
-                value = self._net(self.target, s2, q2).gather(-1, best).squeeze(-1).gather(1, back)
+                best = self.online(s2, q2).argmax(dim=-1, keepdim=True)
+                value = self.target(s2, q2).gather(-1, best).squeeze(-1)
                 target = reward + self.gamma * (1 - terminated) * value
-            q = self._net(self.params, s, q).gather(-1, action.unsqueeze(-1)).squeeze(-1)
+            q = self.online(s, q).gather(-1, action.unsqueeze(-1)).squeeze(-1)
             loss = (weights * torch.nn.functional.huber_loss(q, target, reduction="none")).mean(dim=1)
             self.opt.zero_grad(set_to_none=True)
             loss.sum().backward()
@@ -265,7 +242,7 @@ class Floor:
             self.opt.step()
             self.updates += 1
             if self.updates % 250 == 0:  # a target sync every 1000 env steps at 4 updates per step
-                torch._foreach_copy_(self.target, [p.detach() for p in self.params])
+                torch._foreach_copy_(list(self.target.parameters()), [p.detach() for p in self.params])
 
 
 def adam_with_denormals(trainer, share: float = 0.2, steps: int = 20) -> dict[bool, float]:
@@ -319,15 +296,21 @@ def _fig6_hours(rates: dict[tuple[bool, int], float], trials: list[tuple[bool, i
     return max(cores) / 3600
 
 
-def _label(shaped: bool, seeds: int) -> str:
-    return f"ours, {seeds} {'' if shaped else 'plain '}seed{'s batched' if seeds > 1 else ''}"
+def _label(key: tuple[str, str, bool, int]) -> str:
+    network, ratio, shaped, seeds = key
+    what = f"ours, {seeds} {'' if shaped else 'plain '}seed{'s batched' if seeds > 1 else ''}"
+    return f"{network}: {what}" + (", reference's ratio" if ratio == "reference" else "")
 
 
-def bench_dqn(env_steps: int = 600, rounds: int = 5, verbose: bool = True, replay: Path | None = None) -> dict:
-    """Measure ours (alone and 5 seeds batched, shaped and plain) and the floor; ``env_steps`` per configuration
-    (lockstep steps for a batch), in ``rounds`` interleaved rounds. ``replay``: a deep run directory whose seeds'
-    latest replay buffers every configuration trains on (:func:`load_replays`) instead of its first 1000 steps.
-    Prints as it goes; returns the figures."""
+def bench_dqn(env_steps: int = 600, rounds: int = 5, verbose: bool = True, replay: Path | None = None,
+              networks: tuple[str, ...] = NETWORKS) -> dict:
+    """Measure, for each of ``networks`` in the same interleaved rounds: ours at the paper's ratio (alone and 5 seeds
+    batched, shaped and plain) and the floor of ours batched; the whole loop at the reference's ratio (1 plain seed)
+    and its SGD-only floor. ``env_steps`` per configuration at the paper's ratio (lockstep steps for a batch; the loop
+    at the reference's ratio makes 25 times as many, at least two episodes' worth a round, so that every round has
+    an update call), in ``rounds`` rounds. ``replay``: a deep run directory whose seeds' latest replay buffers every
+    configuration trains on (:func:`load_replays`) instead of its first 1000 steps. Prints as it goes; returns the
+    figures per network."""
     from multinav.rllib.policy import torch_setup
     from multinav.rllib.per_state import implementation
 
@@ -341,90 +324,128 @@ def bench_dqn(env_steps: int = 600, rounds: int = 5, verbose: bool = True, repla
     schedules = {"configs": fig6_trials(), "one trial per arm": fig6_trials(SEEDS),
                  "one seed per trial": fig6_trials(1)}
     sizes = sorted({1, SEEDS} | {seeds for trials in schedules.values() for _, seeds, _ in trials})
-    configs = {(_label(shaped, seeds), shaped, seeds): None for shaped in (True, False) for seeds in sizes}
-    say("bench dqn: office task, paper's ratio (16 SGD steps of 64 every 4 env steps), CPU time of this process")
+    batched = {network: (network, "paper", True, SEEDS) for network in networks}
+    loops = {network: (network, "reference", False, 1) for network in networks}
+    keys = [(network, "paper", shaped, seeds) for network in networks for shaped in (True, False) for seeds in sizes]
+    configs = {key: None for key in [*keys, *loops.values()]}
+    say(f"bench dqn: office task, network {' and '.join(networks)}, the paper's ratio (16 SGD steps of 64 every 4 "
+        f"env steps) and the reference's (16 after each episode), CPU time of this process")
     for key in configs:
         start = time.perf_counter()
-        configs[key] = _trainer(key[1], key[2], tmp / f"{key[1]}-{key[2]}")
+        configs[key] = _trainer(key[2], key[3], tmp / "-".join(map(str, key)), key[0], key[1])
         if replays is not None:
             load_replays(configs[key], replays)
-        say(f"  built {key[0]} ({configs[key].module.qnet.members} members, replay filled) in "
+        say(f"  built {_label(key)} ({configs[key].module.qnet.members} members, replay filled) in "
             f"{time.perf_counter() - start:.1f} s")
-    solo, batched = (_label(True, 1), True, 1), (_label(True, SEEDS), True, SEEDS)
-    states = automaton_states_per_minibatch(configs[batched])
+    states = automaton_states_per_minibatch(configs[batched[networks[0]]])
     source = "the first 1000 steps of each seed" if checkpoints is None else \
         f"{replay} ({', '.join(f'{c.parents[2].name} {c.name}' for c in checkpoints)})"
     say(f"  replay: {source}; {states:.1f} automaton states per minibatch")
     say(f"  Q-nets: {implementation()}")
-    floor = Floor(configs[batched])
-    totals = {key: [0.0, 0, 0] for key in [*configs, "floor"]}  # CPU seconds, env steps (per seed), member-updates
-    paired = []  # per round: the floor's speed over ours batched, the floor timed on both sides of ours
+    floors = {key: Floor(configs[key]) for key in [*batched.values(), *loops.values()]}
+    totals = {key: [0.0, 0, 0] for key in configs}  # CPU seconds, env steps (per seed), member-updates
+    floor_totals = {key: [0.0, 0] for key in floors}  # CPU seconds, member-updates
+    paired = {key: [] for key in floors}  # per round: the floor's speed over ours, the floor timed on both sides
+    per_round = max(env_steps // rounds, 4)
+    round_steps = {key: per_round if key[1] == "paper" else max(25 * per_round, 2 * TIME_LIMIT) for key in configs}
+    # A floor does about its configuration's SGD steps of a round (at the reference's ratio: an update call per
+    # episode at the time limit, the fewest), half on either side of it.
+    floor_steps = {key: 4 * per_round if key[1] == "paper" else CALL * (round_steps[key] // TIME_LIMIT)
+                   for key in floors}
 
-    def time_floor(n: int) -> float:
+    def time_floor(key, n: int) -> float:
         start = time.thread_time()
-        floor.update(n)
+        floors[key].update(n)
         spent = time.thread_time() - start
-        totals["floor"][0] += spent
-        totals["floor"][2] += n * floor.m
+        floor_totals[key][0] += spent
+        floor_totals[key][1] += n * floors[key].m
         return spent
 
-    per_round = max(env_steps // rounds, 4)
-    n = 4 * per_round  # the floor does the batched trainer's SGD steps of a round, half on either side of it
     for r in range(rounds):
         for key, trainer in configs.items():
-            floor_spent = time_floor(n // 2) if key == batched else 0.0
+            n = floor_steps.get(key, 0)
+            floor_spent = time_floor(key, n // 2) if key in floors else 0.0
             members = trainer.module.qnet.members
             sgd0, step0 = trainer.learner.num_sgd_steps[0], trainer.runs[0].step
             start = time.thread_time()
-            trainer.train_until(step0 + per_round)
+            trainer.train_until(step0 + round_steps[key])
             spent = time.thread_time() - start
             updates = (trainer.learner.num_sgd_steps[0] - sgd0) * members
-            totals[key] = [totals[key][0] + spent, totals[key][1] + per_round, totals[key][2] + updates]
-            say(f"  round {r + 1}/{rounds} {key[0]:<28} {per_round * len(trainer.runs) / spent:7.1f} env steps/s, "
-                f"{1000 * spent / updates:.3f} ms per member-update")
-            if key == batched:
-                floor_spent += time_floor(n - n // 2)
-                paired.append((floor_spent / (n * floor.m)) / (spent / updates))
-                say(f"  round {r + 1}/{rounds} {'floor (plain loop)':<28} {'':>22} "
-                    f"{1000 * floor_spent / (n * floor.m):.3f} ms per member-update, timed on both sides: "
-                    f"{100 * paired[-1]:.0f}% of it for ours batched")
+            totals[key] = [totals[key][0] + spent, totals[key][1] + round_steps[key], totals[key][2] + updates]
+            say(f"  round {r + 1}/{rounds} {_label(key):<46} {round_steps[key] * len(trainer.runs) / spent:7.1f} env "
+                f"steps/s, {1000 * spent / updates:.3f} ms per member-update")
+            if key in floors:
+                floor_spent += time_floor(key, n - n // 2)
+                paired[key].append((floor_spent / (n * floors[key].m)) / (spent / updates))
+                say(f"  round {r + 1}/{rounds} {'  its floor (plain loop)':<46} {'':>22} "
+                    f"{1000 * floor_spent / (n * floors[key].m):.3f} ms per member-update, timed on both sides: "
+                    f"{100 * paired[key][-1]:.0f}% of it for ours")
     ms = {key: 1000 * t[0] / t[2] for key, t in totals.items()}
-    rate = {key: t[1] / t[0] for key, t in totals.items() if key != "floor"}  # env steps/s per seed
-    speedup = rate[batched] * SEEDS / rate[solo]
+    floor_ms = {key: 1000 * t[0] / t[1] for key, t in floor_totals.items()}
+    rate = {key: t[1] / t[0] for key, t in totals.items()}  # env steps/s per seed
     # The share of the floor is the median over rounds of the ratio measured within a round: the machine's speed
     # drifts over seconds by more than our loop and the floor differ (0.17-0.27 ms per member-update between the
     # rounds of one run, idle), and the floor timed on both sides of ours sees the same machine as ours.
-    floor_share = float(np.median(paired))
-    rates = {(shaped, seeds): rate[key] for key in rate for _, shaped, seeds in [key]}
-    hours = {name: _fig6_hours(rates, trials) for name, trials in schedules.items()}
+    share = {key: float(np.median(ratios)) for key, ratios in paired.items()}
     per_trial = " + ".join(str(seeds) for shaped, seeds, _ in schedules["configs"] if shaped)  # the shaped arm's
-    say("")
-    for key in configs:
-        seeds = key[2]
-        say(f"{key[0]:<28} ({configs[key].module.qnet.members:>2} members): {rate[key] * seeds:7.1f} env steps/s"
-            f"{' (summed over seeds)' if seeds > 1 else '':<20}, {ms[key]:.3f} ms per member-update")
-    say(f"{'floor, plain loop':<28} ({floor.m:>2} members): {'':>39} {ms['floor']:.3f} ms per member-update")
-    say(f"ours batched / ours alone: {speedup:.2f}x env steps/s summed over seeds; "
-        f"{ms[solo] / ms[batched]:.2f}x less time per member-update")
-    say(f"ours batched / floor: {100 * floor_share:.0f}% of the floor's speed per member-update (the median of "
-        f"{rounds} rounds, each timing the floor on both sides of ours: {100 * min(paired):.0f}-"
-        f"{100 * max(paired):.0f}%; {100 * ms['floor'] / ms[batched]:.0f}% from the totals)")
     arms = " + ".join(f"{sum(n for sh, n, _ in schedules['configs'] if sh == shaped)} x {steps // 1000}k "
                       f"{'shaped with 2 members' if shaped else 'plain'}"
                       for shaped, steps in dict((sh, st) for sh, _, st in schedules["configs"]).items())
-    say(f"Fig. 6 at the paper's ratio on {CORES} cores ({arms}), projected from this CPU time: "
-        f"{hours['configs']:.1f} h as experiments/fig6 queues it (trials of {per_trial} seeds "
-        f"per arm), {hours['one trial per arm']:.1f} h with batch_seeds {SEEDS} (one trial per arm), "
-        f"{hours['one seed per trial']:.1f} h one seed per trial")
-    adam = adam_with_denormals(configs[batched])
-    say(f"Adam step of the 5 seeds batched with 20% of its moments denormal (as finished 700k runs leave them): "
-        f"{adam[False]:.2f} ms without flushing denormals, {adam[True]:.2f} ms flushed (torch_setup)")
-    say(f"speedup (5 seeds batched / solo): {speedup:.2f}")
-    say(f"ms per member-update (ours, batched): {ms[batched]:.3f}")
-    return {"ms_per_member_update": ms, "env_steps_per_s_per_seed": rate, "speedup": speedup,
-            "automaton_states_per_minibatch": states,
-            "floor_share": floor_share, "floor_share_per_round": paired, "fig6_hours": hours,
-            "adam_ms_denormal": adam}
+    say("")
+    for key in configs:
+        seeds = key[3]
+        say(f"{_label(key):<46} ({configs[key].module.qnet.members:>2} members): {rate[key] * seeds:7.1f} env steps/s"
+            f"{' (summed over seeds)' if seeds > 1 else '':<20}, {ms[key]:.3f} ms per member-update")
+    figures: dict = {"automaton_states_per_minibatch": states}
+    for network in networks:
+        solo, both, loop = (network, "paper", True, 1), batched[network], loops[network]
+        speedup = rate[both] * SEEDS / rate[solo]
+        hours = {name: _fig6_hours({(sh, n): rate[(network, "paper", sh, n)] for sh in (True, False) for n in sizes},
+                                   trials) for name, trials in schedules.items()}
+        say(f"{network}: ours batched / ours alone: {speedup:.2f}x env steps/s summed over seeds; "
+            f"{ms[solo] / ms[both]:.2f}x less time per member-update")
+        say(f"{network}: Fig. 6 at the paper's ratio on {CORES} cores ({arms}), projected from this CPU time: "
+            f"{hours['configs']:.1f} h as experiments/fig6 queues it (trials of {per_trial} seeds "
+            f"per arm), {hours['one trial per arm']:.1f} h with batch_seeds {SEEDS} (one trial per arm), "
+            f"{hours['one seed per trial']:.1f} h one seed per trial")
+        adam = adam_with_denormals(configs[both])
+        say(f"{network}: Adam step of the 5 seeds batched with 20% of its moments denormal (as finished 700k runs "
+            f"leave them): {adam[False]:.2f} ms without flushing denormals, {adam[True]:.2f} ms flushed (torch_setup)")
+        sgd_per_step = totals[loop][2] / floors[loop].m / totals[loop][1]
+        floor_rate = 1 / (floor_ms[loop] / 1000 * floors[loop].m * sgd_per_step)  # env steps/s if only SGD ran
+        figures[network] = {
+            "ms_per_member_update": {_label(key): ms[key] for key in configs if key[0] == network},
+            "env_steps_per_s_per_seed": {_label(key): rate[key] for key in configs if key[0] == network},
+            "speedup": speedup, "floor_ms_per_member_update": floor_ms[both], "floor_share": share[both],
+            "floor_share_per_round": paired[both], "fig6_hours": hours, "adam_ms_denormal": adam,
+            "loop": {"env_steps_per_s": rate[loop], "floor_env_steps_per_s": floor_rate, "floor_share": share[loop],
+                     "floor_share_per_round": paired[loop], "sgd_steps_per_env_step": sgd_per_step,
+                     "overhead_us_per_env_step": 1e6 * (1 / rate[loop] - 1 / floor_rate),
+                     "run_minutes": RUN_STEPS / rate[loop] / 60}}
+    say("")
+    say(f"per member-update at the paper's ratio, {SEEDS} shaped seeds batched "
+        f"({configs[batched[networks[0]]].module.qnet.members} members):")
+    say(f"{'network':<10} {'ours ms':>8} {'floor ms':>9} {'share of the floor':>19}  (median of {rounds} rounds, "
+        f"their range; from the totals)")
+    for network in networks:
+        key = batched[network]
+        say(f"{network:<10} {ms[key]:8.3f} {floor_ms[key]:9.3f} {100 * share[key]:18.0f}%  ({100 * min(paired[key]):.0f}"
+            f"-{100 * max(paired[key]):.0f}%; {100 * floor_ms[key] / ms[key]:.0f}%)")
+    if len(networks) == 2:
+        paper, reference = batched["paper"], batched["reference"]
+        say(f"reference / paper: {ms[reference] / ms[paper]:.2f}x the time per member-update of ours, "
+            f"{floor_ms[reference] / floor_ms[paper]:.2f}x the floor's")
+    say("")
+    say(f"the whole loop at the reference's ratio ({CALL} SGD steps of 64 after each episode; training only, no "
+        f"evaluations or checkpoints), 1 plain seed:")
+    say(f"{'network':<10} {'env steps/s':>11} {'SGD-only floor':>14} {'share':>6} {'overhead/step':>13} "
+        f"{'SGD/env step':>12} {f'{RUN_STEPS // 1000}k-step run':>13}")
+    for network in networks:
+        loop = figures[network]["loop"]
+        say(f"{network:<10} {loop['env_steps_per_s']:11.0f} {loop['floor_env_steps_per_s']:14.0f} "
+            f"{100 * loop['floor_share']:5.0f}% {loop['overhead_us_per_env_step']:10.1f} µs "
+            f"{loop['sgd_steps_per_env_step']:12.3f} {loop['run_minutes']:9.1f} min")
+    return figures
 
 
 if __name__ == "__main__":  # pragma: no cover
