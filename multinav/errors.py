@@ -16,6 +16,9 @@ class ConfigError(ValueError):
         super().__init__(f"{where}: {what}")
         self.where, self.what = where, what
 
+    def __reduce__(self):  # copied and pickled whole (Tune copies an error a trainable's step raised)
+        return type(self), (self.where, self.what)
+
 
 def check(condition: bool, where: str, what: str) -> None:
     if not condition:

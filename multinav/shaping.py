@@ -13,6 +13,7 @@ train on and what a third-party learner gets cannot drift apart.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable
 
 import gymnasium as gym
@@ -29,6 +30,17 @@ def shaping_term(phi_s: float, phi_next: float, gamma: float) -> float:
     """F = γΦ(s') − Φ(s), the one definition of the shaping term (the shaping wrapper here, compiled into tabular
     Q-learning). ``phi_next`` is Φ of the state reached, 0 at an episode's end for return-invariant shaping only."""
     return gamma * phi_next - phi_s
+
+
+class PotentialError(ValueError):
+    """Φ was not finite on a state: one line naming it (a NaN reward would otherwise poison every update after)."""
+
+
+def describe_state(obs: Any) -> str:
+    """An observation on one line (arrays as lists), for errors."""
+    if isinstance(obs, dict):
+        return "{" + ", ".join(f"{k!r}: {describe_state(v)}" for k, v in obs.items()) + "}"
+    return repr(obs.tolist() if isinstance(obs, np.ndarray) else obs)
 
 
 class ShapedReward(gym.Wrapper):
@@ -63,13 +75,13 @@ class ShapedReward(gym.Wrapper):
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._phi = float(self.potential(obs))
+        self._phi = self.phi(obs)
         return obs, {**info, "potential": self._phi}
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         done = terminated or truncated
-        phi_next = 0.0 if self.return_invariant and done else float(self.potential(obs))
+        phi_next = 0.0 if self.return_invariant and done else self.phi(obs)
         f = shaping_term(self._phi, phi_next, self.gamma)
         shaped = reward + f
         info = {**info, "potential": phi_next, "shaping": f, "true_reward": reward, "shaped_reward": shaped}
@@ -78,7 +90,14 @@ class ShapedReward(gym.Wrapper):
 
     def resume(self, obs: Any) -> None:
         """Continue a running episode at ``obs`` (an inner env restored from a checkpoint): Φ(s) of that state."""
-        self._phi = float(self.potential(obs))
+        self._phi = self.phi(obs)
+
+    def phi(self, obs: Any) -> float:
+        """Φ(obs), refused unless finite (:class:`PotentialError`)."""
+        value = float(self.potential(obs))
+        if not math.isfinite(value):
+            raise PotentialError(f"the potential is {value} on the state {describe_state(obs)}: it must be finite")
+        return value
 
     def potential_table(self) -> np.ndarray:
         """Φ by state id of the wrapped tabular product env: what the compiled tabular learners look up."""

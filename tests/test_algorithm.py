@@ -61,21 +61,23 @@ def test_without_a_potential_it_is_plain_dueling_double_dqn():
     assert set(result["evaluation"]) == {"single"} and algo.trainer.members == 1
 
 
-def test_a_restored_algorithm_continues_exactly(tmp_path):
+def test_a_restored_algorithm_continues_exactly(tmp_path, monkeypatch):
     """Save after one iteration, train on; the restored copy's next iteration is the original's, float for float
-    (weights, Adam state, replay and its priorities, random streams, the running episode)."""
+    (weights, Adam state, replay and its priorities, random streams, the running episode). Relative paths work
+    (RLlib's pyarrow file system takes only absolute ones)."""
+    monkeypatch.chdir(tmp_path)
     algo = cartpole().build_algo()
     try:
         algo.train()
-        path = algo.save_to_path(tmp_path / "ckpt")
+        path = algo.save_to_path("ckpt")
         assert (tmp_path / "ckpt" / "learner" / "rl_module" / "default_policy" / "module_state.pkl").is_file()
         expected = [algo.train() for _ in range(2)]
     finally:
         algo.stop()
-    for restored in (ActivePassiveDQN.from_checkpoint(path), None):
+    for restored in (ActivePassiveDQN.from_checkpoint("ckpt"), None):
         if restored is None:  # restore_from_path on a fresh algorithm of the same config
             restored = cartpole().build_algo()
-            restored.restore_from_path(path)
+            restored.restore_from_path("ckpt")
         try:
             got = [restored.train() for _ in range(2)]
         finally:
@@ -136,8 +138,8 @@ def test_a_finished_runs_grid_level_shapes_the_continuous_office(tmp_path_factor
 
 
 @pytest.mark.parametrize("setting, field", [
-    (lambda c: c.env_runners(num_env_runners=2), r"env_runners\.num_env_runners: must be 0, got 2: .* scales over "
-                                                  r"seeds, one Tune trial each"),
+    (lambda c: c.env_runners(num_env_runners=2), r"env_runners\.num_env_runners: 2 is not used by ActivePassiveDQN; "
+                                                  r"must be 0: .* scales over seeds, one Tune trial each"),
     (lambda c: c.training(gamma=1.5), r"training\.gamma: must be in \(0, 1\]"),
     (lambda c: c.training(update_on="always"), r"training\.update_on"),
     (lambda c: c.training(potential={"from": "x", "reward": "shaped"}), r"training\.potential\.reward"),
@@ -147,6 +149,102 @@ def test_bad_settings_are_one_line_errors_naming_the_field(setting, field):
     with pytest.raises(ConfigError, match=field) as err:
         setting(cartpole()).build_algo()
     assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda: ActivePassiveDQNConfig().build_algo(), r"environment\.env: required: a gymnasium id"),
+    (lambda: cartpole().training(unknown_key=1), r"training\.unknown_key: unknown setting \(known: lr, "),
+    (lambda: cartpole().training(lr="abc"), r"training\.lr: must be a number, got 'abc'"),
+    # -1 is RLlib's DEPRECATED_VALUE, which its copy of a config drops: refused when set, not replaced by a default.
+    (lambda: cartpole().training(lr=-1), r"training\.lr: must be > 0, got -1"),
+    (lambda: cartpole().training(iteration_steps=-1), r"training\.iteration_steps: must be a positive integer"),
+    (lambda: cartpole().training(potential=-1), r"training\.potential: must be a finished run's level"),
+    (lambda: cartpole().debugging(seed=-1), r"debugging\.seed: must be an integer >= 0 or None \(unseeded\), got -1"),
+    (lambda: ActivePassiveDQN.from_checkpoint("no/such/ckpt"), r"from_checkpoint: no/such/ckpt: no such checkpoint"),
+])
+def test_bad_api_input_is_one_value_error_naming_the_setting(make, message):
+    with pytest.raises(ValueError, match=f"^{message}") as err:
+        make()
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("setting, message", [
+    (lambda c: c.training(train_batch_size=64), r"training\.train_batch_size: 64 is not used by ActivePassiveDQN; "
+                                                r"use training\(batch_size=\.\.\.\)"),
+    (lambda c: c.training(minibatch_size=32), r"training\.minibatch_size: .* use training\(batch_size="),
+    (lambda c: c.training(num_epochs=2), r"training\.num_epochs: .* use training\(updates_per_step="),
+    (lambda c: c.evaluation(evaluation_interval=1), r"evaluation\.evaluation_interval: 1 is not used .* "
+                                                    r"training\(greedy_episodes="),
+    (lambda c: c.rl_module(model_config={"fcnet_hiddens": [32]}), r"rl_module\.model_config: .* training\(hiddens="),
+    (lambda c: c.callbacks(on_train_result=print), r"callbacks\.on_train_result: .* callbacks are not called"),
+    (lambda c: c.env_runners(rollout_fragment_length=8), r"env_runners\.rollout_fragment_length: 8 .* "
+                                                         r"training\(rollout_fragment_length="),
+    (lambda c: c.learners(num_learners=1), r"learners\.num_learners: 1 is not used .* must be 0"),
+    (lambda c: c.framework("tf2"), r"framework\.framework: 'tf2' is not used"),
+    (lambda c: c.environment(clip_rewards=1.0), r"environment\.clip_rewards: 1\.0 is not used"),
+    (lambda c: c.multi_agent(policies={"a", "b"}), r"multi_agent\.policies: .* it is single-agent"),
+    (lambda c: c.reporting(min_time_s_per_iteration=1), r"reporting\.min_time_s_per_iteration: 1 is not used"),
+    (lambda c: c.debugging(log_level="INFO"), r"debugging\.log_level: 'INFO' is not used"),
+])
+def test_a_setting_it_does_not_use_is_refused_saying_what_to_use(setting, message):
+    with pytest.raises(ConfigError, match=f"^{message}") as err:
+        setting(cartpole()).validate()
+    assert "\n" not in str(err.value)
+
+
+def test_a_default_config_and_its_copies_are_not_refused():
+    """Tune builds the algorithm from the config's dict, RLlib from its state: neither copy reads as a setting."""
+    config = cartpole()
+    for copy in (config, ActivePassiveDQNConfig.from_dict(config.to_dict()),
+                 ActivePassiveDQNConfig.from_state(config.get_state())):
+        copy.validate()
+
+
+def test_every_setting_names_an_attribute_or_is_refused_by_rllib():
+    """The refusal of unused settings reads the attribute each setting method's parameter sets (its name, ``_name``,
+    ``callbacks_name`` or SETTING_ATTRIBUTES): a Ray upgrade that adds a setting stored elsewhere fails here. The
+    others are deprecated names: RLlib refuses them, or sets their new name's attribute (which is then refused)."""
+    import inspect
+
+    from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+
+    from multinav.rllib.algorithm import SETTING_METHODS, differs, setting_attribute
+
+    attributes = vars(AlgorithmConfig())
+    for method in SETTING_METHODS:
+        for param in list(inspect.signature(getattr(AlgorithmConfig, method)).parameters)[1:]:
+            if setting_attribute(param, attributes) is None:
+                try:
+                    changed = vars(getattr(AlgorithmConfig(), method)(**{param: 7}))
+                except ValueError as err:
+                    assert "deprecated" in str(err), (method, param)
+                    continue
+                assert any(differs(k, v, attributes[k]) for k, v in changed.items()), (method, param)
+
+
+def nan_when_leaning(obs) -> float:
+    return math.nan if obs[2] > 0.05 else -abs(float(obs[2]))
+
+
+def test_a_non_finite_potential_stops_the_iteration_naming_the_state():
+    algo = cartpole(potential=nan_when_leaning).build_algo()
+    try:
+        with pytest.raises(ConfigError, match=r"^training\.potential: the potential is nan on the state "
+                                              r"\{'state': \[[-0-9., e]+\], 'automaton': 0\}: it must be finite$"):
+            algo.train()
+    finally:
+        algo.stop()
+
+
+def test_the_shaping_wrapper_refuses_a_non_finite_potential():
+    import gymnasium as gym
+
+    from multinav.shaping import PotentialError, ShapedReward
+
+    env = ShapedReward(gym.make("CartPole-v1"), lambda obs: math.inf if obs[0] > 0 else 0.0, gamma=0.99)
+    with pytest.raises(PotentialError, match=r"^the potential is inf on the state \[[-0-9., e]+\]: it must be "):
+        for seed in range(20):  # a start with x > 0 comes within a few seeds
+            env.reset(seed=seed)
 
 
 def test_an_env_it_cannot_train_on_is_refused_naming_the_env():

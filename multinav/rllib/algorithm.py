@@ -18,6 +18,12 @@ levels (one block per automaton state). ``potential``: a finished run's level (a
 registered id: ``{"from": run_dir, "level": name}``), a picklable callable on the env's observations, or None (plain
 Dueling Double DQN, or a ``tandem``).
 
+**Settings**: an ``AlgorithmConfig`` setting the algorithm does not use, set away from RLlib's default, is refused
+in one line naming it (``<method>.<setting>``) and what to use instead (:meth:`ActivePassiveDQNConfig.
+refuse_unused`), rather than taken and ignored. Every bad input is one ``ConfigError`` (a ``ValueError``) naming
+``training.<field>``, ``environment.env``, ``debugging.seed`` or the checkpoint path; a potential that is not
+finite on a state stops the iteration in one line naming that state (the shaping wrapper's check).
+
 **Scaling**: ``num_env_runners > 0`` and ``num_learners > 0`` are refused (one line). The algorithm samples in its
 learner's process, which measured faster on these small nets than remote env runners (docs/rllib.md §Throughput);
 it scales over seeds, one Tune trial each (``tune.grid_search`` over ``debugging(seed=...)``), and the CLI trains
@@ -34,7 +40,9 @@ training iteration counter is restored through ``Algorithm.set_state`` with only
 
 from __future__ import annotations
 
+import inspect
 import math
+from contextlib import contextmanager
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -56,18 +64,50 @@ from ray.rllib.utils.metrics import (
 )
 from ray.tune import Trainable
 from ray.tune.registry import register_trainable
+from ray.tune.search.sample import Domain
 
-from multinav.config import EvaluationConfig, ShapingConfig, check, from_dict, to_dict
+from multinav.config import ConfigError, EvaluationConfig, ShapingConfig, check, from_dict, to_dict
 from multinav.levels import LevelConfig, LevelContext, LevelResult
 from multinav.rllib.config import DQNConfig
 from multinav.rllib.level import DeepLevelTrainer
 from multinav.run_potential import EnvShapingConfig, potential_from_run
+from multinav.shaping import PotentialError
 
 NAME = "ActivePassiveDQN"
 LEARNER = "learner"
 TRAINING_ITERATION = "training_iteration"
 #: DQNConfig fields that are RLlib's own AlgorithmConfig attributes here (``lr`` is the YAML's ``learning_rate``).
 RLLIB_FIELDS = {"learning_rate": "lr", "gamma": "gamma", "grad_clip": "grad_clip"}
+#: AlgorithmConfig's setting methods, in the order that decides which one names a setting two of them take.
+SETTING_METHODS = ("environment", "env_runners", "learners", "training", "evaluation", "callbacks", "rl_module",
+                   "debugging", "reporting", "checkpointing", "fault_tolerance", "offline_data", "multi_agent",
+                   "resources", "framework", "api_stack", "experimental", "python_environment")
+#: Settings whose attribute RLlib names otherwise (the rest: the setting's name, ``_<name>`` or ``callbacks_<name>``).
+SETTING_ATTRIBUTES = {"framework": "framework_str", "custom_stats_cls_lookup": "stats_cls_lookup",
+                      "dataset_num_iters_per_offline_eval_runner": "dataset_num_iters_per_eval_runner"}
+#: The AlgorithmConfig settings the algorithm uses; any other one set away from RLlib's default is refused.
+HONOURED = {"env", "env_config", "seed", "lr", "gamma", "grad_clip"}
+SCALES = ("it scales over seeds, one Tune trial each (tune.grid_search over debugging(seed=...))")
+#: What to use instead of a refused setting: by setting, else by the method that sets it.
+INSTEAD = {
+    "num_env_runners": f"must be 0: {NAME} samples in its learner's process (faster than remote runners on these "
+                       f"small nets); {SCALES}",
+    "num_learners": f"must be 0: {NAME} learns in one process; {SCALES}",
+    "train_batch_size": "use training(batch_size=...) (rows per SGD step)",
+    "minibatch_size": "use training(batch_size=...) (rows per SGD step)",
+    "num_epochs": "use training(updates_per_step=...) (SGD steps per env step)",
+    "rollout_fragment_length": "use training(rollout_fragment_length=...) (env steps between learner calls)",
+    "training": "training() takes lr, gamma, grad_clip, potential, iteration_steps, greedy_episodes and the deep "
+                "level's fields (multinav.rllib.config.DQNConfig)",
+    "evaluation": "each train() evaluates every member greedily on the unshaped env: training(greedy_episodes=..., "
+                  "iteration_steps=...)",
+    "rl_module": "the network is training(hiddens=..., block_units=..., network='paper' or 'reference')",
+    "callbacks": "callbacks are not called: read train()'s result dict",
+    "env_runners": "it samples one env in its learner's process: the env is environment(env=..., env_config=...)",
+    "learners": "it learns with one local learner",
+    "multi_agent": "it is single-agent",
+    "offline_data": "it learns online only",
+}
 
 
 class SingleBlock(gym.ObservationWrapper):
@@ -109,6 +149,52 @@ def space_problem(observation_space: gym.Space, action_space: gym.Space) -> str 
     return f"needs a 1-d Box observation or Dict(state=Box, automaton=Discrete), got {observation_space}"
 
 
+def search_space(value: Any) -> bool:
+    """A Tune search space (``tune.grid_search``, ``tune.uniform``, ...): each trial's value is checked in its config."""
+    return isinstance(value, Domain) or (isinstance(value, dict) and set(value) == {"grid_search"})
+
+
+def check_own(**values: Any) -> None:
+    """The values of the algorithm's own settings among ``potential``, ``iteration_steps``, ``greedy_episodes``."""
+    for name in ("iteration_steps", "greedy_episodes"):
+        if name in values:
+            value = values[name]
+            check(isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value > 0,
+                  f"training.{name}", f"must be a positive integer, got {short(value)}")
+    potential = values.get("potential")
+    check(potential is None or isinstance(potential, dict) or callable(potential), "training.potential",
+          f"must be a finished run's level ({{'from': run_dir, 'level': name}}), a callable or None, "
+          f"got {short(potential)}")
+    if isinstance(potential, dict):
+        check("reward" not in potential, "training.potential.reward",
+              "is not an option here: the active learner trains on r + F, the passive one on r")
+
+
+def differs(name: str, value: Any, default: Any) -> bool:
+    """Setting ``name``'s ``value`` is not RLlib's ``default`` (policies by their ids: a copied config's specs do not
+    compare)."""
+    if name == "policies":
+        return set(value) != set(default)
+    try:
+        return bool(value != default)
+    except Exception:  # e.g. arrays: compared by their text
+        return repr(value) != repr(default)
+
+
+def setting_attribute(param: str, attributes: dict) -> str | None:
+    """The config attribute a setting method's parameter ``param`` sets: its name, private (rl_module(model_config=)
+    sets ``_model_config``), callbacks(on_x=)'s ``callbacks_on_x``, or :data:`SETTING_ATTRIBUTES`; None for the
+    deprecated ones RLlib refuses itself."""
+    names = (SETTING_ATTRIBUTES.get(param, param), f"_{param}", f"callbacks_{param}")
+    return next((n for n in names if n in attributes), None)
+
+
+def short(value: Any) -> str:
+    """``value`` in an error of one line."""
+    text = " ".join(repr(value).split())
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
 class ActivePassiveDQNConfig(AlgorithmConfig):
     """Config of :class:`ActivePassiveDQN`. ``training()`` takes RLlib's ``lr``, ``gamma``, ``grad_clip`` and every
     other field of the deep level's YAML ``algorithm`` section by its YAML name (:class:`multinav.rllib.config.
@@ -128,43 +214,67 @@ class ActivePassiveDQNConfig(AlgorithmConfig):
 
     def training(self, *, potential=NotProvided, iteration_steps=NotProvided, greedy_episodes=NotProvided,
                  learning_rate=NotProvided, **kwargs) -> "ActivePassiveDQNConfig":
+        """Values are checked here, as well as in ``validate``: RLlib's copy of a config (``get_state``) drops any
+        attribute equal to -1 (its ``DEPRECATED_VALUE``), so ``lr=-1`` would become the default unseen."""
         names = {f.name for f in fields(DQNConfig)} - set(RLLIB_FIELDS)
         ours = {key: kwargs.pop(key) for key in list(kwargs) if key in names}
         if learning_rate is not NotProvided:
             kwargs["lr"] = learning_rate
+        known = set(inspect.signature(AlgorithmConfig.training).parameters) - {"self"}
+        unknown = sorted(set(kwargs) - known)
+        check(not unknown, f"training.{unknown[0] if unknown else ''}",
+              f"unknown setting (known: lr, gamma, grad_clip, potential, iteration_steps, greedy_episodes, "
+              f"{', '.join(sorted(names))})")
+        given = {name: value for name, value in (("potential", potential), ("iteration_steps", iteration_steps),
+                                                 ("greedy_episodes", greedy_episodes)) if value is not NotProvided}
+        self.dqn_config({name: kwargs[attr] for name, attr in RLLIB_FIELDS.items()
+                         if attr in kwargs and not search_space(kwargs[attr])})
+        check_own(**{name: value for name, value in given.items() if not search_space(value)})
         super().training(**kwargs)
         self.dqn = {**self.dqn, **ours}
-        for name, value in (("potential", potential), ("iteration_steps", iteration_steps),
-                            ("greedy_episodes", greedy_episodes)):
-            if value is not NotProvided:
-                setattr(self, name, value)
+        for name, value in given.items():
+            setattr(self, name, value)
         return self
 
-    def dqn_config(self) -> DQNConfig:
-        """The deep level's algorithm config these fields make (a ConfigError naming ``training.<field>``)."""
-        body = {**self.dqn, **{name: getattr(self, attr) for name, attr in RLLIB_FIELDS.items()}}
-        return from_dict(DQNConfig, body, "training")
+    def debugging(self, *, seed=NotProvided, **kwargs) -> "ActivePassiveDQNConfig":
+        # Checked here, not in validate: RLlib's copy of a config (get_state) drops a seed of -1, its DEPRECATED_VALUE.
+        if seed is not NotProvided:
+            check(seed is None or (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0),
+                  "debugging.seed", f"must be an integer >= 0 or None (unseeded), got {seed!r}")
+        return super().debugging(seed=seed, **kwargs)
+
+    def dqn_config(self, body: dict | None = None) -> DQNConfig:
+        """The deep level's algorithm config these fields make (or those of ``body`` on the defaults); a ConfigError
+        naming ``training.<field>`` by the name the user gave (``lr`` for the YAML's ``learning_rate``)."""
+        if body is None:
+            body = {**self.dqn, **{name: getattr(self, attr) for name, attr in RLLIB_FIELDS.items()}}
+        try:
+            return from_dict(DQNConfig, body, "training")
+        except ConfigError as err:
+            raise ConfigError(err.where.replace("training.learning_rate", "training.lr"), err.what) from None
 
     def validate(self) -> None:
+        if not self.in_evaluation:  # RLlib's evaluation copy of a checked config sets its own settings
+            self.refuse_unused()
+        check(self.env is not None or self.level_contexts is not None, "environment.env",
+              "required: a gymnasium id, a registered name or an env class (environment(env=...))")
+        self.dqn_config()  # before RLlib's own checks, whose errors (a bad lr) are not one line naming the field
+        check_own(potential=self.potential, iteration_steps=self.iteration_steps, greedy_episodes=self.greedy_episodes)
         super().validate()
-        for name in ("num_env_runners", "num_learners"):
-            value = getattr(self, name)
-            check(not value, f"{'env_runners' if name == 'num_env_runners' else 'learners'}.{name}",
-                  f"must be 0, got {value}: {NAME} samples and learns in one process (faster than remote runners on "
-                  "these small nets); it scales over seeds, one Tune trial each (tune.grid_search over "
-                  "debugging(seed=...))")
-        self.dqn_config()
-        potential = self.potential
-        check(potential is None or isinstance(potential, dict) or callable(potential), "training.potential",
-              f"must be a finished run's level ({{'from': run_dir, 'level': name}}), a callable or None, "
-              f"got {potential!r}")
-        if isinstance(potential, dict):
-            check("reward" not in potential, "training.potential.reward",
-                  "is not an option here: the active learner trains on r + F, the passive one on r")
-        check(isinstance(self.iteration_steps, int) and self.iteration_steps > 0, "training.iteration_steps",
-              f"must be a positive integer, got {self.iteration_steps!r}")
-        check(isinstance(self.greedy_episodes, int) and self.greedy_episodes > 0,
-              "training.greedy_episodes", f"must be a positive integer, got {self.greedy_episodes!r}")
+
+    def refuse_unused(self) -> None:
+        """Every AlgorithmConfig setting away from RLlib's default that the algorithm does not use: one line naming
+        it (``<method>.<setting>``) and what to use instead, rather than a setting silently taken and ignored."""
+        default, seen = vars(AlgorithmConfig()), set()  # attributes, not properties (some raise, deprecated)
+        for method in SETTING_METHODS:
+            for param in inspect.signature(getattr(AlgorithmConfig, method)).parameters:
+                name = setting_attribute(param, default)
+                if name is None or name in HONOURED or name in seen:
+                    continue
+                seen.add(name)
+                value = vars(self)[name]
+                check(not differs(name, value, default[name]), f"{method}.{param}",
+                      f"{short(value)} is not used by {NAME}; {INSTEAD.get(param, INSTEAD.get(method, 'leave it unset'))}")
 
 
 class ActivePassiveDQN(Algorithm):
@@ -193,7 +303,8 @@ class ActivePassiveDQN(Algorithm):
         self.offline_data = None
         self._iteration_start: dict[int, int] = {}  # per seed: its env step when the current iteration began
         contexts = self.config.level_contexts
-        self.trainer = DeepLevelTrainer(contexts or [self._user_context()], open_ended=contexts is None)
+        with potential_errors():  # the first reset's Φ(s0)
+            self.trainer = DeepLevelTrainer(contexts or [self._user_context()], open_ended=contexts is None)
         self.trainer.start()
 
     def _make_env(self) -> gym.Env:
@@ -228,7 +339,8 @@ class ActivePassiveDQN(Algorithm):
 
     # ------------------------------------------------------------------------------------------------ training
     def step(self) -> dict:
-        self.trainer.advance()
+        with potential_errors():
+            self.trainer.advance()
         results = [self._result(run) for run in self.trainer.runs]
         result = dict(results[0])
         if len(results) > 1:  # a batch of the hierarchy's seeds: the first one's above, each one's here
@@ -294,12 +406,16 @@ class ActivePassiveDQN(Algorithm):
             self._iteration_start = {run.group: run.step}
             super().set_state({TRAINING_ITERATION: state[TRAINING_ITERATION]})
 
+    @classmethod
+    def from_checkpoint(cls, path, *args, **kwargs) -> "ActivePassiveDQN":
+        return super().from_checkpoint(checkpoint_dir(path, "from_checkpoint"), *args, **kwargs)
+
     def restore_from_path(self, path, *args, **kwargs) -> None:
         # Algorithm's own version syncs its env runner groups, which this algorithm does not have.
-        Checkpointable.restore_from_path(self, Path(path).resolve(), *args, **kwargs)
+        Checkpointable.restore_from_path(self, checkpoint_dir(path, "restore_from_path"), *args, **kwargs)
 
     def save_to_path(self, path=None, *args, **kwargs) -> str:
-        return super().save_to_path(None if path is None else Path(path).resolve(), *args, **kwargs)
+        return super().save_to_path(None if path is None else local_path(path), *args, **kwargs)
 
     # Tune's checkpoints (Trainable's hooks; Algorithm's versions time themselves with metrics setup made).
     def save_checkpoint(self, checkpoint_dir: str) -> None:
@@ -307,6 +423,29 @@ class ActivePassiveDQN(Algorithm):
 
     def load_checkpoint(self, checkpoint_dir: str) -> None:
         self.restore_from_path(checkpoint_dir)
+
+
+@contextmanager
+def potential_errors():
+    """A potential that was not finite on a state (the shaping wrapper's one line) as ``training.potential``'s."""
+    try:
+        yield
+    except PotentialError as err:
+        raise ConfigError("training.potential", str(err)) from None
+
+
+def local_path(path) -> str:
+    """``path`` as RLlib's pyarrow file system takes it: a URI (``s3://...``) as given, a local path absolute (a
+    relative one fails there with ``ArrowInvalid: URI has empty scheme``)."""
+    return str(path) if "://" in str(path) else str(Path(path).expanduser().resolve())
+
+
+def checkpoint_dir(path, where: str) -> str:
+    """A checkpoint to restore: a local one must be a directory (else one line naming it, not pyarrow's error)."""
+    resolved = local_path(path)
+    check("://" in resolved or Path(resolved).is_dir(), where,
+          f"{path}: {'not a directory' if Path(resolved).exists() else 'no such checkpoint directory'}")
+    return resolved
 
 
 def register() -> None:
