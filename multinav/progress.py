@@ -50,14 +50,15 @@ class Progress:
     line per :data:`PROGRESS_INTERVAL`, its notices, its end, and the count of runs ended.
 
     Each line also gives the command's ETA: the share of all its runs still to train at the rate the command has
-    trained so far (shares of runs per second of wall clock since it started, what resumed runs had done before
-    not counted), so that queued runs and the ones training side by side are in it; ``work`` gives each run's levels
-    and the steps each counts for (:func:`run_work`), without which only ended runs count."""
+    trained so far (shares of runs per second of wall clock since the first run reached a level that counts: Ray's
+    start and the first upper levels are not the rate of hours of deep training; what resumed runs had done before
+    does not count either), so that queued runs and the ones training side by side are in it; ``work`` gives each
+    run's levels and the steps each counts for (:func:`run_work`), without which only ended runs count."""
 
     def __init__(self, total: int, log, work: dict[str, list[tuple[str, int]]] | None = None):
         self.total, self.log, self.done, self.last = total, log, 0, {}
         self.os_errors: list[list] = []  # (errno, strerror, filename) of runs that failed on the file system
-        self.work, self.started = work or {}, time.monotonic()
+        self.work, self.created, self.started = work or {}, time.monotonic(), None
         self.share: dict[str, float] = {}  # the share of each run trained so far (ended: 1), and at its first line
         self.first_share: dict[str, float] = {}
 
@@ -69,6 +70,10 @@ class Progress:
         if row.get("level") not in names:
             return
         k = names.index(row["level"])
+        if levels[k][1] == 0:
+            return
+        if self.started is None:
+            self.started = time.monotonic()
         done = sum(w for _, w in levels[:k]) + min(float(row.get("step") or 0), levels[k][1])
         self.share[run] = done / sum(w for _, w in levels)
         self.first_share.setdefault(run, self.share[run])
@@ -78,7 +83,8 @@ class Progress:
         gained = sum(self.share[run] - self.first_share.get(run, 0.0) for run in self.share)
         if gained <= 0:
             return None
-        return max(self.total - sum(self.share.values()), 0.0) * (time.monotonic() - self.started) / gained
+        elapsed = time.monotonic() - (self.created if self.started is None else self.started)
+        return max(self.total - sum(self.share.values()), 0.0) * elapsed / gained
 
     def evaluation(self, run: str, row: dict) -> None:
         self._trained(run, row)

@@ -51,14 +51,17 @@ def test_the_command_eta_is_of_all_its_runs_at_the_rate_so_far(monkeypatch):
     lines: list[str] = []
     work = {f"shaped/seed{s}": [("grid", 0), ("continuous", 1000)] for s in range(3)}
     progress = Progress(3, lines.append, work)
-    now[0] = 10.0
+    now[0] = 5.0
     progress.evaluation("shaped/seed0", {"level": "grid", "step": 3000, "success_rate": 1.0})  # the upper level
     assert lines[-1].endswith("; command ETA ?")  # nothing of the deep level trained yet
+    now[0] = 10.0  # the rate is counted from here: Ray's start and the grid level are no deep training
+    progress.evaluation("shaped/seed0", {"level": "continuous", "step": 0, "success_rate": 0.0})
+    now[0] = 20.0
     progress.evaluation("shaped/seed0", {"level": "continuous", "step": 500, "success_rate": 0.0})
     assert progress.command_eta() == 50.0  # half a run in 10 s, 2.5 runs left
     progress.evaluation("shaped/seed1", {"level": "continuous", "step": 800, "success_rate": 0.0})  # resumed
     assert progress.command_eta() == 34.0  # 1.7 runs left at the same rate
-    now[0] = 20.0
+    now[0] = 30.0
     progress.ended("shaped/seed0", None)
     assert progress.command_eta() == 24.0 and lines[-1] == "shaped/seed0: done [1/3 runs]"
     assert clock(90061.4) == "25:01:01" and clock(float("nan")) == "?"
