@@ -1,8 +1,8 @@
-"""Throughput of the deep level (``python -m multinav bench dqn [--network paper|reference]``): for each network (default
-both, in the same interleaved rounds, so that they see the same machine), ours alone, ours with 5 seeds batched, and
-a floor for the same maths (a plain loop without RLlib, env or replay), the projected wall time of Fig. 6, and the
-whole loop at the reference's ratio against its SGD-only floor. torch and the trainer are imported inside the
-functions that use them, so that a bad ``--replay`` is refused before they load.
+"""Throughput of the deep level (``python -m multinav bench dqn [--network paper|reference]``): for each network
+(default both, in the same interleaved rounds, so that they see the same machine), ours alone, ours with 5 seeds
+batched, and a floor for the same maths (a plain loop without RLlib, env or replay), the projected wall time of
+Fig. 6, and the whole loop at the reference's ratio against its SGD-only floor. torch and the trainer are imported
+inside the functions that use them, so that a bad ``--replay`` is refused before they load.
 
 **Ours**: the real training loop of :mod:`multinav.rllib.level` on the office task (10 automaton states) at level 0
 at the paper's replay ratio (16 SGD steps of 64 every 4 env steps) with prioritised replay: env stepping, ε-greedy
@@ -14,19 +14,20 @@ each at its own measured speed. Each seed's replay holds its first 1000 steps, o
 with ``--replay RUN_DIR``, the replay of that run's latest checkpoint of the same seed (:func:`load_replays`): late
 in training a minibatch spans more automaton states, and the per-state block layer runs more, smaller matmuls.
 
-**Floor**: the fastest correct implementation of the same update found here, for the 10 members of 5 shaped seeds (and
-for the loop at the reference's ratio, its 1 member): the same maths (the paper's net: dense [64, 64] → the selected
-64-unit automaton block → dueling heads; the reference's with its 256-unit layers; double-Q Huber loss, per-member
-gradient clipping and Adam), 16 SGD steps (an update call's) to one call of the C++ whole step ours trains with
-(:class:`multinav.rllib.per_state.WholeSGDStep`) on minibatches of the trainer's replay prepared before timing (rows
-sorted by automaton state, 32 of them cycled, so they stay in cache), no Python between steps, no RLlib, no env, no
-replay. Its share therefore measures everything around the update in our loop (RLlib's update path, the env, acting,
-replay sampling and priorities, minibatches fresh from the replay). Without the kernels it is the autograd loop of
-the net's own passes on torch's ops. Measured alternatives that were slower here: the passes as C++ calls with torch's loss, autograd and fused
-Adam between them (0.31 ms per member-update against 0.16 for the whole step in one call, AVX2); with torch's ops, a
-hand-written backward (0.99× the time of autograd), all 10 blocks computed then one gathered (1.5× the time with 3
-automaton states in a minibatch, the same with all 10; see module.py), the block kernels' gradient only for the gathered
-blocks (a sparse leaf; 1.16x faster than a dense one in the floor, 3-7% slower in our loop).
+**Floor**: the fastest correct implementation of the same update found here, for the 10 members of 5 shaped seeds
+(and for the loop at the reference's ratio, its 1 member): the same maths (the paper's net: dense [64, 64] → the
+selected 64-unit automaton block → dueling heads; the reference's with its 256-unit layers; double-Q Huber loss,
+per-member gradient clipping and Adam), 16 SGD steps (an update call's) to one call of the C++ whole step ours trains
+with (:class:`multinav.rllib.per_state.WholeSGDStep`) on minibatches of the trainer's replay prepared before timing
+(rows sorted by automaton state, 32 of them cycled, so they stay in cache), no Python between steps, no RLlib, no
+env, no replay. Its share therefore measures everything around the update in our loop (RLlib's update path, the env,
+acting, replay sampling and priorities, minibatches fresh from the replay). Without the kernels it is the autograd
+loop of the net's own passes on torch's ops. Measured alternatives that were slower here: the passes as C++ calls
+with torch's loss, autograd and fused Adam between them (0.31 ms per member-update against 0.16 for the whole step in
+one call, AVX2); with torch's ops, a hand-written backward (0.99× the time of autograd), all 10 blocks computed then
+one gathered (1.5× the time with 3 automaton states in a minibatch, the same with all 10; see module.py), the block
+kernels' gradient only for the gathered blocks (a sparse leaf; 1.16x faster than a dense one in the floor, 3-7%
+slower in our loop).
 
 **The loop at the reference's ratio** (``fig6-as-reference``'s schedule: 16 SGD steps of 64 after each episode,
 experiments/fig6-reference/office-dqn.yaml), 1 plain seed: env steps/s of the whole training loop, checkpoints and
@@ -343,6 +344,7 @@ def bench_dqn(env_steps: int = 600, rounds: int = 5, verbose: bool = True, repla
     say(f"  replay: {source}; {states:.1f} automaton states per minibatch")
     say(f"  Q-nets: {implementation()}")
     floors = {key: Floor(configs[key]) for key in [*batched.values(), *loops.values()]}
+    width = max(len(_label(key)) for key in configs)
     totals = {key: [0.0, 0, 0] for key in configs}  # CPU seconds, env steps (per seed), member-updates
     floor_totals = {key: [0.0, 0] for key in floors}  # CPU seconds, member-updates
     paired = {key: [] for key in floors}  # per round: the floor's speed over ours, the floor timed on both sides
@@ -372,12 +374,13 @@ def bench_dqn(env_steps: int = 600, rounds: int = 5, verbose: bool = True, repla
             spent = time.thread_time() - start
             updates = (trainer.learner.num_sgd_steps[0] - sgd0) * members
             totals[key] = [totals[key][0] + spent, totals[key][1] + round_steps[key], totals[key][2] + updates]
-            say(f"  round {r + 1}/{rounds} {_label(key):<46} {round_steps[key] * len(trainer.runs) / spent:7.1f} env "
-                f"steps/s, {1000 * spent / updates:.3f} ms per member-update")
+            say(f"  round {r + 1}/{rounds} {_label(key):<{width}} "
+                f"{round_steps[key] * len(trainer.runs) / spent:7.1f} env steps/s, "
+                f"{1000 * spent / updates:.3f} ms per member-update")
             if key in floors:
                 floor_spent += time_floor(key, n - n // 2)
                 paired[key].append((floor_spent / (n * floors[key].m)) / (spent / updates))
-                say(f"  round {r + 1}/{rounds} {'  its floor (plain loop)':<46} {'':>22} "
+                say(f"  round {r + 1}/{rounds} {'  its floor (plain loop)':<{width}} {'':>22} "
                     f"{1000 * floor_spent / (n * floors[key].m):.3f} ms per member-update, timed on both sides: "
                     f"{100 * paired[key][-1]:.0f}% of it for ours")
     ms = {key: 1000 * t[0] / t[2] for key, t in totals.items()}
@@ -394,7 +397,8 @@ def bench_dqn(env_steps: int = 600, rounds: int = 5, verbose: bool = True, repla
     say("")
     for key in configs:
         seeds = key[3]
-        say(f"{_label(key):<46} ({configs[key].module.qnet.members:>2} members): {rate[key] * seeds:7.1f} env steps/s"
+        say(f"{_label(key):<{width}} ({configs[key].module.qnet.members:>2} members): {rate[key] * seeds:7.1f} "
+            f"env steps/s"
             f"{' (summed over seeds)' if seeds > 1 else '':<20}, {ms[key]:.3f} ms per member-update")
     figures: dict = {"automaton_states_per_minibatch": states}
     for network in networks:
@@ -429,8 +433,8 @@ def bench_dqn(env_steps: int = 600, rounds: int = 5, verbose: bool = True, repla
         f"their range; from the totals)")
     for network in networks:
         key = batched[network]
-        say(f"{network:<10} {ms[key]:8.3f} {floor_ms[key]:9.3f} {100 * share[key]:18.0f}%  ({100 * min(paired[key]):.0f}"
-            f"-{100 * max(paired[key]):.0f}%; {100 * floor_ms[key] / ms[key]:.0f}%)")
+        say(f"{network:<10} {ms[key]:8.3f} {floor_ms[key]:9.3f} {100 * share[key]:18.0f}%  "
+            f"({100 * min(paired[key]):.0f}-{100 * max(paired[key]):.0f}%; {100 * floor_ms[key] / ms[key]:.0f}%)")
     if len(networks) == 2:
         paper, reference = batched["paper"], batched["reference"]
         say(f"reference / paper: {ms[reference] / ms[paper]:.2f}x the time per member-update of ours, "
