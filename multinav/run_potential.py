@@ -16,6 +16,7 @@ import numpy as np
 
 from multinav.config import ConfigError, check, from_dict
 from multinav.envs.factory import describe, env_kind
+from multinav.envs.registration import install_run_shaping
 from multinav.hierarchy import load_finished_level
 from multinav.run_record import load_run
 from multinav.mappings import make_mapping, make_potential
@@ -112,3 +113,6 @@ def shape_from_run(env: gym.Env, section: dict | EnvShapingConfig, where: str = 
     cfg = from_dict(EnvShapingConfig, section, where)
     source = potential_from_run(cfg.source, cfg.level, f"{where}.from")
     return shape_level(env, source.on(env, f"{where}.from"), cfg, source.gamma, reward=cfg.reward)
+
+
+install_run_shaping(shape_from_run)  # the registered ids' ``shaping`` section (multinav.envs.registration)

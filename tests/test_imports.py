@@ -1,12 +1,55 @@
 """The house's import graph, read from the source (every ``import`` of ``multinav.*``, function-level ones included):
-modules import downwards only, with no cycle; and a function-level import of one of ours is there only to keep a
-heavy dependency (Ray, torch, matplotlib, scipy, numba) out of start-up, never to dodge a cycle."""
+modules import downwards only through the declared :data:`LAYERS`, with no cycle; and a function-level import of one
+of ours is there only to keep a heavy dependency (Ray, torch, matplotlib, scipy, numba) out of start-up, never to
+dodge a cycle."""
 
 import ast
+from fnmatch import fnmatch
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 HEAVY = ("ray", "torch", "matplotlib", "scipy", "numba")
+
+#: The layers of the package, from the bottom up (README, "Layout", lists them so): a module imports modules of its
+#: own layer or of layers below it, never above. Every module is in exactly one layer.
+LAYERS = [
+    ("foundation", ["multinav.errors", "multinav.interrupts"]),
+    ("dynamics and tasks", ["multinav.envs.automaton", "multinav.envs.logic", "multinav.envs.maps",
+                            "multinav.envs.model", "multinav.envs.fluents", "multinav.envs.tasks",
+                            "multinav.envs.common", "multinav.envs.rendering", "multinav.envs.abstract_rooms",
+                            "multinav.envs.grid_rooms", "multinav.envs.continuous_rooms", "multinav.envs.product"]),
+    ("config", ["multinav.config", "multinav.environment"]),
+    ("envs from config", ["multinav.envs", "multinav.envs.factory", "multinav.envs.registration"]),
+    ("learning", ["multinav.levels", "multinav.evaluation", "multinav.metrics", "multinav.integrity",
+                  "multinav.shaping", "multinav.mappings", "multinav.potential_quality", "multinav.tabular",
+                  "multinav.tabular.common", "multinav.tabular.q_learning", "multinav.tabular.delayed_q",
+                  "multinav.tabular.value_iteration", "multinav.tabular.runners", "multinav.rllib.per_state",
+                  "multinav.rllib.replay", "multinav.rllib.seeds", "multinav.rllib.module", "multinav.rllib.learner",
+                  "multinav.rllib.config", "multinav.rllib.checkpoints", "multinav.rllib.policy",
+                  "multinav.rllib.level"]),
+    ("runs", ["multinav.experiment", "multinav.run_record", "multinav.hierarchy", "multinav.run_potential",
+              "multinav.run_store", "multinav.progress", "multinav.ray_session", "multinav.local_runs",
+              "multinav.rllib", "multinav.rllib.algorithm", "multinav.rllib.batch", "multinav.runs",
+              "multinav.tuning", "multinav.figures", "multinav.testing"]),
+    ("commands", ["multinav", "multinav.__main__", "multinav.analysis", "multinav.arm_comparison",
+                  "multinav.plots", "multinav.deep_plots", "multinav.plot_command", "multinav.reproduce",
+                  "multinav.rllib.bench", "multinav.tabular.bench", "multinav.bench*"]),
+]
+
+
+def layer_of(module: str) -> int:
+    found = [i for i, (_, patterns) in enumerate(LAYERS) for pattern in patterns if fnmatch(module, pattern)]
+    assert len(found) == 1, f"{module} is in {len(found)} layers of tests/test_imports.py LAYERS (must be in one)"
+    return found[0]
+
+
+def upward(edges: dict[str, list[tuple[str, bool]]]) -> list[str]:
+    """Every import of a module of a higher layer, as ``importer (layer) -> imported (layer)``."""
+    return sorted(f"{name} ({LAYERS[layer_of(name)][0]}) -> {target} ({LAYERS[layer_of(target)][0]})"
+                  for name, found in edges.items() for target, _ in found
+                  if target in edges and layer_of(target) > layer_of(name))
 
 
 def _modules() -> dict[str, Path]:
@@ -77,6 +120,19 @@ def test_the_import_graph_has_no_cycle():
     assert len(edges) > 40  # the whole package was read
     cycle = _cycle(edges)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_modules_import_downwards_through_the_layers():
+    edges = _imports(_modules())
+    assert upward(edges) == []
+
+
+def test_an_upward_import_is_found():  # the check itself, on a graph with one (function-level counts too)
+    edges = {"multinav.envs.maps": [("multinav.hierarchy", True)], "multinav.hierarchy": [("multinav.envs.maps",
+                                                                                           False)]}
+    assert upward(edges) == ["multinav.envs.maps (dynamics and tasks) -> multinav.hierarchy (runs)"]
+    with pytest.raises(AssertionError, match="in 0 layers"):
+        layer_of("multinav.new_module")
 
 
 def test_a_cycle_is_found():  # the check itself, on a graph with one

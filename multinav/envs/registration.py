@@ -16,6 +16,9 @@ a level; a section given replaces the id's default section whole (the bare ids o
 The ``shaping`` section (:class:`multinav.run_potential.EnvShapingConfig`: ``from`` a finished run's directory, ``level``,
 ``return_invariant``, ``gamma``, ``reward``) wraps the level in :class:`multinav.shaping.ShapedReward` with
 Φ = V̂* ∘ φ of that run's level, built as the hierarchy builds it; by default ``step`` returns the shaped reward.
+What reads a finished run is a layer above the envs: :mod:`multinav.run_potential` installs it here
+(:func:`install_run_shaping`) when it is imported, which ``import multinav`` (and so the import of any of its
+modules, this one included) does first.
 """
 
 from __future__ import annotations
@@ -27,7 +30,15 @@ import gymnasium as gym
 
 from multinav.config import EnvConfig, TaskConfig, check, from_dict
 from multinav.envs.factory import ENTRY_POINTS, make_env
-from multinav.run_potential import shape_from_run
+
+#: The function that shapes a product env by a ``shaping`` section (env, section, where) -> env, installed by the
+#: layer that knows finished runs.
+_run_shaping: list[Callable] = []
+
+
+def install_run_shaping(shape: Callable) -> None:
+    """Install what applies a composed id's ``shaping`` section (:func:`multinav.run_potential.shape_from_run`)."""
+    _run_shaping[:] = [shape]
 
 def make_from_sections(env: dict, task: dict, render_mode: str | None = None,
                        shaping: dict | None = None) -> gym.Env:
@@ -36,7 +47,8 @@ def make_from_sections(env: dict, task: dict, render_mode: str | None = None,
     product = make_env(from_dict(EnvConfig, env, "env"), from_dict(TaskConfig, task, "task"), render_mode=render_mode)
     if shaping is None:
         return product
-    return shape_from_run(product, shaping, "shaping")
+    check(bool(_run_shaping), "shaping", "needs multinav.run_potential (import multinav)")
+    return _run_shaping[0](product, shaping, "shaping")
 
 
 # ====================================================================================================== ids
