@@ -7,6 +7,8 @@ import math
 import os
 import time
 
+from multinav.levels import is_deep
+
 
 def print_line(line: str) -> None:
     """The default sink of progress lines. A function of ours, not ``print`` itself: Tune pickles its callbacks
@@ -39,8 +41,6 @@ def clock(seconds: float | None) -> str:
 def run_work(levels) -> list[tuple[str, int]]:
     """A run's levels and the steps each counts for in the command's ETA: a deep level's, if the run has one (the
     tabular levels above it take seconds, a deep level minutes to hours), else every level's."""
-    from multinav.levels import is_deep
-
     deep = any(is_deep(level) for level in levels)
     return [(level.name, level.algorithm.total_steps if is_deep(level) or not deep else 0) for level in levels]
 
