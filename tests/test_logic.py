@@ -372,9 +372,11 @@ def flloat_text(node) -> str:
 
 
 def test_flloat_cross_check():
-    """Dev-only (flloat is not a dependency): flloat's LTLf truth agrees with our automata on nonempty traces."""
-    flloat = pytest.importorskip("flloat.parser.ltlf")
-    parser = flloat.LTLfParser()
+    """flloat (an independent LTLf implementation, a test dependency): its truth agrees with our automata on 100
+    random formulas × 20 nonempty traces."""
+    from flloat.parser.ltlf import LTLfParser
+
+    parser = LTLfParser()
     rng = random.Random(11)
     for _ in range(100):
         tree = random_ltlf(rng, 3)

@@ -142,11 +142,6 @@ class RoomsMap:
     def room_id(self, letter: str) -> int:
         return self.rooms.index(letter)
 
-    @cached_property
-    def room_of_cell(self) -> np.ndarray:
-        """Room id of each free cell (by free-cell index)."""
-        return np.array([self.room_id(self.letter(c)) for c in self.free_cells], dtype=np.int64)
-
     def _reachable_from(self, start: tuple[int, int]) -> set[tuple[int, int]]:
         seen, queue = {start}, deque([start])
         while queue:
