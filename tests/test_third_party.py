@@ -214,3 +214,18 @@ def test_readme_examples_run(ray_local, rooms8_run):
     assert shaped.reward == "shaped" and shaped.gamma == 0.98
     last = spaces[4]
     assert last["info"]["potential"] == last["phi"].on(last["env"])(last["obs"]) > 0
+
+
+def test_readme_ray_snippet_as_written_logs_no_error_line(tmp_path):
+    """The README's PPO on a registered id, with its remote env runner (num_env_runners=1, as written; the test
+    above runs it without one), from a temporary working directory: it printed Ray's `E ... core_worker.cc:2478:
+    Actor with class name: 'SingleAgentEnvRunner' ... has constructor arguments in the object store and
+    max_restarts > 0` line, which `.fault_tolerance(restart_failed_env_runners=False)` (max_restarts 0) avoids."""
+    (block,) = [b for b in readme_examples("Use the envs elsewhere") if "PPOConfig" in b]
+    for pattern, replacement in SMALL[2:]:  # a smaller batch; the env runner as written
+        block = re.sub(pattern, replacement, block)
+    done = subprocess.run([sys.executable, "-c", block], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.split()[-1] == "200"  # num_env_steps_sampled
+    errors = [line for line in done.stderr.splitlines() if re.search(r"^\[[\d :,.-]+ E \d+ \d+\]|core_worker", line)]
+    assert errors == []
