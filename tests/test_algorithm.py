@@ -46,10 +46,67 @@ def test_train_returns_both_members_evaluations_and_rllib_counters():
     assert second["env_runners"]["num_env_steps_sampled_lifetime"] == 400
     assert set(second["evaluation"]) == {"passive", "active"}
     for member in second["evaluation"].values():
-        assert member["length_mean"] > 0 and math.isfinite(member["return_mean"])
-    learner = second["learners"]
+        assert member["episode_len_mean"] > 0 and member["episode_return_mean"] == member["episode_len_mean"]
+        assert "success_rate" not in member  # CartPole does not say whether an episode succeeded
+    learner = second["learners"]["default_policy"]
     # From step 100 on, 4 SGD steps every rollout_fragment_length = 4 env steps (the 400th included).
     assert learner["sgd_steps"] == 4 * len(range(100, 401, 4)) and math.isfinite(learner["loss_passive"])
+
+
+def make_walk(env_config):
+    """A walk on a line: +1 for a step right, -0.25 left; success at x = 3, which ends the episode, time limit 12;
+    the env says whether an episode succeeded (``info["is_success"]``)."""
+    import gymnasium as gym
+    import numpy as np
+
+    class WalkEnv(gym.Env):
+        observation_space = gym.spaces.Box(-20.0, 20.0, (1,), dtype=np.float32)
+        action_space = gym.spaces.Discrete(2)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            self.x, self.t = 0, 0
+            return np.array([0.0], dtype=np.float32), {}
+
+        def step(self, action):
+            self.x += 1 if action else -1
+            self.t += 1
+            terminated, truncated = self.x >= 3, self.t >= 12
+            info = {"is_success": terminated} if terminated or truncated else {}
+            return np.array([self.x], dtype=np.float32), 1.0 if action else -0.25, terminated, truncated, info
+
+    return WalkEnv()
+
+
+def test_results_are_rllibs_undiscounted_episode_return_and_success_where_the_env_defines_it():
+    """env_runners/episode_return_mean is the mean undiscounted return of the iteration's training episodes, as
+    summed here from the rewards in the replay buffer (every step of the iteration, in order)."""
+    import numpy as np
+    from ray.tune.registry import register_env
+
+    register_env("test-walk", make_walk)
+    algo = (ActivePassiveDQNConfig().environment("test-walk").debugging(seed=2)
+            .training(potential=lambda obs: float(obs[0]), **SMALL).build_algo())
+    try:
+        result = algo.train()
+        run = algo.trainer.runs[0]
+        rewards = run.replay.data["reward"][:run.step]
+        ends = np.cumsum([e["length"] for e in run.episodes])
+        returns = [float(r.sum()) for r in np.split(rewards, ends)[:len(ends)]]
+        lengths = [e["length"] for e in run.episodes]
+        successes = [e["success"] for e in run.episodes]
+    finally:
+        algo.stop()
+    runners = result["env_runners"]
+    assert runners["num_episodes"] == len(returns) > 5
+    assert runners["episode_return_mean"] == pytest.approx(np.mean(returns), abs=1e-9)
+    assert runners["episode_len_mean"] == np.mean(lengths)
+    assert runners["episode_discounted_return_mean"] != pytest.approx(runners["episode_return_mean"])
+    assert runners["success_rate"] == np.mean(successes) and 0 < runners["success_rate"] < 1
+    assert set(result["learners"]) == {"default_policy"}
+    for member in result["evaluation"].values():
+        assert set(member) == {"episode_len_mean", "episode_return_mean", "episode_discounted_return_mean",
+                               "success_rate"}
 
 
 def test_without_a_potential_it_is_plain_dueling_double_dqn():
@@ -86,7 +143,8 @@ def test_a_restored_algorithm_continues_exactly(tmp_path, monkeypatch):
             assert g["training_iteration"] == e["training_iteration"]
             assert g["evaluation"] == e["evaluation"] and g["env_runners"] == e["env_runners"]
             keys = ("loss_active", "loss_passive", "td_abs_mean", "sgd_steps", "target_updates", "epsilon")
-            assert {k: g["learners"][k] for k in keys} == {k: e["learners"][k] for k in keys}
+            assert {k: g["learners"]["default_policy"][k] for k in keys} == \
+                {k: e["learners"]["default_policy"][k] for k in keys}
 
 
 def test_a_level_env_takes_a_finished_runs_level_as_potential(rooms8_run):
@@ -132,7 +190,9 @@ def test_a_finished_runs_grid_level_shapes_the_continuous_office(tmp_path_factor
         assert len(seen) > 3  # the walk crossed cells of different value
         result = algo.train()
         assert result["env_runners"]["num_env_steps_sampled_lifetime"] == SMALL["iteration_steps"]
-        assert math.isfinite(result["learners"]["loss_active"]) and math.isfinite(result["learners"]["loss_passive"])
+        learner = result["learners"]["default_policy"]
+        assert math.isfinite(learner["loss_active"]) and math.isfinite(learner["loss_passive"])
+        assert 0 <= result["env_runners"]["success_rate"] <= 1  # the task's acceptance
     finally:
         algo.stop()
 
@@ -169,9 +229,9 @@ def test_bad_api_input_is_one_value_error_naming_the_setting(make, message):
 
 
 @pytest.mark.parametrize("setting, message", [
-    (lambda c: c.training(train_batch_size=64), r"training\.train_batch_size: 64 is not used by ActivePassiveDQN; "
-                                                r"use training\(batch_size=\.\.\.\)"),
-    (lambda c: c.training(minibatch_size=32), r"training\.minibatch_size: .* use training\(batch_size="),
+    (lambda c: c.training(train_batch_size_per_learner=64), r"training\.train_batch_size_per_learner: 64 is not used "
+                                                            r"by ActivePassiveDQN; use training\(train_batch_size="),
+    (lambda c: c.training(minibatch_size=32), r"training\.minibatch_size: .* use training\(train_batch_size="),
     (lambda c: c.training(num_epochs=2), r"training\.num_epochs: .* use training\(updates_per_step="),
     (lambda c: c.evaluation(evaluation_interval=1), r"evaluation\.evaluation_interval: 1 is not used .* "
                                                     r"training\(greedy_episodes="),
@@ -220,6 +280,80 @@ def test_every_setting_names_an_attribute_or_is_refused_by_rllib():
                     assert "deprecated" in str(err), (method, param)
                     continue
                 assert any(differs(k, v, attributes[k]) for k, v in changed.items()), (method, param)
+
+
+def test_rllib_dqn_names_give_the_same_run_as_the_deep_levels_names():
+    """A DQNConfig().training(...) call ports by changing the class name: DQN's names, with DQN's meaning."""
+    ours = dict(target_update_interval=100, learning_starts=100, buffer_size=2000, priority_alpha=0.5,
+                priority_beta=0.5, prioritized_replay=True, epsilon=1.0, epsilon_end=0.05, epsilon_decay_steps=600,
+                batch_size=32, adam_eps=1e-7)
+    dqns = dict(target_network_update_freq=100, num_steps_sampled_before_learning_starts=100,
+                replay_buffer_config={"type": "PrioritizedEpisodeReplayBuffer", "capacity": 2000, "alpha": 0.5,
+                                      "beta": 0.5},
+                epsilon=[(0, 1.0), (600, 0.05)], train_batch_size=32, adam_epsilon=1e-7, double_q=True, dueling=True,
+                n_step=1, tau=1.0)
+    results = []
+    for names in (ours, dqns):
+        config = (ActivePassiveDQNConfig().environment("CartPole-v1").debugging(seed=1)
+                  .training(potential=upright, lr=1e-3, updates_per_step=1, iteration_steps=200, greedy_episodes=2,
+                            **names))
+        algo = config.build_algo()
+        try:
+            results.append((algo.trainer.cfg, algo.train()))
+        finally:
+            algo.stop()
+    (cfg_ours, ours_result), (cfg_dqn, dqn_result) = results
+    assert cfg_ours == cfg_dqn and cfg_dqn.target_update_interval == 100 and cfg_dqn.buffer_size == 2000
+    assert dqn_result["env_runners"] == ours_result["env_runners"]
+    assert dqn_result["evaluation"] == ours_result["evaluation"]
+    rates = ("env_steps_per_s", "updates_per_s")  # wall clock
+    assert {k: v for k, v in dqn_result["learners"]["default_policy"].items() if k not in rates} == \
+        {k: v for k, v in ours_result["learners"]["default_policy"].items() if k not in rates}
+
+
+def test_an_epsilon_schedule_is_rllibs_piecewise_linear_one():
+    from ray.rllib.utils.schedules.piecewise_schedule import PiecewiseSchedule
+
+    schedule = [(0, 1.0), (100, 0.5), (300, 0.1), (1000, 0.02)]
+    cfg = ActivePassiveDQNConfig().training(epsilon=schedule).dqn_config()
+    rllib = PiecewiseSchedule(schedule, outside_value=schedule[-1][1], framework=None)
+    for t in (0, 1, 50, 99, 100, 101, 299, 300, 650, 1000, 5000):
+        assert cfg.epsilon_at(t) == pytest.approx(rllib.value(t), abs=1e-12), t
+    # A linear ε afterwards replaces the schedule.
+    assert ActivePassiveDQNConfig().training(epsilon=schedule).training(epsilon=0.5).dqn_config().epsilon_at(0) == 0.5
+
+
+def test_defaults_are_rllibs_epsilon_schedule_on_a_users_env_and_the_papers_on_this_projects():
+    from ray.rllib.algorithms.dqn import DQNConfig as RLlibDQNConfig
+
+    from multinav.rllib.algorithm import RLLIB_EPSILON
+    from multinav.rllib.config import DQNConfig
+
+    assert [tuple(p) for p in RLlibDQNConfig().epsilon] == RLLIB_EPSILON
+    users = ActivePassiveDQNConfig().dqn_config(project_env=False)
+    assert [users.epsilon_at(t) for t in (0, 5000, 10000, 20000)] == pytest.approx([1.0, 0.525, 0.05, 0.05])
+    assert ActivePassiveDQNConfig().training(epsilon_end=0.1).dqn_config(project_env=False).epsilon_at(10000) == \
+        pytest.approx(0.1)
+    assert ActivePassiveDQNConfig().dqn_config(project_env=True) == DQNConfig()  # ε over total_steps, the paper's
+
+
+@pytest.mark.parametrize("training, message", [
+    ({"double_q": False}, r"training\.double_q: must be True, got False: it is Double DQN"),
+    ({"dueling": False}, r"training\.dueling: must be True, got False: it is Dueling DQN"),
+    ({"n_step": 3}, r"training\.n_step: must be 1, got 3: it learns from 1-step returns"),
+    ({"tau": 0.005}, r"training\.tau: must be 1\.0, got 0\.005"),
+    ({"replay_buffer_config": {"capacity": 100, "storage_unit": "episodes"}},
+     r"training\.replay_buffer_config\.storage_unit: not used by ActivePassiveDQN \(known: type, capacity"),
+    ({"replay_buffer_config": {"type": "MultiAgentReplayBuffer"}}, r"training\.replay_buffer_config\.type: must be one"),
+    ({"epsilon": [(100, 1.0), (200, 0.1)]}, r"training\.epsilon: a schedule starts at t = 0"),
+    ({"epsilon": [(0, 1.0), (200, 1.5)]}, r"training\.epsilon: every ε must be in \[0, 1\]"),
+    ({"learning_starts": 10, "num_steps_sampled_before_learning_starts": 20},
+     r"training\.learning_starts: given twice, under its name and under RLlib DQN's"),
+])
+def test_rllib_dqn_settings_it_cannot_honour_are_refused(training, message):
+    with pytest.raises(ConfigError, match=f"^{message}") as err:
+        ActivePassiveDQNConfig().training(**training)
+    assert "\n" not in str(err.value)
 
 
 def nan_when_leaning(obs) -> float:

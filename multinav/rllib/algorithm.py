@@ -5,9 +5,11 @@ The algorithm is the deep level's trainer (:class:`multinav.rllib.level.DeepLeve
 prioritised replay, random streams and the RLlib ``Learner`` of the stacked active/passive module) behind RLlib's
 ``Algorithm`` interface, and ``multinav train`` runs its deep levels through it (:func:`multinav.rllib.level.
 train_levels`, one ``train()`` per evaluation or checkpoint of the level). One ``train()`` of an algorithm a user
-built advances ``iteration_steps`` env steps and returns RLlib's usual result dict: ``env_runners`` (the training
-episodes), ``learners`` (losses, SGD steps, target syncs) and ``evaluation`` (each member's greedy evaluation on the
-unshaped env: ``passive`` and ``active`` with shaping, ``single`` without). ``save_to_path`` writes the learner as
+built advances ``iteration_steps`` env steps and returns RLlib's result layout (:meth:`ActivePassiveDQN._result`):
+``env_runners`` (the iteration's training episodes: ``episode_return_mean`` undiscounted, ``episode_len_mean``,
+``success_rate`` only for an env that defines success), ``learners/<module id>`` (losses, SGD steps, target syncs)
+and ``evaluation`` (each member's greedy evaluation on the unshaped env: ``passive`` and ``active`` with shaping,
+``single`` without). ``save_to_path`` writes the learner as
 RLlib lays it out (``learner/rl_module/default_policy`` loads with ``RLModule.from_checkpoint``) and the rest
 (replay, envs, random streams, logs) in ``state.pkl``; ``restore_from_path`` / ``Algorithm.from_checkpoint``
 continue exactly where the saved algorithm was.
@@ -41,9 +43,8 @@ training iteration counter is restored through ``Algorithm.set_state`` with only
 from __future__ import annotations
 
 import inspect
-import math
 from contextlib import contextmanager
-from dataclasses import fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -67,17 +68,36 @@ from ray.tune.registry import register_trainable
 from ray.tune.search.sample import Domain
 
 from multinav.config import ConfigError, EvaluationConfig, ShapingConfig, check, from_dict, to_dict
+from multinav.envs.product import TaskProduct
 from multinav.levels import LevelConfig, LevelContext, LevelResult
 from multinav.rllib.config import DQNConfig
 from multinav.rllib.level import DeepLevelTrainer
 from multinav.run_potential import EnvShapingConfig, potential_from_run
-from multinav.shaping import PotentialError
+from multinav.shaping import PotentialError, find_wrapper
 
 NAME = "ActivePassiveDQN"
 LEARNER = "learner"
 TRAINING_ITERATION = "training_iteration"
 #: DQNConfig fields that are RLlib's own AlgorithmConfig attributes here (``lr`` is the YAML's ``learning_rate``).
 RLLIB_FIELDS = {"learning_rate": "lr", "gamma": "gamma", "grad_clip": "grad_clip"}
+#: RLlib DQN's names of settings the deep level has under its own name, with DQN's meaning.
+DQN_NAMES = {"target_network_update_freq": "target_update_interval",
+             "num_steps_sampled_before_learning_starts": "learning_starts", "train_batch_size": "batch_size",
+             "adam_epsilon": "adam_eps"}
+#: RLlib DQN's settings of what this algorithm always is: taken with that value, refused with another (and why).
+DQN_FIXED = {"double_q": (True, "it is Double DQN"), "dueling": (True, "it is Dueling DQN"),
+             "n_step": (1, "it learns from 1-step returns"), "tau": (1.0, "target nets are synced whole, every "
+                                                                 "target_network_update_freq env steps"),
+             "noisy": (False, "it explores ε-greedily"), "num_atoms": (1, "it is not distributional"),
+             "td_error_loss_fn": ("huber", "its loss is the Huber loss (training(huber_delta=...))"),
+             "store_buffer_in_checkpoints": (True, "its checkpoints always hold the replay buffer")}
+#: RLlib DQN's replay_buffer_config keys, as the deep level's fields; its types, as prioritized_replay.
+REPLAY_KEYS = {"capacity": "buffer_size", "alpha": "priority_alpha", "beta": "priority_beta"}
+REPLAY_TYPES = {"PrioritizedEpisodeReplayBuffer": True, "EpisodeReplayBuffer": False}
+#: RLlib DQNConfig's default ε schedule: the default on an env that is not this project's (RLlib's defaults there;
+#: the paper's ε decays over the level's total_steps).
+RLLIB_EPSILON = [(0, 1.0), (10000, 0.05)]
+EPSILON_FIELDS = ("epsilon", "epsilon_end", "epsilon_decay_steps", "epsilon_schedule")
 #: AlgorithmConfig's setting methods, in the order that decides which one names a setting two of them take.
 SETTING_METHODS = ("environment", "env_runners", "learners", "training", "evaluation", "callbacks", "rl_module",
                    "debugging", "reporting", "checkpointing", "fault_tolerance", "offline_data", "multi_agent",
@@ -93,8 +113,8 @@ INSTEAD = {
     "num_env_runners": f"must be 0: {NAME} samples in its learner's process (faster than remote runners on these "
                        f"small nets); {SCALES}",
     "num_learners": f"must be 0: {NAME} learns in one process; {SCALES}",
-    "train_batch_size": "use training(batch_size=...) (rows per SGD step)",
-    "minibatch_size": "use training(batch_size=...) (rows per SGD step)",
+    "train_batch_size_per_learner": "use training(train_batch_size=...) (rows per SGD step, as DQN's)",
+    "minibatch_size": "use training(train_batch_size=...) (rows per SGD step, as DQN's)",
     "num_epochs": "use training(updates_per_step=...) (SGD steps per env step)",
     "rollout_fragment_length": "use training(rollout_fragment_length=...) (env steps between learner calls)",
     "training": "training() takes lr, gamma, grad_clip, potential, iteration_steps, greedy_episodes and the deep "
@@ -125,6 +145,35 @@ class SingleBlock(gym.ObservationWrapper):
         return {"state": np.asarray(observation, dtype=np.float32), "automaton": 0}
 
 
+class EpisodeRecord(gym.Wrapper):
+    """Each finished episode's undiscounted return and length, and its success where the env reports one
+    (``info["is_success"]``), as RLlib's env runners report episodes (the trainer's episode log holds discounted
+    returns). Innermost of a user's env, so it sees the env's own reward, and pickled with the env into a
+    checkpoint, so a restored algorithm reports the episodes the saved one had not yet reported."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.finished: list[dict] = []
+        self._return, self._length = 0.0, 0
+
+    def reset(self, **kwargs):
+        self._return, self._length = 0.0, 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._return += float(reward)
+        self._length += 1
+        if terminated or truncated:
+            self.finished.append({"return": self._return, "length": self._length, "success": info.get("is_success")})
+        return obs, reward, terminated, truncated, info
+
+    def take(self) -> list[dict]:
+        """The episodes finished since the last call."""
+        taken, self.finished = self.finished, []
+        return taken
+
+
 class StatePotential:
     """A user's Φ on a ``Box`` env's observations, on the :class:`SingleBlock` view of them."""
 
@@ -147,6 +196,28 @@ def space_problem(observation_space: gym.Space, action_space: gym.Space) -> str 
         if isinstance(state, gym.spaces.Box) and len(state.shape) == 1 and isinstance(automaton, gym.spaces.Discrete):
             return None
     return f"needs a 1-d Box observation or Dict(state=Box, automaton=Discrete), got {observation_space}"
+
+
+def wrapper_in(env: gym.Env, cls: type) -> Any:
+    """The outermost ``cls`` among ``env``'s wrappers, or None."""
+    try:
+        return find_wrapper(env, cls)
+    except TypeError:
+        return None
+
+
+def episode_stats(recorded: list[dict] | None, logged: list[dict], project_env: bool) -> dict:
+    """Means over an iteration's training episodes: ``recorded`` by :class:`EpisodeRecord` (a user's env; None on
+    a level of the hierarchy), ``logged`` by the trainer (discounted returns, success)."""
+    if not logged:
+        return {}
+    stats = {"episode_len_mean": float(np.mean([e["length"] for e in logged])),
+             "episode_discounted_return_mean": float(np.mean([e["return"] for e in logged]))}
+    if recorded:
+        stats["episode_return_mean"] = float(np.mean([e["return"] for e in recorded]))
+    if project_env or (recorded and all(e["success"] is not None for e in recorded)):
+        stats["success_rate"] = float(np.mean([e["success"] for e in logged]))
+    return stats
 
 
 def search_space(value: Any) -> bool:
@@ -195,11 +266,70 @@ def short(value: Any) -> str:
     return text if len(text) <= 80 else text[:77] + "..."
 
 
+@dataclass
+class ScheduledDQNConfig(DQNConfig):
+    """The deep level's config with RLlib DQN's piecewise-linear ε schedule of more than two points (``epsilon=[(t,
+    ε), ...]``, constant after the last); the YAML's ε, and a schedule of two points, is linear."""
+
+    epsilon_schedule: Any = None  # [(t, ε), ...] from t = 0, t increasing
+
+    def epsilon_at(self, step: int) -> float:
+        steps, values = zip(*self.epsilon_schedule)
+        return float(np.interp(step, steps, values))
+
+
+def epsilon_fields(schedule: Any) -> dict:
+    """DQN's ``epsilon`` schedule as the deep level's fields: one or two points as its linear ε (the same floats),
+    more as a :class:`ScheduledDQNConfig`'s ``epsilon_schedule``."""
+    where = "training.epsilon"
+    points = [tuple(p) if isinstance(p, (list, tuple)) else p for p in schedule]
+    check(bool(points) and all(isinstance(p, tuple) and len(p) == 2 for p in points), where,
+          f"must be a number or RLlib's schedule [(t, ε), ...], got {short(schedule)}")
+    steps = [t for t, _ in points]
+    check(steps[0] == 0 and all(isinstance(t, (int, np.integer)) for t in steps)
+          and all(a < b for a, b in zip(steps, steps[1:])), where,
+          f"a schedule starts at t = 0 and its t are increasing integers, got {short(schedule)}")
+    values = [e for _, e in points]
+    check(all(isinstance(e, (int, float, np.integer, np.floating)) and 0 <= e <= 1 for e in values), where,
+          f"every ε must be in [0, 1], got {short(schedule)}")
+    first, last = values[0], values[-1]
+    fields_ = {"epsilon": first, "epsilon_end": last, "epsilon_decay_steps": steps[-1] or 1}
+    return {**fields_, "epsilon_schedule": [list(p) for p in points]} if len(points) > 2 else fields_
+
+
+def from_dqn_names(kwargs: dict) -> dict:
+    """Pop RLlib DQN's names of settings from ``kwargs``: the deep level's fields they set (DQN's meaning)."""
+    out = {ours: kwargs.pop(name) for name, ours in DQN_NAMES.items() if name in kwargs}
+    for name, (value, why) in DQN_FIXED.items():
+        if name in kwargs:
+            given = kwargs.pop(name)
+            check(given == value and isinstance(given, bool) == isinstance(value, bool), f"training.{name}",
+                  f"must be {value!r}, got {short(given)}: {why}")
+    if "replay_buffer_config" in kwargs:
+        replay = kwargs.pop("replay_buffer_config")
+        check(isinstance(replay, dict), "training.replay_buffer_config", f"must be a mapping, got {short(replay)}")
+        unknown = sorted(set(replay) - set(REPLAY_KEYS) - {"type"})
+        check(not unknown, f"training.replay_buffer_config.{unknown[0] if unknown else ''}",
+              f"not used by {NAME} (known: type, {', '.join(REPLAY_KEYS)})")
+        if "type" in replay:
+            check(replay["type"] in REPLAY_TYPES, "training.replay_buffer_config.type",
+                  f"must be one of {list(REPLAY_TYPES)}, got {short(replay['type'])}")
+            out["prioritized_replay"] = REPLAY_TYPES[replay["type"]]
+        out.update({REPLAY_KEYS[key]: value for key, value in replay.items() if key in REPLAY_KEYS})
+    if isinstance(kwargs.get("epsilon"), (list, tuple)):
+        out.update(epsilon_fields(kwargs.pop("epsilon")))
+    return out
+
+
 class ActivePassiveDQNConfig(AlgorithmConfig):
     """Config of :class:`ActivePassiveDQN`. ``training()`` takes RLlib's ``lr``, ``gamma``, ``grad_clip`` and every
     other field of the deep level's YAML ``algorithm`` section by its YAML name (:class:`multinav.rllib.config.
     DQNConfig`; ``learning_rate`` is ``lr``), validated as the YAML is (one-line errors naming ``training.<field>``),
-    plus the fields below."""
+    plus the fields below. RLlib DQN's names are taken with DQN's meaning, so a ``DQNConfig().training(...)`` call
+    ports by changing the class name (:data:`DQN_NAMES`, ``replay_buffer_config``'s capacity, alpha, beta and type,
+    ``epsilon=[(t, ε), ...]``; :data:`DQN_FIXED` at the value this algorithm is, refused otherwise). A number as
+    ``epsilon`` is the YAML's: ε at step 0, linear to ``epsilon_end``. Defaults: the paper's on this project's envs,
+    RLlib DQN's ε schedule on others (:meth:`dqn_config`)."""
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class or ActivePassiveDQN)
@@ -217,14 +347,21 @@ class ActivePassiveDQNConfig(AlgorithmConfig):
         """Values are checked here, as well as in ``validate``: RLlib's copy of a config (``get_state``) drops any
         attribute equal to -1 (its ``DEPRECATED_VALUE``), so ``lr=-1`` would become the default unseen."""
         names = {f.name for f in fields(DQNConfig)} - set(RLLIB_FIELDS)
+        dqn_named = from_dqn_names(kwargs)
         ours = {key: kwargs.pop(key) for key in list(kwargs) if key in names}
+        both = sorted(set(ours) & set(dqn_named))
+        check(not both, f"training.{both[0] if both else ''}", "given twice, under its name and under RLlib DQN's")
+        ours.update(dqn_named)
+        if set(ours) & set(EPSILON_FIELDS) and "epsilon_schedule" not in ours:  # a linear ε replaces a schedule
+            self.dqn.pop("epsilon_schedule", None)
         if learning_rate is not NotProvided:
             kwargs["lr"] = learning_rate
         known = set(inspect.signature(AlgorithmConfig.training).parameters) - {"self"}
         unknown = sorted(set(kwargs) - known)
         check(not unknown, f"training.{unknown[0] if unknown else ''}",
               f"unknown setting (known: lr, gamma, grad_clip, potential, iteration_steps, greedy_episodes, "
-              f"{', '.join(sorted(names))})")
+              f"{', '.join(sorted(names))}; RLlib DQN's {', '.join([*DQN_NAMES, *DQN_FIXED])}, "
+              f"replay_buffer_config, epsilon=[(t, ε), ...])")
         given = {name: value for name, value in (("potential", potential), ("iteration_steps", iteration_steps),
                                                  ("greedy_episodes", greedy_episodes)) if value is not NotProvided}
         self.dqn_config({name: kwargs[attr] for name, attr in RLLIB_FIELDS.items()
@@ -243,13 +380,17 @@ class ActivePassiveDQNConfig(AlgorithmConfig):
                   "debugging.seed", f"must be an integer >= 0 or None (unseeded), got {seed!r}")
         return super().debugging(seed=seed, **kwargs)
 
-    def dqn_config(self, body: dict | None = None) -> DQNConfig:
+    def dqn_config(self, body: dict | None = None, project_env: bool = True) -> DQNConfig:
         """The deep level's algorithm config these fields make (or those of ``body`` on the defaults); a ConfigError
-        naming ``training.<field>`` by the name the user gave (``lr`` for the YAML's ``learning_rate``)."""
+        naming ``training.<field>`` by the name the user gave (``lr`` for the YAML's ``learning_rate``). Defaults
+        are the paper's on this project's envs (``project_env``), else RLlib DQN's ε schedule (:data:`RLLIB_EPSILON`)
+        instead of the paper's decay over ``total_steps``."""
         if body is None:
             body = {**self.dqn, **{name: getattr(self, attr) for name, attr in RLLIB_FIELDS.items()}}
+            if not project_env:
+                body = {**epsilon_fields(RLLIB_EPSILON), **body}
         try:
-            return from_dict(DQNConfig, body, "training")
+            return from_dict(ScheduledDQNConfig if "epsilon_schedule" in body else DQNConfig, body, "training")
         except ConfigError as err:
             raise ConfigError(err.where.replace("training.learning_rate", "training.lr"), err.what) from None
 
@@ -308,7 +449,7 @@ class ActivePassiveDQN(Algorithm):
         self.trainer.start()
 
     def _make_env(self) -> gym.Env:
-        env = self.env_creator(EnvContext(self.config.env_config, worker_index=0))
+        env = EpisodeRecord(self.env_creator(EnvContext(self.config.env_config, worker_index=0)))
         return env if isinstance(env.observation_space, gym.spaces.Dict) else SingleBlock(env)
 
     def _user_context(self) -> LevelContext:
@@ -319,7 +460,7 @@ class ActivePassiveDQN(Algorithm):
         problem = space_problem(raw.observation_space, raw.action_space)
         check(problem is None, "environment.env", f"{config.env!r} {problem}")
         probe = raw if isinstance(raw.observation_space, gym.spaces.Dict) else SingleBlock(raw)
-        dqn = config.dqn_config()
+        dqn = config.dqn_config(project_env=probe is raw)
         potential, shaping = config.potential, None
         if isinstance(potential, dict):
             section = from_dict(EnvShapingConfig, potential, "training.potential")
@@ -348,22 +489,38 @@ class ActivePassiveDQN(Algorithm):
         return result
 
     def _result(self, run) -> dict:
+        """RLlib's result layout. ``env_runners``: the iteration's training episodes, ``episode_return_mean``
+        undiscounted (a user's env: :class:`EpisodeRecord`), ``episode_discounted_return_mean`` with the level's γ;
+        ``success_rate`` only where the env defines success (``info["is_success"]``, or this project's task
+        accepted). ``learners`` keyed by module id. ``evaluation``: each member's greedy episodes of the iteration's
+        evaluation on the unshaped env, likewise."""
         recent = [e for e in run.episodes if e["step"] > self._iteration_start.get(run.group, 0)]
         self._iteration_start[run.group] = run.step
+        project = wrapper_in(run.core_env, TaskProduct) is not None  # success: the task's acceptance
+        recorder = wrapper_in(run.core_env, EpisodeRecord)
+        env_runners = {NUM_ENV_STEPS_SAMPLED_LIFETIME: run.step, NUM_EPISODES_LIFETIME: len(run.episodes),
+                       "num_episodes": len(recent),
+                       **episode_stats(recorder.take() if recorder else None, recent, project)}
         row = run.eval_rows[-1]
-        members = {"passive": row, "active": {k[len("active_"):]: v for k, v in row.items()
-                                              if k.startswith("active_")}} \
-            if self.trainer.members == 2 else {"single": row}
-        evaluation = {name: {k: m[k] for k in ("length_mean", "success_rate", "return_mean")}
-                      for name, m in members.items()}
+        members = [("passive", row), ("active", {k[len("active_"):]: v for k, v in row.items()
+                                                 if k.startswith("active_")})] \
+            if self.trainer.members == 2 else [("single", row)]
+        greedy = wrapper_in(run.eval_env, EpisodeRecord)
+        # The evaluation's episodes, output member first (DeepLevelTrainer.evaluate's order), then the acting one.
+        episodes = self.trainer.level.evaluation.episodes
+        last = greedy.take()[-episodes * len(members):] if greedy else None
+        evaluation = {}
+        for i, (name, m) in enumerate(members):
+            evaluation[name] = {"episode_len_mean": m["length_mean"], "episode_discounted_return_mean": m["return_mean"]}
+            if last is not None:
+                evaluation[name]["episode_return_mean"] = float(np.mean(
+                    [e["return"] for e in last[i * episodes:(i + 1) * episodes]]))
+            if project or (last is not None and all(e["success"] is not None for e in last)):
+                evaluation[name]["success_rate"] = m["success_rate"]
         learner = dict(run.learner_rows[-1]) if run.learner_rows else {}
         return {
-            ENV_RUNNER_RESULTS: {
-                NUM_ENV_STEPS_SAMPLED_LIFETIME: run.step, NUM_EPISODES_LIFETIME: len(run.episodes),
-                "num_episodes": len(recent),
-                "episode_return_mean": float(np.mean([e["return"] for e in recent])) if recent else math.nan,
-                "episode_len_mean": float(np.mean([e["length"] for e in recent])) if recent else math.nan},
-            LEARNER_RESULTS: learner,
+            ENV_RUNNER_RESULTS: env_runners,
+            LEARNER_RESULTS: {self.trainer.module_id: learner},
             EVALUATION_RESULTS: evaluation,
             NUM_ENV_STEPS_SAMPLED_LIFETIME: run.step,
         }
