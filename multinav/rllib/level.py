@@ -70,7 +70,7 @@ from multinav.metrics import episode_success, run_episodes
 from multinav.rllib.checkpoints import (CHECKPOINT_PREFIX, MODULE_SUBDIR, TMP_PREFIX, checkpoint_checksums,
                                        env_version_problem, list_checkpoints, newest_intact)
 from multinav.rllib.config import DQNConfig
-from multinav.rllib.learner import ActivePassiveDQNLearner
+from multinav.rllib.learner import SHAPED_REWARDS, ActivePassiveDQNLearner
 from multinav.rllib.module import OLD_LAYOUT, ActivePassiveQModule, OldCheckpointLayout
 from multinav.rllib.policy import obs_batch, torch_setup
 from multinav.rllib.replay import PrioritizedReplay
@@ -172,9 +172,9 @@ class DeepLevelTrainer:
                 raise ValueError("the seeds of a batch must train the same level with the same shaping setting")
         self.members = cfg.members(self.shaped)
         if self.members == 2:  # active, passive (the same reward, r, in a tandem)
-            self.reward_columns = ["shaped_rewards" if self.shaped else "rewards", "rewards"]
+            self.reward_columns = [SHAPED_REWARDS if self.shaped else "rewards", "rewards"]
         else:
-            self.reward_columns = ["shaped_rewards" if self.shaped else "rewards"]
+            self.reward_columns = [SHAPED_REWARDS if self.shaped else "rewards"]
         self.runs = [SeedRun(self, ctx, group) for group, ctx in enumerate(ctxs)]
         env = self.runs[0].core_env
         self.spaces = (env.observation_space, env.action_space)
@@ -311,7 +311,7 @@ class DeepLevelTrainer:
         batch = {
             "obs": {"state": column("state"), "automaton": column("automaton")},
             "new_obs": {"state": column("next_state"), "automaton": column("next_automaton")},
-            "actions": column("action"), "rewards": column("reward"), "shaped_rewards": column("shaped_reward"),
+            "actions": column("action"), "rewards": column("reward"), SHAPED_REWARDS: column("shaped_reward"),
             "terminateds": column("terminated"),
             "weights": torch.from_numpy(np.stack([weights for _, weights in samples])).t(),
         }
