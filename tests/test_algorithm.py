@@ -5,6 +5,8 @@ by the registered name."""
 import math
 import operator
 import os
+import re
+from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -145,6 +147,51 @@ def test_a_restored_algorithm_continues_exactly(tmp_path, monkeypatch):
             keys = ("loss_active", "loss_passive", "td_abs_mean", "sgd_steps", "target_updates", "epsilon")
             assert {k: g["learners"]["default_policy"][k] for k in keys} == \
                 {k: e["learners"]["default_policy"][k] for k in keys}
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    """A checkpoint of one iteration of the CartPole config."""
+    algo = cartpole().build_algo()
+    try:
+        algo.train()
+        return Path(algo.save_to_path(tmp_path_factory.mktemp("saved") / "ckpt"))
+    finally:
+        algo.stop()
+
+
+def test_a_flipped_byte_in_any_checkpoint_file_is_one_line_naming_it(saved, tmp_path):
+    import shutil
+
+    files = sorted(f.relative_to(saved) for f in saved.rglob("*") if f.is_file() and f.name != "meta.json")
+    assert len(files) >= 10 and Path("algorithm_state.pkl") in files
+    for i, name in enumerate(files):
+        copy = tmp_path / f"copy{i}"
+        shutil.copytree(saved, copy)
+        data = bytearray((copy / name).read_bytes())
+        data[len(data) // 2] ^= 0x01
+        (copy / name).write_bytes(bytes(data))
+        with pytest.raises(ConfigError, match=f"^from_checkpoint: damaged checkpoint {re.escape(str(copy / name))}: "
+                                              "does not match its checksum") as err:
+            ActivePassiveDQN.from_checkpoint(copy)
+        assert "\n" not in str(err.value)
+    algo = cartpole().build_algo()
+    try:
+        with pytest.raises(ConfigError, match=r"^restore_from_path: damaged checkpoint .*copy0/"):
+            algo.restore_from_path(tmp_path / "copy0")
+    finally:
+        algo.stop()
+
+
+def test_restoring_into_other_settings_is_refused_naming_them(saved):
+    algo = cartpole(lr=0.1, buffer_size=3000).build_algo()
+    try:
+        with pytest.raises(ConfigError, match=r"^restore_from_path: .* was trained with other settings: training\.lr "
+                                              r"0\.001 there, 0\.1 here; training\.buffer_size 2000 there, 3000 here"):
+            algo.restore_from_path(saved)
+        assert algo.trainer.runs[0].step == 0  # nothing of the checkpoint was loaded
+    finally:
+        algo.stop()
 
 
 def test_a_level_env_takes_a_finished_runs_level_as_potential(rooms8_run):

@@ -11,8 +11,10 @@ built advances ``iteration_steps`` env steps and returns RLlib's result layout (
 and ``evaluation`` (each member's greedy evaluation on the unshaped env: ``passive`` and ``active`` with shaping,
 ``single`` without). ``save_to_path`` writes the learner as
 RLlib lays it out (``learner/rl_module/default_policy`` loads with ``RLModule.from_checkpoint``) and the rest
-(replay, envs, random streams, logs) in ``state.pkl``; ``restore_from_path`` / ``Algorithm.from_checkpoint``
-continue exactly where the saved algorithm was.
+(replay, envs, random streams, logs) in ``algorithm_state.pkl``, and last ``meta.json``: the sha256 of every file
+and the settings it was trained with; ``restore_from_path`` / ``Algorithm.from_checkpoint`` verify the files (a
+damaged one is one line naming it), refuse a restore into other settings (naming them), and continue exactly
+where the saved algorithm was.
 
 Envs: any env with a ``Discrete`` action space and either a 1-d ``Box`` observation (one per-state block: the env is
 seen through :class:`SingleBlock`) or the ``Dict(state=Box, automaton=Discrete)`` of this project's continuous
@@ -43,6 +45,7 @@ training iteration counter is restored through ``Algorithm.set_state`` with only
 from __future__ import annotations
 
 import inspect
+import json
 from contextlib import contextmanager
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -70,16 +73,19 @@ from ray.tune.search.sample import Domain
 from multinav.config import ConfigError, EvaluationConfig, ShapingConfig, check, from_dict, to_dict
 from multinav.envs.product import TaskProduct
 from multinav.levels import LevelConfig, LevelContext, LevelResult
+from multinav.rllib.checkpoints import checkpoint_checksums, checkpoint_problem
 from multinav.rllib.config import DQNConfig
 from multinav.rllib.level import DeepLevelTrainer
 from multinav.run_potential import EnvShapingConfig, potential_from_run
 from multinav.shaping import PotentialError, find_wrapper
 
 NAME = "ActivePassiveDQN"
+META = "meta.json"  # a save_to_path checkpoint's checksums (the name checkpoint_problem reads) and settings
 LEARNER = "learner"
 TRAINING_ITERATION = "training_iteration"
 #: DQNConfig fields that are RLlib's own AlgorithmConfig attributes here (``lr`` is the YAML's ``learning_rate``).
 RLLIB_FIELDS = {"learning_rate": "lr", "gamma": "gamma", "grad_clip": "grad_clip"}
+USER_NAMES = {"learning_rate": "lr"}  # a DQNConfig field by the name training() takes, where it differs
 #: RLlib DQN's names of settings the deep level has under its own name, with DQN's meaning.
 DQN_NAMES = {"target_network_update_freq": "target_update_interval",
              "num_steps_sampled_before_learning_starts": "learning_starts", "train_batch_size": "batch_size",
@@ -565,14 +571,38 @@ class ActivePassiveDQN(Algorithm):
 
     @classmethod
     def from_checkpoint(cls, path, *args, **kwargs) -> "ActivePassiveDQN":
+        # Verified before RLlib unpickles the saved config from it.
         return super().from_checkpoint(checkpoint_dir(path, "from_checkpoint"), *args, **kwargs)
 
     def restore_from_path(self, path, *args, **kwargs) -> None:
+        """Verified, and refused if the checkpoint was trained with other settings than this algorithm's: RLlib
+        would restore the learner's optimiser with the saved lr while ``config.lr`` says another, or fail on
+        another replay size. ``iteration_steps``, ``greedy_episodes`` and the potential may change."""
+        where = "restore_from_path"
+        resolved = checkpoint_dir(path, where)
+        if "://" not in resolved:
+            saved = json.loads((Path(resolved) / META).read_text())["settings"]
+            current = self._settings()
+            changed = [k for k in current if saved.get(k) != current[k]]
+            check(not changed, where, f"{path} was trained with other settings: " + "; ".join(
+                f"training.{USER_NAMES.get(k, k)} {short(saved.get(k))} there, {short(current[k])} here"
+                for k in changed) + " (Algorithm.from_checkpoint restores it with its own)")
         # Algorithm's own version syncs its env runner groups, which this algorithm does not have.
-        Checkpointable.restore_from_path(self, checkpoint_dir(path, "restore_from_path"), *args, **kwargs)
+        Checkpointable.restore_from_path(self, resolved, *args, **kwargs)
 
     def save_to_path(self, path=None, *args, **kwargs) -> str:
-        return super().save_to_path(None if path is None else local_path(path), *args, **kwargs)
+        """RLlib's checkpoint, plus ``meta.json``: the sha256 of every file (verified on restore, as the CLI's
+        checkpoints) and the settings it was trained with. A URI (``s3://``) is written by RLlib alone, unverified."""
+        saved = super().save_to_path(None if path is None else local_path(path), *args, **kwargs)
+        if "://" not in str(saved):
+            folder = Path(saved)
+            meta = {"settings": self._settings(), "checksums": checkpoint_checksums(folder)}
+            (folder / META).write_text(json.dumps(meta, indent=1))
+        return saved
+
+    def _settings(self) -> dict:
+        """The settings a checkpoint must be restored with (the deep level's config, the members), as JSON has them."""
+        return json.loads(json.dumps({**to_dict(self.trainer.cfg), "members": self.trainer.members}))
 
     # Tune's checkpoints (Trainable's hooks; Algorithm's versions time themselves with metrics setup made).
     def save_checkpoint(self, checkpoint_dir: str) -> None:
@@ -598,10 +628,14 @@ def local_path(path) -> str:
 
 
 def checkpoint_dir(path, where: str) -> str:
-    """A checkpoint to restore: a local one must be a directory (else one line naming it, not pyarrow's error)."""
+    """A checkpoint to restore: a local one must be a directory whose files match the checksums its ``meta.json``
+    recorded (else one line naming the file, not pyarrow's or pickle's error)."""
     resolved = local_path(path)
-    check("://" in resolved or Path(resolved).is_dir(), where,
-          f"{path}: {'not a directory' if Path(resolved).exists() else 'no such checkpoint directory'}")
+    if "://" not in resolved:
+        check(Path(resolved).is_dir(), where,
+              f"{path}: {'not a directory' if Path(resolved).exists() else 'no such checkpoint directory'}")
+        problem = checkpoint_problem(Path(resolved))
+        check(problem is None, where, f"damaged checkpoint {problem}")
     return resolved
 
 
