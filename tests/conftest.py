@@ -1,7 +1,9 @@
-"""Shared fixtures: a Ray instance for the tests that run trials (started once per module, always shut down); the
-directory of an experiment's runs."""
+"""Shared fixtures: a Ray instance for the tests that run trials (started once per module, always shut down), a
+directory of a test's own Ray sessions (ended after it); the directory of an experiment's runs."""
 
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -17,6 +19,20 @@ def ray_local():
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield
     ray.shutdown()
+
+
+@pytest.fixture
+def ray_root(monkeypatch):
+    """A directory of our Ray sessions for this test only (short: Ray's socket paths); whatever a test leaves in it
+    is ended afterwards."""
+    from multinav import ray_session
+
+    root = Path(tempfile.mkdtemp(prefix="mnray", dir="/tmp"))
+    monkeypatch.setenv("MULTINAV_RAY_TEMP", str(root))
+    yield root
+    for session in root.iterdir():
+        ray_session.end_session(session)
+    shutil.rmtree(root, ignore_errors=True)
 
 
 def experiment_dir(out, name: str) -> Path:

@@ -6,11 +6,9 @@ one, after a SIGKILL)."""
 import errno
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -27,18 +25,6 @@ from multinav.tuning import load_tune
 ROOT = Path(__file__).resolve().parent.parent
 ROOMS4 = str(ROOT / "experiments/fig2a/rooms4-q.yaml")
 DELAYED_Q = str(ROOT / "experiments/fig2a/rooms4-delayedq.yaml")
-
-
-@pytest.fixture
-def ray_root(monkeypatch):
-    """A directory of our Ray sessions for this test only (short: Ray's socket paths); whatever a test leaves in it
-    is ended afterwards."""
-    root = Path(tempfile.mkdtemp(prefix="mnray", dir="/tmp"))
-    monkeypatch.setenv("MULTINAV_RAY_TEMP", str(root))
-    yield root
-    for session in root.iterdir():
-        ray_session.end_session(session)
-    shutil.rmtree(root, ignore_errors=True)
 
 
 def cli(cwd, *argv, **popen) -> subprocess.Popen:

@@ -3,11 +3,9 @@ no Ray dump, the workers and trials ended; and the command that resumes a run le
 write in it, whatever interrupted it. From a temporary working directory, the default (relative) `outputs`."""
 
 import os
-import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import pytest
@@ -27,17 +25,6 @@ DEEP = {"name": "corridor-dqn", "runs": 1, "levels": [{
     "algorithm": {"kind": "dqn", "total_steps": 3000, "gamma": 0.9, "learning_starts": 100, "buffer_size": 5000,
                   "update_on": "episodes", "updates_per_episode": 16, "checkpoint_interval": 1000},
     "evaluation": {"interval": 500, "episodes": 2, "final_episodes": 2}}]}
-
-
-@pytest.fixture
-def ray_root(monkeypatch):
-    """Our Ray sessions' directory for this test only (short: Ray's socket paths), whatever is left in it ended."""
-    root = Path(tempfile.mkdtemp(prefix="mnsig", dir="/tmp"))
-    monkeypatch.setenv("MULTINAV_RAY_TEMP", str(root))
-    yield root
-    for session in root.iterdir():
-        ray_session.end_session(session)
-    shutil.rmtree(root, ignore_errors=True)
 
 
 def train(cwd: Path, *argv: str, **popen) -> subprocess.Popen:
