@@ -2,15 +2,17 @@
 and ``plot fig6|...``; ``plot fig6 --in-progress`` draws runs still training (``<figure>-progress``), up to the
 evaluations every seed of an arm has, for watching a long run.
 
-Three panels against ``total_step`` (the shaped arm's curve is shifted by its upper levels' steps, as the paper's),
-mean ± std over seeds clipped to the possible lengths [1, time limit]:
+Four panels against ``total_step`` (the shaped arm's curve is shifted by its upper levels' steps, as the paper's),
+the lengths' as mean ± std over seeds clipped to the possible lengths [1, time limit]:
 
 (a) the greedy evaluation length of the **acting** member (``active_length_mean``): for "DQN + our RS" the shaped
     learner's own greedy policy ρ̂^{b*}_0, the curve the paper plots; for plain DQN its one network;
 (b) the greedy evaluation length of the **output** member (``length_mean``): the passive learner of Algorithm 1 for
     the shaped arm (our method's output), the one network again for plain DQN;
 (c) the length of the training episodes (the paper's caption says "training episode lengths"), averaged per
-    evaluation interval.
+    evaluation interval;
+(d) the greedy success rate of both members, mean over seeds: what a length stands for (a greedy episode that
+    ends before the time limit need not have reached the goal, one at the limit did not).
 
 The table has one row per experiment and member: the first ``total_step`` at which the greedy success rate, averaged
 over seeds, is ≥ 95% (and per seed, on that seed's own evaluations), the final success rate from ``final.csv`` (the
@@ -210,9 +212,9 @@ def draw(name: str, arms: list[Arm], out: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(8.0, 12.0), layout="constrained")
+    fig = Figure(figsize=(8.0, 16.0), layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(3, 1)
+    axes = fig.subplots(4, 1)
     panels = [("active_length_mean", "(a) acting member's greedy evaluation (the paper's curve)"),
               ("length_mean", "(b) output member's greedy evaluation (passive: Algorithm 1's output)")]
     for ax, (column, title) in zip(axes[:2], panels):
@@ -235,6 +237,17 @@ def draw(name: str, arms: list[Arm], out: Path) -> None:
                         color=line.get_color(), alpha=0.2, linewidth=0)
     ax.set(title="(c) training episode length (ε-greedy acting member), mean per evaluation interval",
            xlabel="environment steps", ylabel="training episode length")
+    ax.legend(fontsize="small")
+    ax = axes[3]  # what the lengths stand for
+    for arm in arms:
+        steps, values = _stack(arm, "active_success_rate")
+        line, = ax.plot(steps, values.mean(axis=0), label=f"{arm.label}, acting")
+        if arm.pair:
+            ax.plot(steps, _stack(arm, "success_rate")[1].mean(axis=0), color=line.get_color(), linestyle="--",
+                    label=f"{arm.label}, output (passive)")
+    ax.set(title="(d) greedy success rate (mean over seeds)", ylim=(-0.03, 1.03),
+           xlabel="environment steps (shaped arm: shifted by its upper levels' steps)",
+           ylabel="share of greedy episodes reaching the goal")
     ax.legend(fontsize="small")
     fig.suptitle(f"{name}: mean ± std over seeds, clipped to [1, time limit]")
     out.mkdir(parents=True, exist_ok=True)
