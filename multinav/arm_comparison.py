@@ -23,10 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from multinav.metrics import first_step, succeeded
+from multinav.metrics import LEARNED, first_step, succeeded
 
-#: Final greedy success at or above which a seed counts as having learned the task.
-LEARNED = 0.9
 #: Bootstrap resamples of the effect size's interval.
 BOOTSTRAP = 10_000
 #: The arm each figure's other arms are compared with (by experiment name): one for the whole figure, or per arm

@@ -16,6 +16,10 @@ from multinav.evaluation import episode_footer, episode_header
 
 #: Without a known model (the deep level), a seed has converged once its greedy episodes succeed this often.
 SUCCESS_CRITERION = 0.95
+#: The default relative gap to the exact optimum counted as converged (``--tolerance``, a tuning's ``tolerance``).
+TOLERANCE = 0.05
+#: Final greedy success at or above which a seed counts as having learned the task (a deep figure's comparison).
+LEARNED = 0.9
 
 
 # ============================================================================================ convergence of a curve

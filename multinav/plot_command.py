@@ -11,11 +11,12 @@ from multinav.deep_plots import (directory_experiment, load_arm, not_evaluated_y
                                  write_deep_figure)
 from multinav.evaluation import atomic_write_text
 from multinav.figures import DEEP_FIGURES, FIGURES, figure_experiments
+from multinav.metrics import TOLERANCE
 from multinav.plots import (BOOTSTRAP_RESAMPLES, RETURN_PANEL, Source, check_finished, draw, figure_sources,
                             load_curve, summarize, table_csv, table_markdown)
 
 
-def plot_command(targets: list[str], out: str | None, ci: str = "bootstrap", tolerance: float = 0.05,
+def plot_command(targets: list[str], out: str | None, ci: str = "bootstrap", tolerance: float = TOLERANCE,
                  outputs_root: str = "outputs", together: str | None = None, in_progress: bool = False,
                  deep_figure: bool = False, seed: int | None = None) -> int:
     """A figure and table per figure name, one of all the directories among the targets (or one figure
@@ -83,8 +84,9 @@ def add_plot_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ci", choices=["std", "bootstrap"], default="bootstrap",
                         help=f"band: a 95%% bootstrap CI of the mean ({BOOTSTRAP_RESAMPLES} resamples, fixed seed), "
                         "or mean ± std over seeds clipped to [optimum, episode limit] (default bootstrap)")
-    parser.add_argument("--tolerance", type=float, default=0.05,
-                        help="relative gap to the exact optimum counted as converged, for the table (default 0.05)")
+    parser.add_argument("--tolerance", type=float, default=TOLERANCE,
+                        help="relative gap to the exact optimum counted as converged, for the table (default "
+                        f"{TOLERANCE:g})")
     parser.add_argument("--together", metavar="NAME", help="draw every target's curves in one figure NAME (e.g. "
                         "fig6 from outputs/office-dqn-shaped outputs/office-dqn)")
     parser.add_argument("--deep", action="store_true",

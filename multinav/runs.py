@@ -27,7 +27,7 @@ from multinav.evaluation import read_csv
 from multinav.experiment import ExperimentConfig
 from multinav.interrupts import raise_if_interrupted
 from multinav.levels import is_deep
-from multinav.metrics import first_step, relative_gap, within_tolerance
+from multinav.metrics import TOLERANCE, first_step, relative_gap, within_tolerance
 from multinav.progress import Progress, failure, print_line, run_work
 from multinav.ray_session import ray_session
 from multinav.run_store import check_same_run, is_finished, provenance, run_label, train_run
@@ -324,7 +324,7 @@ def _progress_callback(progress: Progress):
 
 
 # ====================================================================================================== summary
-def summary_table(exp: ExperimentConfig, tolerance: float = 0.05) -> str:
+def summary_table(exp: ExperimentConfig, tolerance: float = TOLERANCE) -> str:
     """Per run and level: final evaluation, exact gap to the optimum and the first total_step within tolerance."""
     header = f"{'run':<8} {'level':<11} {'steps':>8} {'length':>7} {'success':>7} {'exact':>7} {'optimal':>7} " \
              f"{'gap':>7} {'within 5% at':>13}"

@@ -33,7 +33,7 @@ from multinav.evaluation import COLUMNS, atomic_write_text, read_csv
 from multinav.experiment import ExperimentConfig, check_settable, load_experiment
 from multinav.figures import REPOSITORY, in_repository
 from multinav.hierarchy import check_levels
-from multinav.metrics import first_step, gap_area, relative_gap, within_tolerance
+from multinav.metrics import TOLERANCE, first_step, gap_area, relative_gap, within_tolerance
 from multinav.ray_session import check_ray
 from multinav.run_store import is_finished
 from multinav.runs import run_experiments
@@ -57,7 +57,7 @@ class TuneConfig:
     grid: dict  # dotted key → list of values (cartesian product of all keys)
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])  # seeds of every grid point
     metric: Literal["steps_to_optimum", "final_gap", "gap_area", "final_length"] = "steps_to_optimum"  # lower wins
-    tolerance: float = 0.05  # relative gap to the optimum counted as converged (steps_to_optimum)
+    tolerance: float = TOLERANCE  # relative gap to the optimum counted as converged (steps_to_optimum)
     set: list[str] = field(default_factory=list)  # fixed overrides applied to every point (dotted.key=value)
     out: str | None = None  # output root; null = the base experiment's
 
