@@ -46,7 +46,8 @@ def test_train_returns_both_members_evaluations_and_rllib_counters():
         algo.stop()
     assert first["training_iteration"] == 1 and second["training_iteration"] == 2
     assert second["env_runners"]["num_env_steps_sampled_lifetime"] == 400
-    assert set(second["evaluation"]) == {"passive", "active"}
+    assert set(second["evaluation"]) == {"env_runners", "passive", "active"}
+    assert second["evaluation"]["env_runners"] == second["evaluation"]["passive"]  # the output member, as RLlib's
     for member in second["evaluation"].values():
         assert member["episode_len_mean"] > 0 and member["episode_return_mean"] == member["episode_len_mean"]
         assert "success_rate" not in member  # CartPole does not say whether an episode succeeded
@@ -106,9 +107,30 @@ def test_results_are_rllibs_undiscounted_episode_return_and_success_where_the_en
     assert runners["episode_discounted_return_mean"] != pytest.approx(runners["episode_return_mean"])
     assert runners["success_rate"] == np.mean(successes) and 0 < runners["success_rate"] < 1
     assert set(result["learners"]) == {"default_policy"}
-    for member in result["evaluation"].values():
+    for member in result["evaluation"].values():  # env_runners, passive, active
         assert set(member) == {"episode_len_mean", "episode_return_mean", "episode_discounted_return_mean",
                                "success_rate"}
+
+
+def test_evaluate_is_trains_evaluation_and_get_module_acts_as_the_output_member():
+    """evaluate() at the step a train() ended on uses that evaluation's seeds: the same episodes, the same result;
+    get_module()'s forward_inference gives the output (passive) member's greedy actions."""
+    import numpy as np
+    import torch
+
+    algo = cartpole().build_algo()
+    try:
+        result = algo.train()
+        assert algo.evaluate() == result["evaluation"]
+        states = np.random.default_rng(0).normal(scale=0.1, size=(16, 4)).astype(np.float32)
+        module = algo.get_module()
+        actions = module.forward_inference({"obs": {"state": torch.from_numpy(states),
+                                                    "automaton": torch.zeros(16, dtype=torch.long)}})["actions"]
+        run = algo.trainer.runs[0]
+        assert actions.tolist() == [algo.trainer.output_action(run, {"state": s, "automaton": 0}) for s in states]
+        assert algo.get_module("other") is None
+    finally:
+        algo.stop()
 
 
 def test_without_a_potential_it_is_plain_dueling_double_dqn():
@@ -117,7 +139,7 @@ def test_without_a_potential_it_is_plain_dueling_double_dqn():
         result = algo.train()
     finally:
         algo.stop()
-    assert set(result["evaluation"]) == {"single"} and algo.trainer.members == 1
+    assert set(result["evaluation"]) == {"env_runners", "single"} and algo.trainer.members == 1
 
 
 def test_a_restored_algorithm_continues_exactly(tmp_path, monkeypatch):
@@ -466,7 +488,7 @@ def test_tune_runs_a_grid_of_it_by_name(tmp_path):
     assert sorted(r.config["lr"] for r in results) == [5e-4, 1e-3]
     for r in results:
         assert r.metrics["env_runners"]["num_env_steps_sampled_lifetime"] == 200
-        assert set(r.metrics["evaluation"]) == {"passive", "active"}
+        assert set(r.metrics["evaluation"]) == {"env_runners", "passive", "active"}
 
 
 def test_the_private_rllib_names_used_are_as_pinned():

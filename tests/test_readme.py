@@ -209,7 +209,7 @@ def test_the_own_env_example_runs_as_written(tmp_path, monkeypatch):
     try:
         exec(compile(block, "README.md", "exec"), namespace)
         result, algo = namespace["result"], namespace["algo"]
-        assert set(result["evaluation"]) == {"passive", "active"}
+        assert set(result["evaluation"]) == {"env_runners", "passive", "active"}
         assert result["env_runners"]["num_env_steps_sampled_lifetime"] == 2000
         assert (tmp_path / "outputs" / "cartpole-apdqn" / "learner").is_dir()
         assert algo.iteration == 1 and algo.trainer.runs[0].step == 2000

@@ -36,10 +36,11 @@ seeds together in one stacked module (:mod:`multinav.rllib.batch`).
 **What of ``Algorithm`` is replaced, through public override points**: ``setup`` (no EnvRunnerGroup, LearnerGroup or
 connectors: the trainer holds the envs and the learner), ``step`` (one trainer iteration; no ``training_step``, so
 ``min_*_per_iteration`` and ``evaluation_interval`` do not apply), ``log_result`` (RLlib's would time callbacks
-with metrics that ``setup`` made; ``on_train_result`` callbacks are not called; likewise ``save_checkpoint`` /
+with metrics that ``setup`` made, so ``callbacks(...)`` is refused; likewise ``save_checkpoint`` /
 ``load_checkpoint``, Tune's hooks, which call ``save_to_path`` / ``restore_from_path``), ``get_state`` / ``set_state`` /
-``get_checkpointable_components`` / ``restore_from_path`` (the trainer's state instead of the runner groups'). The
-training iteration counter is restored through ``Algorithm.set_state`` with only its ``training_iteration`` key.
+``get_checkpointable_components`` / ``restore_from_path`` (the trainer's state instead of the runner groups'),
+``evaluate`` (the trainer's greedy evaluation) and ``get_module`` (the learner's module). The training iteration
+counter is restored through ``Algorithm.set_state`` with only its ``training_iteration`` key.
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ import numpy as np
 
 from ray.rllib.algorithms.algorithm import Algorithm
 from ray.rllib.algorithms.algorithm_config import AlgorithmConfig, NotProvided
+from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.env.env_context import EnvContext
 from ray.rllib.utils import force_list
 from ray.rllib.utils.checkpoints import Checkpointable
@@ -498,8 +500,7 @@ class ActivePassiveDQN(Algorithm):
         """RLlib's result layout. ``env_runners``: the iteration's training episodes, ``episode_return_mean``
         undiscounted (a user's env: :class:`EpisodeRecord`), ``episode_discounted_return_mean`` with the level's γ;
         ``success_rate`` only where the env defines success (``info["is_success"]``, or this project's task
-        accepted). ``learners`` keyed by module id. ``evaluation``: each member's greedy episodes of the iteration's
-        evaluation on the unshaped env, likewise."""
+        accepted). ``learners`` keyed by module id. ``evaluation``: :meth:`_evaluation`."""
         recent = [e for e in run.episodes if e["step"] > self._iteration_start.get(run.group, 0)]
         self._iteration_start[run.group] = run.step
         project = wrapper_in(run.core_env, TaskProduct) is not None  # success: the task's acceptance
@@ -507,6 +508,19 @@ class ActivePassiveDQN(Algorithm):
         env_runners = {NUM_ENV_STEPS_SAMPLED_LIFETIME: run.step, NUM_EPISODES_LIFETIME: len(run.episodes),
                        "num_episodes": len(recent),
                        **episode_stats(recorder.take() if recorder else None, recent, project)}
+        learner = dict(run.learner_rows[-1]) if run.learner_rows else {}
+        return {
+            ENV_RUNNER_RESULTS: env_runners,
+            LEARNER_RESULTS: {self.trainer.module_id: learner},
+            EVALUATION_RESULTS: self._evaluation(run),
+            NUM_ENV_STEPS_SAMPLED_LIFETIME: run.step,
+        }
+
+    def _evaluation(self, run) -> dict:
+        """The last evaluation of ``run``: each member's greedy episodes on the unshaped env, named as the training
+        episodes are (:meth:`_result`), and the output member's again under RLlib's ``env_runners`` (what a Tune
+        stop on ``evaluation/env_runners/episode_return_mean`` reads)."""
+        project = wrapper_in(run.core_env, TaskProduct) is not None
         row = run.eval_rows[-1]
         members = [("passive", row), ("active", {k[len("active_"):]: v for k, v in row.items()
                                                  if k.startswith("active_")})] \
@@ -523,13 +537,20 @@ class ActivePassiveDQN(Algorithm):
                     [e["return"] for e in last[i * episodes:(i + 1) * episodes]]))
             if project or (last is not None and all(e["success"] is not None for e in last)):
                 evaluation[name]["success_rate"] = m["success_rate"]
-        learner = dict(run.learner_rows[-1]) if run.learner_rows else {}
-        return {
-            ENV_RUNNER_RESULTS: env_runners,
-            LEARNER_RESULTS: {self.trainer.module_id: learner},
-            EVALUATION_RESULTS: evaluation,
-            NUM_ENV_STEPS_SAMPLED_LIFETIME: run.step,
-        }
+        return {ENV_RUNNER_RESULTS: evaluation[members[0][0]], **evaluation}
+
+    def evaluate(self, *args, **kwargs) -> dict:
+        """Each member's greedy episodes now, on the unshaped env (the evaluation seeds of the current step, as a
+        train() ending here would use): what ``train()`` reports under ``evaluation``."""
+        (run,) = self.trainer.runs
+        self.trainer.evaluate(run)
+        return self._evaluation(run)
+
+    def get_module(self, module_id: str = DEFAULT_MODULE_ID):
+        """The stacked RLModule of both members (None for another id): ``forward_inference`` gives the output
+        member's greedy actions (passive with shaping), ``forward_exploration`` the acting member's, on observations
+        as the module sees them (``{"state": [B, d], "automaton": [B]}``; a ``Box`` env's: automaton 0)."""
+        return self.trainer.module if module_id == self.trainer.module_id else None
 
     def log_result(self, result: dict) -> None:
         Trainable.log_result(self, result)
