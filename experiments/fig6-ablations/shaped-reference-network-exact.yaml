@@ -4,8 +4,8 @@
 # (plain-reference-network.yaml), does the shaped arm fail because of the learned potential?
 base: ../fig6-reference/office-dqn-shaped.yaml
 name: ablation-shaped-reference-network-exact
-runs: 3  # as the other ablations (REPRODUCTION ran 10: --runs 10); ≈ 16–21 min per 700k run here (it learns:
-         # shorter episodes, so the 16 SGD steps after each come more often)
+runs: 3  # as the other ablations (docs/investigations.md ran 10: --runs 10); ≈ 16–21 min per 700k run here
+         # (it learns: shorter episodes, so the 16 SGD steps after each come more often)
 set:
   - levels.continuous.algorithm.network=reference
   - levels.continuous.shaping.value=exact

@@ -3,8 +3,8 @@
 # learns the task in 8 of 9 seeds), and the passive one a pure observer of its replay, the tandem setting of
 # Ostrovski et al. 2021. Question: when the acting learner learns the task, does a passive DQN on its replay learn
 # it too? (In tandem-reference-network.yaml the priorities come from the passive learner, as in the shaped arm, and
-# the acting one often does not learn.) 3 seeds, as the other ablations (REPRODUCTION ran more: --runs N); ≈ 20 min
-# per run here.
+# the acting one often does not learn.) 3 seeds, as the other ablations (docs/investigations.md ran more: --runs
+# N); ≈ 20 min per run here.
 base: ../fig6-reference/office-dqn.yaml
 name: ablation-tandem-reference-network-priority-active
 runs: 3

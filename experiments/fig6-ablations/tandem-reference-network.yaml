@@ -5,8 +5,8 @@
 # fails while the active one learns, its greedy route off the replay's support; is that caused by the behaviour the
 # shaping induces, or is it the difficulty of any passive deep Q-learner on another learner's replay (the "tandem"
 # effect of Ostrovski et al. 2021)? The active member here is a plain Dueling DQN (plain-reference-network.yaml
-# learns the task in 8 of 9 seeds). 3 seeds, as the other ablations (REPRODUCTION ran more: --runs N); ≈ 20 min per
-# run here.
+# learns the task in 8 of 9 seeds). 3 seeds, as the other ablations (docs/investigations.md ran more: --runs N);
+# ≈ 20 min per run here.
 base: ../fig6-reference/office-dqn.yaml
 name: ablation-tandem-reference-network
 runs: 3

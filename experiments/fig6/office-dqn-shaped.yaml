@@ -22,7 +22,7 @@
 # Full run: python -m multinav train --params experiments/fig6/office-dqn-shaped.yaml
 #   (the upper levels take seconds, per seed; the continuous levels train 3 + 2 seeds to a trial, batch_seeds
 #   below: `reproduce fig6` took 2.2 h on a 2-core AVX2 machine with the whole SGD step in one C++ call, this
-#   arm's trials 84 and 60 min at 223 → 139 and 331 → 164 env steps/s per seed (REPRODUCTION.md, Fig. 6, "The
+#   arm's trials 84 and 60 min at 223 → 139 and 331 → 164 env steps/s per seed (docs/investigations.md, "The
 #   same run again"); before the C++ kernels it took 6.75 h at ≈33 → 26).
 # Short profile for this machine (≈20 min per run at level 0):
 #   python -m multinav train --params experiments/fig6/office-dqn-shaped.yaml \

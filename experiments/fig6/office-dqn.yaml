@@ -26,7 +26,7 @@
 # Full run: python -m multinav train --params experiments/fig6/office-dqn.yaml
 #   (3 + 2 seeds to a trial, batch_seeds below: with the whole SGD step in one C++ call `reproduce fig6` took
 #   2.2 h on a 2-core AVX2 machine, this arm's trials 61 and 45 min at 340 → 181 and 410 → 365 env steps/s per
-#   seed, after the shaped arm's (REPRODUCTION.md, Fig. 6, "The same run again"); before the C++ kernels it took
+#   seed, after the shaped arm's (docs/investigations.md, "The same run again"); before the C++ kernels it took
 #   6.0 h at ≈47 → 36).
 # Short profile for this machine (≈25 min per run; ε decay scaled to 5/6 of the steps as in the paper):
 #   python -m multinav train --params experiments/fig6/office-dqn.yaml \

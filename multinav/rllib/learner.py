@@ -272,8 +272,8 @@ class ActivePassiveDQNLearner(TorchLearner):
         """SGD steps on a minibatch. The paper's net with the C++ kernels: every SGD step of the update call in one
         call (:class:`~multinav.rllib.per_state.WholeSGDStep`: the maths of the loss, clipping and Adam below, member
         after member while its weights are in cache; our iterator hands over the call's minibatches as one batch,
-        ``_rows_per_step`` rows to a step), several times faster than the autograd path
-        (REPRODUCTION.md §The learner's update path); otherwise TorchLearner's forward, loss, backward and step."""
+        ``_rows_per_step`` rows to a step), several times faster than the autograd path (docs/investigations.md
+        §The learner's update path); otherwise TorchLearner's forward, loss, backward and step."""
         step = self._whole_step_for_update()
         if step is not None and list(batch) == [self.module_id]:
             return {}, {self.module_id: self._whole_sgd_steps(step, batch[self.module_id])}, {}

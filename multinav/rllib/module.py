@@ -13,7 +13,7 @@ SGD step (:class:`~multinav.rllib.per_state.WholeSGDStep`, from the learner), th
 kernels cannot be built, run torch's ops: :class:`Routing` groups the rows of every member into runs of one state, and
 a per-state layer is one call over all (member, state) runs (:func:`~multinav.rllib.per_state.per_state_relu`, C++
 or torch's grouped matmul). Computing all |D| blocks with one batched matmul and keeping one would throw away 90% of
-the FLOPs of a pass (measured: REPRODUCTION.md §Only the selected blocks). The
+the FLOPs of a pass (measured: docs/investigations.md §Only the selected blocks). The
 implementations block their products differently: results differ at float rounding level (one update from the same
 state agrees to 1e-5), so a run at a fixed seed is bitwise the run of the same code only.
 
