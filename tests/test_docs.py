@@ -5,6 +5,9 @@
   (README.md and REPRODUCTION.md are checked the same way). A section is cited as ``docs/<page>.md §<heading>``
   (several: ``§<a>, §<b> and §<c>``) or ``docs/<page>.md "<heading>"``; the cited text must start with the whole
   heading. Inside ``docs/`` a bare ``§<heading>`` is a section of the same page.
+* Every path REPRODUCTION.md and ``docs/`` cite exists: backticked paths under the repository's folders, paths in
+  their code blocks, image links and links (with a link's ``#anchor`` a heading of its page); and every figure and
+  table committed under ``experiments/results/`` is cited by one of them.
 * ``patches/`` holds only patches the install applies (``patches/README.md``).
 """
 
@@ -162,3 +165,97 @@ def test_patches_holds_only_patches_the_install_applies():
     if not files:
         assert "no patch is needed" in readme.read_text(encoding="utf-8"), \
             "patches/ holds no patch: patches/README.md must say that no patch is needed, and why"
+
+
+# What REPRODUCTION.md and docs/ cite must exist: backticked paths under the repository's folders (from its root),
+# paths in their code blocks (commands are run from the root), and the targets of image links and links (relative to
+# the page, as GitHub resolves them), with a link's #anchor a heading of the page it names.
+CITING = ["REPRODUCTION.md", "docs"]
+FOLDERS = r"(?:experiments|multinav|docs|tests|tune_configs|patches)/"
+BACKTICKED = re.compile(r"`(" + FOLDERS + r"[\w./-]*)([^`]*)`")
+IN_CODE = re.compile(r"(?<![\w/.-])(" + FOLDERS + r"[\w./-]*)([^\s]*)")
+LINK = re.compile(r"\]\(([^)\s]+)\)")
+TEMPLATE = "<{*"  # a path followed by one of these is a pattern: only its folder must exist
+
+
+def citing_pages() -> list[Path]:
+    return [p for name in CITING
+            for p in ([ROOT / name] if name.endswith(".md") else sorted((ROOT / name).glob("*.md")))]
+
+
+def slug(heading: str) -> str:
+    """GitHub's anchor of a heading: lower case, punctuation and symbols dropped, spaces to hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def split_code(text: str) -> tuple[str, str]:
+    """The page's prose and its fenced code blocks, each with the other's lines blanked (line numbers kept)."""
+    prose, code, fenced = [], [], False
+    for line in text.split("\n"):
+        if line.lstrip().startswith("```"):
+            fenced = not fenced
+            prose.append(""), code.append("")
+        else:
+            (code if fenced else prose).append(line)
+            (prose if fenced else code).append("")
+    return "\n".join(prose), "\n".join(code)
+
+
+def cited_path_problems(page: Path, text: str) -> list[str]:
+    """Paths and links in ``text`` (a page at ``page``) that name nothing in the repository."""
+    rel = page.relative_to(ROOT)
+    problems = []
+    prose, code = split_code(text)
+
+    def check(path: str, rest: str, base: Path, pos: int, source: str) -> None:
+        target = (base / path.rstrip(".:,;")).resolve()
+        if rest and rest[0] in TEMPLATE and not target.exists():
+            target = target.parent if not path.endswith("/") else target
+        if not target.exists():
+            problems.append(f"{rel}:{line_of(source, pos)}: {path} does not exist")
+
+    for pattern, source in ((BACKTICKED, prose), (IN_CODE, code)):
+        for m in pattern.finditer(source):
+            check(m.group(1), m.group(2), ROOT, m.start(), source)
+    for m in LINK.finditer(prose):
+        target = m.group(1)
+        if re.match(r"[a-z]+:", target):  # http:, https:, mailto:
+            continue
+        path, _, anchor = target.partition("#")
+        file = (page.parent / path).resolve() if path else page
+        if not file.exists():
+            problems.append(f"{rel}:{line_of(prose, m.start())}: link target {path} does not exist")
+        elif anchor and file.suffix == ".md" and anchor not in {slug(h) for h in headings(file)}:
+            problems.append(f"{rel}:{line_of(prose, m.start())}: {path or rel} has no heading with anchor #{anchor}")
+    return problems
+
+
+def test_every_path_the_reproduction_and_docs_cite_exists():
+    problems = [p for page in citing_pages() for p in cited_path_problems(page, page.read_text(encoding="utf-8"))]
+    assert not problems, "\n".join(problems)
+
+
+def test_the_path_check_catches_a_missing_path():
+    page = ROOT / "docs" / "planted.txt"  # not .md, so that this file does not cite a page that is not there
+    good = ("See `experiments/fig2a/`, `multinav/runs.py: group_runs`, `experiments/fig6-whole-potential/candidates/"
+            "<file>.yaml` and ![Fig. 2a](../experiments/results/fig2a.png); [Cost](../REPRODUCTION.md#cost).\n"
+            "```bash\npython -m multinav train --params experiments/fig2b/rooms8-shaped.yaml --runs 3\n```\n")
+    assert cited_path_problems(page, good) == []
+    missing = "experiments/fig2a/" + "no-such-curve.yaml"  # split, so that this file does not cite it
+    bad = (f"`{missing}` and ![x](../experiments/results/{'no-such'}.png), [y](../REPRODUCTION.md#{'no-such'}),\n"
+           "[z](investigations.md#" + "no-such-section)\n"
+           "```bash\npython -m multinav train --params " + missing + "\n```\n")
+    problems = cited_path_problems(page, bad)
+    assert len(problems) == 5, problems
+    lines = sorted(p.split(": ")[0].split(":")[1] for p in problems)
+    assert lines == ["1", "1", "1", "2", "4"], problems
+
+
+def test_every_committed_figure_and_table_is_cited():
+    """A figure (.png, .pdf) or table (.md, .csv) under experiments/results/ is cited by REPRODUCTION.md or a page of
+    docs/, by its path with either of its suffixes."""
+    text = "\n".join(page.read_text(encoding="utf-8") for page in citing_pages())
+    results = ROOT / "experiments" / "results"
+    stems = {p.relative_to(ROOT).with_suffix("").as_posix() for p in results.rglob("*") if p.is_file()}
+    uncited = sorted(s for s in stems if not re.search(re.escape(s) + r"\.(png|pdf|md|csv)\b", text))
+    assert not uncited, "cite these from REPRODUCTION.md or docs/: " + ", ".join(uncited)
