@@ -11,6 +11,7 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import pytest
+from ray.rllib.callbacks.callbacks import RLlibCallback
 
 from multinav.config import ConfigError
 from multinav.rllib import ActivePassiveDQN, ActivePassiveDQNConfig
@@ -297,6 +298,33 @@ def test_bad_api_input_is_one_value_error_naming_the_setting(make, message):
     assert "\n" not in str(err.value)
 
 
+class EpisodeCounter(RLlibCallback):
+    def on_episode_end(self, **kwargs):
+        pass
+
+
+class ResultTagger(RLlibCallback):
+    """Records on_algorithm_init and tags each result, as a user's callbacks would."""
+
+    def on_algorithm_init(self, *, algorithm, **kwargs):
+        algorithm.init_seen = True
+
+    def on_train_result(self, *, algorithm, result, **kwargs):
+        result["tagged"] = result["training_iteration"]
+
+
+def test_on_algorithm_init_and_on_train_result_callbacks_are_called():
+    seen = []
+    algo = cartpole().callbacks(ResultTagger, on_train_result=lambda *, result, **kw: seen.append(
+        result["env_runners"]["num_env_steps_sampled_lifetime"])).build_algo()
+    try:
+        assert algo.init_seen
+        assert algo.train()["tagged"] == 1 and algo.train()["tagged"] == 2
+    finally:
+        algo.stop()
+    assert seen == [200, 400]
+
+
 @pytest.mark.parametrize("setting, message", [
     (lambda c: c.training(train_batch_size_per_learner=64), r"training\.train_batch_size_per_learner: 64 is not used "
                                                             r"by ActivePassiveDQN; use training\(train_batch_size="),
@@ -305,7 +333,10 @@ def test_bad_api_input_is_one_value_error_naming_the_setting(make, message):
     (lambda c: c.evaluation(evaluation_interval=1), r"evaluation\.evaluation_interval: 1 is not used .* "
                                                     r"training\(greedy_episodes="),
     (lambda c: c.rl_module(model_config={"fcnet_hiddens": [32]}), r"rl_module\.model_config: .* training\(hiddens="),
-    (lambda c: c.callbacks(on_train_result=print), r"callbacks\.on_train_result: .* callbacks are not called"),
+    (lambda c: c.callbacks(on_episode_end=print), r"callbacks\.on_episode_end: .* only on_algorithm_init and "
+                                                  r"on_train_result are called"),
+    (lambda c: c.callbacks(EpisodeCounter), r"callbacks\.callbacks_class: EpisodeCounter overrides on_episode_end, "
+                                            r"which ActivePassiveDQN does not call"),
     (lambda c: c.env_runners(rollout_fragment_length=8), r"env_runners\.rollout_fragment_length: 8 .* "
                                                          r"training\(rollout_fragment_length="),
     (lambda c: c.learners(num_learners=1), r"learners\.num_learners: 1 is not used .* must be 0"),

@@ -36,7 +36,8 @@ seeds together in one stacked module (:mod:`multinav.rllib.batch`).
 **What of ``Algorithm`` is replaced, through public override points**: ``setup`` (no EnvRunnerGroup, LearnerGroup or
 connectors: the trainer holds the envs and the learner), ``step`` (one trainer iteration; no ``training_step``, so
 ``min_*_per_iteration`` and ``evaluation_interval`` do not apply), ``log_result`` (RLlib's would time callbacks
-with metrics that ``setup`` made, so ``callbacks(...)`` is refused; likewise ``save_checkpoint`` /
+with metrics that ``setup`` made: it calls ``on_train_result`` as RLlib's does, and ``setup`` calls
+``on_algorithm_init``; other callbacks are refused; likewise ``save_checkpoint`` /
 ``load_checkpoint``, Tune's hooks, which call ``save_to_path`` / ``restore_from_path``), ``get_state`` / ``set_state`` /
 ``get_checkpointable_components`` / ``restore_from_path`` (the trainer's state instead of the runner groups'),
 ``evaluate`` (the trainer's greedy evaluation) and ``get_module`` (the learner's module). The training iteration
@@ -57,6 +58,8 @@ import numpy as np
 
 from ray.rllib.algorithms.algorithm import Algorithm
 from ray.rllib.algorithms.algorithm_config import AlgorithmConfig, NotProvided
+from ray.rllib.callbacks.callbacks import RLlibCallback
+from ray.rllib.callbacks.utils import make_callback
 from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.env.env_context import EnvContext
 from ray.rllib.utils import force_list
@@ -114,7 +117,10 @@ SETTING_METHODS = ("environment", "env_runners", "learners", "training", "evalua
 SETTING_ATTRIBUTES = {"framework": "framework_str", "custom_stats_cls_lookup": "stats_cls_lookup",
                       "dataset_num_iters_per_offline_eval_runner": "dataset_num_iters_per_eval_runner"}
 #: The AlgorithmConfig settings the algorithm uses; any other one set away from RLlib's default is refused.
-HONOURED = {"env", "env_config", "seed", "lr", "gamma", "grad_clip"}
+HONOURED = {"env", "env_config", "seed", "lr", "gamma", "grad_clip", "callbacks_class",
+            "callbacks_on_algorithm_init", "callbacks_on_train_result"}
+#: The RLlibCallback hooks the algorithm calls (a callbacks class overriding another one is refused).
+CALLED_HOOKS = ("on_algorithm_init", "on_train_result")
 SCALES = ("it scales over seeds, one Tune trial each (tune.grid_search over debugging(seed=...))")
 #: What to use instead of a refused setting: by setting, else by the method that sets it.
 INSTEAD = {
@@ -130,7 +136,7 @@ INSTEAD = {
     "evaluation": "each train() evaluates every member greedily on the unshaped env: training(greedy_episodes=..., "
                   "iteration_steps=...)",
     "rl_module": "the network is training(hiddens=..., block_units=..., network='paper' or 'reference')",
-    "callbacks": "callbacks are not called: read train()'s result dict",
+    "callbacks": f"only {' and '.join(CALLED_HOOKS)} are called: read train()'s result dict",
     "env_runners": "it samples one env in its learner's process: the env is environment(env=..., env_config=...)",
     "learners": "it learns with one local learner",
     "multi_agent": "it is single-agent",
@@ -424,6 +430,11 @@ class ActivePassiveDQNConfig(AlgorithmConfig):
                 value = vars(self)[name]
                 check(not differs(name, value, default[name]), f"{method}.{param}",
                       f"{short(value)} is not used by {NAME}; {INSTEAD.get(param, INSTEAD.get(method, 'leave it unset'))}")
+        for cls in force_list(self.callbacks_class):
+            uncalled = [hook for hook in vars(RLlibCallback) if hook.startswith("on_") and hook not in CALLED_HOOKS
+                        and getattr(cls, hook, None) is not getattr(RLlibCallback, hook)]
+            check(not uncalled, "callbacks.callbacks_class", f"{cls.__name__} overrides {', '.join(uncalled)}, which "
+                  f"{NAME} does not call; {INSTEAD['callbacks']}")
 
 
 class ActivePassiveDQN(Algorithm):
@@ -455,6 +466,8 @@ class ActivePassiveDQN(Algorithm):
         with potential_errors():  # the first reset's Φ(s0)
             self.trainer = DeepLevelTrainer(contexts or [self._user_context()], open_ended=contexts is None)
         self.trainer.start()
+        make_callback("on_algorithm_init", self.callbacks, self.config.callbacks_on_algorithm_init,
+                      kwargs=dict(algorithm=self, metrics_logger=self.metrics))
 
     def _make_env(self) -> gym.Env:
         env = EpisodeRecord(self.env_creator(EnvContext(self.config.env_config, worker_index=0)))
@@ -553,6 +566,9 @@ class ActivePassiveDQN(Algorithm):
         return self.trainer.module if module_id == self.trainer.module_id else None
 
     def log_result(self, result: dict) -> None:
+        # RLlib's own times the callback with metrics its setup makes; the callbacks are called as it calls them.
+        make_callback("on_train_result", self.callbacks, self.config.callbacks_on_train_result,
+                      kwargs=dict(algorithm=self, metrics_logger=self.metrics, result=result))
         Trainable.log_result(self, result)
 
     # ------------------------------------------------------------------------------------------------ checkpoints
