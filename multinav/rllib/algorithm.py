@@ -90,7 +90,6 @@ LEARNER = "learner"
 TRAINING_ITERATION = "training_iteration"
 #: DQNConfig fields that are RLlib's own AlgorithmConfig attributes here (``lr`` is the YAML's ``learning_rate``).
 RLLIB_FIELDS = {"learning_rate": "lr", "gamma": "gamma", "grad_clip": "grad_clip"}
-USER_NAMES = {"learning_rate": "lr"}  # a DQNConfig field by the name training() takes, where it differs
 #: RLlib DQN's names of settings the deep level has under its own name, with DQN's meaning.
 DQN_NAMES = {"target_network_update_freq": "target_update_interval",
              "num_steps_sampled_before_learning_starts": "learning_starts", "train_batch_size": "batch_size",
@@ -160,7 +159,7 @@ class SingleBlock(gym.ObservationWrapper):
 
 
 class EpisodeRecord(gym.Wrapper):
-    """Each finished episode's undiscounted return and length, and its success where the env reports one
+    """Each finished episode's undiscounted return, and its success where the env reports one
     (``info["is_success"]``), as RLlib's env runners report episodes (the trainer's episode log holds discounted
     returns). Innermost of a user's env, so it sees the env's own reward, and pickled with the env into a
     checkpoint, so a restored algorithm reports the episodes the saved one had not yet reported."""
@@ -168,18 +167,17 @@ class EpisodeRecord(gym.Wrapper):
     def __init__(self, env: gym.Env):
         super().__init__(env)
         self.finished: list[dict] = []
-        self._return, self._length = 0.0, 0
+        self._return = 0.0
 
     def reset(self, **kwargs):
-        self._return, self._length = 0.0, 0
+        self._return = 0.0
         return self.env.reset(**kwargs)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._return += float(reward)
-        self._length += 1
         if terminated or truncated:
-            self.finished.append({"return": self._return, "length": self._length, "success": info.get("is_success")})
+            self.finished.append({"return": self._return, "success": info.get("is_success")})
         return obs, reward, terminated, truncated, info
 
     def take(self) -> list[dict]:
@@ -622,7 +620,7 @@ class ActivePassiveDQN(Algorithm):
             current = self._settings()
             changed = [k for k in current if saved.get(k) != current[k]]
             check(not changed, where, f"{path} was trained with other settings: " + "; ".join(
-                f"training.{USER_NAMES.get(k, k)} {short(saved.get(k))} there, {short(current[k])} here"
+                f"training.{RLLIB_FIELDS.get(k, k)} {short(saved.get(k))} there, {short(current[k])} here"
                 for k in changed) + " (Algorithm.from_checkpoint restores it with its own)")
         # Algorithm's own version syncs its env runner groups, which this algorithm does not have.
         Checkpointable.restore_from_path(self, resolved, *args, **kwargs)
