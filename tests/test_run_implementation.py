@@ -16,7 +16,7 @@ import yaml
 
 from multinav import ray_session
 from multinav.rllib import per_state
-from test_signals import DEEP, ray_root, train  # noqa: F401  (ray_root: a fixture)
+from test_signals import DEEP, train
 
 pytestmark = pytest.mark.skipif(per_state.library() is None, reason="no C++ compiler")
 

@@ -37,13 +37,14 @@ import hashlib
 import logging
 import os
 import platform
-import shutil
 import subprocess
 import tempfile
 from pathlib import Path
 
 import torch
 from torch.nn import functional as F
+
+from multinav.environment import compiler as find_compiler
 
 logger = logging.getLogger(__name__)
 
@@ -60,13 +61,6 @@ _P, _I = ctypes.c_void_p, ctypes.c_int64
 _library: ctypes.CDLL | None | bool = False  # False: not tried yet; None: unavailable (torch path)
 _fallback: str | None = None  # why torch's ops run (the warning's, and run.yaml's, reason)
 _unwarned = False  # a fallback found by a quiet library() call, not warned of yet
-
-
-def _compiler() -> str | None:
-    for name in (os.environ.get("CXX"), "c++", "g++", "clang++"):
-        if name and shutil.which(name):
-            return shutil.which(name)
-    return None
 
 
 def target() -> str:
@@ -132,7 +126,7 @@ def library(warn: bool = True) -> ctypes.CDLL | None:
         reason = None
         if os.environ.get("MULTINAV_PER_STATE", "") == "torch":
             reason = "MULTINAV_PER_STATE=torch"
-        elif (compiler := _compiler()) is None:
+        elif (compiler := find_compiler()) is None:
             reason = "no C++ compiler found ($CXX, c++, g++, clang++)"
         else:
             try:
@@ -166,7 +160,7 @@ def kernel_build(warn: bool = True) -> dict:
     lib = library(warn)
     if lib is None:
         return {"implementation": "torch", "reason": _fallback}
-    compiler = _compiler()
+    compiler = find_compiler()
     return {"implementation": "c++", "compiler": compiler, "compiler_version": compiler_version(compiler),
             "flags": build_flags()}
 
