@@ -23,9 +23,9 @@ def test_each_levels_first_evaluation_is_printed_however_fast_the_level_above_ra
 
 
 def test_a_deep_levels_rate_and_eta_are_of_wall_clock_since_it_started(monkeypatch):
-    """Before: the rate was learner.csv's training-only throughput, which leaves out the evaluations and the other
-    seeds of a batched trial, and the ETA it gave was 3-5x short (measured on a 3-seed trial at the reference's
-    ratio). Now both are of the wall clock since the level started or resumed."""
+    """The rate and the ETA are of the wall clock since the level started or resumed, not learner.csv's
+    training-only throughput, which leaves out the evaluations and the other seeds of a batched trial (an ETA from
+    it is 3-5x short on a 3-seed trial at the reference's ratio)."""
     from types import SimpleNamespace
 
     from multinav.rllib import level

@@ -8,7 +8,7 @@ no Ray cluster): it is a local learner, as in an Algorithm built with ``num_env_
 **Seeds trained together** (``batch_seeds`` of the experiment, see :mod:`multinav.rllib.batch`): one trainer holds
 the seeds of a batch, one stacked module (one group of members per seed, see :mod:`multinav.rllib.module`) and one
 learner. Each seed keeps its own env, evaluation env, replay buffer, random streams, counters, logs and checkpoints
-in its own run directory; the seeds step in lockstep (acting for all of them is one forward pass), and the seeds whose
+in its own run directory; the seeds step in lockstep (the greedy actions of all of them are one call of the C++ kernels), and the seeds whose
 update is due train in one learner call over their members. What a seed computes does not depend on the batch: its
 random streams are children of its own level seed, each of its members' updates is that member's update alone (a
 test checks it against the seed trained alone), and a seed's checkpoint is the checkpoint of that seed alone.
