@@ -171,14 +171,14 @@ def describe_run(run: Path, target: str) -> RunInfo:
     raw = read_yaml(record)
     levels = raw.get("levels") if isinstance(raw, dict) else None
     check(isinstance(levels, list) and bool(levels) and all(isinstance(level, dict) for level in levels)
-          and isinstance(levels[-1].get("name"), str), target, f"{record} lists no named levels")
+          and isinstance(levels[-1].get("name"), str), target, f"{record} is damaged: it lists no named levels")
     bottom = levels[-1]
     sections = [bottom.get(key) or {} for key in ("evaluation", "env")]
     check(all(isinstance(section, dict) for section in sections), target,
           f"{record}: level {bottom['name']!r} is damaged (its evaluation or env is not a mapping)")
     episodes, time_limit = sections[0].get("episodes"), sections[1].get("time_limit")
     check(isinstance(episodes, int) and isinstance(time_limit, int), target,
-          f"{record}: level {bottom['name']!r} has no evaluation.episodes or env.time_limit")
+          f"{record} is damaged: level {bottom['name']!r} has no evaluation.episodes or env.time_limit")
     return RunInfo(bottom["name"], method_name(levels), episodes, time_limit)
 
 

@@ -41,7 +41,7 @@ def head_node():
     else:
         os.killpg(proc.pid, signal.SIGKILL)
         pytest.fail("the Ray head node did not start")
-    yield address
+    yield address, Path(temp)
     os.killpg(proc.pid, signal.SIGTERM)
     try:
         proc.wait(timeout=5)
@@ -52,11 +52,15 @@ def head_node():
 
 
 def test_train_runs_its_trials_on_an_existing_cluster(tmp_path, head_node):
+    address, temp = head_node
     argv = [sys.executable, "-m", "multinav", "train", "--params", str(ROOT / "experiments/fig2a/rooms4-shaped.yaml"),
             "--runs", "2", "--set", "levels.grid.algorithm.total_steps=3000", "--out", str(tmp_path),
-            "--address", head_node]
+            "--address", address]
     result = subprocess.run(argv, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
-    assert "Connecting to existing Ray cluster" in result.stderr or "Connected to Ray cluster" in result.stderr
+    # The command was a driver of this cluster (Ray's INFO lines about connecting are not the command's output):
+    # the head node logged a core-driver log for its process.
+    drivers = list(temp.glob("session_*/logs/python-core-driver-*.log"))
+    assert drivers, sorted(p.name for p in temp.glob("session_*/logs/*"))[:20]
     for seed in (0, 1):
         assert (experiment_dir(tmp_path, "rooms4-shaped") / f"seed{seed}/finished.json").is_file()
