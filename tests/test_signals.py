@@ -67,8 +67,9 @@ def test_a_deep_train_ends_with_the_signal_in_one_line_and_no_ray_process_is_lef
     session = ray_root / str(proc.pid)
     assert ray_session._session_processes(session)  # the trial and Ray's own processes
     (os.killpg if group else os.kill)(proc.pid, signum)
-    assert proc.wait(timeout=120) == 128 + signum
-    assert proc.stderr.read() == LINE.format(f" ({signum.name})")  # not Ray's "*** SIGTERM received ***" dump
+    code, err = proc.wait(timeout=120), proc.stderr.read()
+    assert code == 128 + signum, err[-3000:]
+    assert err == LINE.format(f" ({signum.name})")  # not Ray's "*** SIGTERM received ***" dump
     assert not (run / "finished.json").exists()
     assert ray_session._session_processes(session) == [] and not session.exists()
     again = train(tmp_path, "--params", "deep.yaml")
